@@ -1,0 +1,299 @@
+"""The generation config: scene, garment, material, sampling, camera, solver.
+
+Everything that decides what a dataset contains lives here, typed and
+validated, so that `Config` alone (plus a seed) reproduces a dataset. The
+`paper` preset is the default and follows section 4.1.1 of the paper.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Annotated, Literal
+
+import yaml
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PositiveFloat,
+    PositiveInt,
+    ValidationError,
+    model_validator,
+)
+
+from hangnet.errors import HangnetError
+
+Vec3 = tuple[float, float, float]
+NonNeg = Annotated[float, Field(ge=0)]
+
+
+class _Strict(BaseModel):
+    # Unknown keys are errors: a typo must not silently fall back to a default.
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+# --- scene -----------------------------------------------------------------
+
+
+class Capsule(_Strict):
+    """A segment from `start` to `end` swept by a sphere of `radius` (bars, posts)."""
+
+    kind: Literal["capsule"] = "capsule"
+    start: Vec3
+    end: Vec3
+    radius: PositiveFloat
+
+
+class Box(_Strict):
+    """A box with `half_extents` about `center`, turned by `yaw_deg` about +Z."""
+
+    kind: Literal["box"] = "box"
+    center: Vec3
+    half_extents: tuple[PositiveFloat, PositiveFloat, PositiveFloat]
+    yaw_deg: float = 0.0
+
+
+class Plane(_Strict):
+    """An infinite plane through `point`; solid on the side opposite `normal`."""
+
+    kind: Literal["plane"] = "plane"
+    point: Vec3 = (0.0, 0.0, 0.0)
+    normal: Vec3 = (0.0, 0.0, 1.0)
+
+    @model_validator(mode="after")
+    def _normal_nonzero(self) -> Plane:
+        if math.hypot(*self.normal) < 1e-9:
+            raise ValueError("plane normal must be non-zero")
+        return self
+
+
+Primitive = Annotated[Capsule | Box | Plane, Field(discriminator="kind")]
+
+
+def paper_hanger() -> list[Primitive]:
+    """Floor at z=0 and a 1 m x 1 m hanger: a 1 cm bar at z=1 m on two posts."""
+    return [
+        Plane(point=(0.0, 0.0, 0.0), normal=(0.0, 0.0, 1.0)),
+        Capsule(start=(-0.5, 0.0, 1.0), end=(0.5, 0.0, 1.0), radius=0.01),
+        Capsule(start=(-0.5, 0.0, 0.0), end=(-0.5, 0.0, 1.0), radius=0.015),
+        Capsule(start=(0.5, 0.0, 0.0), end=(0.5, 0.0, 1.0), radius=0.015),
+    ]
+
+
+class SceneConfig(_Strict):
+    primitives: list[Primitive] = Field(default_factory=paper_hanger)
+    gravity: Vec3 = (0.0, 0.0, -9.81)
+
+
+# --- garment and material ---------------------------------------------------
+
+
+class GarmentConfig(_Strict):
+    """A square towel by default; `kind: mesh` loads any OBJ/PLY triangle mesh."""
+
+    kind: Literal["towel", "mesh"] = "towel"
+    width_m: PositiveFloat = 0.5
+    height_m: PositiveFloat = 0.5
+    resolution: tuple[PositiveInt, PositiveInt] = (21, 21)
+    mesh_path: str | None = None
+    mesh_scale: PositiveFloat = 1.0
+    mass_kg: PositiveFloat = 0.15
+
+    @model_validator(mode="after")
+    def _check(self) -> GarmentConfig:
+        if self.kind == "towel" and min(self.resolution) < 2:
+            raise ValueError("towel resolution must be at least 2 x 2 vertices")
+        if self.kind == "mesh" and not self.mesh_path:
+            raise ValueError("garment.kind 'mesh' needs garment.mesh_path")
+        return self
+
+
+class MaterialConfig(_Strict):
+    """Cotton-like cloth. Compliances are XPBD's alpha = 1/stiffness, in m/N.
+
+    Stretch is stiff (1e4 N/m per edge), shear softer, bending very soft: a
+    towel folds under its own weight but barely stretches.
+    """
+
+    stretch_compliance: NonNeg = 1e-4
+    shear_compliance: NonNeg = 1e-3
+    bend_compliance: NonNeg = 2e-1
+    thickness_m: PositiveFloat = 0.004
+    friction: NonNeg = 0.5
+    # Internal damping (1/s): decays deformation velocities, never rigid motion,
+    # so free fall and free rotation are untouched.
+    damping_per_s: NonNeg = 1.0
+
+
+# --- trial sampling -----------------------------------------------------------
+
+
+class SamplingConfig(_Strict):
+    """Where the garment is held: a random vertex at a normally distributed point."""
+
+    pin_mean: Vec3 = (0.0, 0.0, 1.5)
+    pin_std: tuple[NonNeg, NonNeg, NonNeg] = (0.01, 0.4, 0.2)
+    pin_vertices: Literal["all"] | list[Annotated[int, Field(ge=0)]] = "all"
+
+
+class CameraConfig(_Strict):
+    """A pinhole depth camera looking along the bar (OpenCV axes: x right, y down)."""
+
+    width: PositiveInt = 240
+    height: PositiveInt = 240
+    position: Vec3 = (1.5, 0.0, 1.2)
+    look_at: Vec3 = (0.0, 0.0, 1.0)
+    up: Vec3 = (0.0, 0.0, 1.0)
+    vfov_deg: Annotated[float, Field(gt=0, lt=180)] = 60.0
+    max_range_m: PositiveFloat = 2.0
+
+
+class SolverConfig(_Strict):
+    """Small-steps XPBD: one constraint pass per substep, many substeps.
+
+    A held garment carries its whole weight through the few edges at the pin,
+    so the held phase takes more substeps (stiffer) than the free drop.
+    """
+
+    substeps_per_frame: PositiveInt = 24
+    held_substeps_per_frame: PositiveInt = 48
+    # A trial whose vertices move faster than this has exploded.
+    max_speed_m_s: PositiveFloat = 30.0
+
+
+class ProtocolConfig(_Strict):
+    """The paper's trial (section 2): hang, settle, photograph, release, track."""
+
+    frame_dt_s: PositiveFloat = 1.0 / 24.0
+    n_frames: Annotated[int, Field(ge=2)] = 51
+    floor_threshold_m: float = 0.81
+    settle_max_s: PositiveFloat = 8.0
+    settle_speed_m_s: PositiveFloat = 0.01
+    # While the pin is held, velocities relative to the pin decay at this rate
+    # (1/s), like strong air drag, so the garment reaches a static state quickly.
+    pinned_damping_per_s: NonNeg = 4.0
+    # The held garment is lowered into its pin location from above at this speed.
+    lower_speed_m_s: PositiveFloat = 0.5
+
+
+class GenerationConfig(_Strict):
+    """How samples are grouped: part of the config because it fixes the results."""
+
+    batch_size: PositiveInt = 256
+    chunk_size: Annotated[int, Field(ge=1, le=64)] = 64
+
+    @model_validator(mode="after")
+    def _aligned(self) -> GenerationConfig:
+        if self.batch_size % self.chunk_size:
+            raise ValueError("generation.batch_size must be a multiple of chunk_size")
+        return self
+
+
+class Config(_Strict):
+    scene: SceneConfig = SceneConfig()
+    garment: GarmentConfig = GarmentConfig()
+    material: MaterialConfig = MaterialConfig()
+    sampling: SamplingConfig = SamplingConfig()
+    camera: CameraConfig = CameraConfig()
+    solver: SolverConfig = SolverConfig()
+    protocol: ProtocolConfig = ProtocolConfig()
+    generation: GenerationConfig = GenerationConfig()
+    seed: Annotated[int, Field(ge=0, lt=2**63)] = 0
+
+    @model_validator(mode="after")
+    def _pins_above_planes(self) -> Config:
+        # Five sigma below the mean must still be on the open side of every plane.
+        for plane in (p for p in self.scene.primitives if isinstance(p, Plane)):
+            n = _unit(plane.normal)
+            height = sum((m - q) * c for m, q, c in zip(self.sampling.pin_mean, plane.point, n))
+            spread = math.sqrt(sum((s * c) ** 2 for s, c in zip(self.sampling.pin_std, n)))
+            if height - 5.0 * spread <= 0.0:
+                raise ValueError(
+                    f"sampling puts pins under a plane (mean {height:.3f} m above it, "
+                    f"5 sigma = {5 * spread:.3f} m): raise pin_mean or lower pin_std"
+                )
+        return self
+
+    def with_seed(self, seed: int) -> Config:
+        return self.model_copy(update={"seed": seed})
+
+    def to_dict(self) -> dict:
+        return json.loads(self.model_dump_json())
+
+    def save(self, path: str | Path) -> None:
+        path = Path(path)
+        data = self.to_dict()
+        if path.suffix == ".toml":
+            import tomli_w
+
+            path.write_text(tomli_w.dumps(_drop_none(data)))
+        else:
+            path.write_text(yaml.safe_dump(data, sort_keys=False))
+
+
+def _unit(v: Vec3) -> Vec3:
+    norm = math.hypot(*v)
+    return (v[0] / norm, v[1] / norm, v[2] / norm)
+
+
+def _drop_none(data):
+    # TOML has no null; a missing key reads back as the default (None).
+    if isinstance(data, dict):
+        return {k: _drop_none(v) for k, v in data.items() if v is not None}
+    if isinstance(data, list):
+        return [_drop_none(v) for v in data]
+    return data
+
+
+PRESETS: dict[str, Config] = {"paper": Config()}
+
+
+def preset(name: str) -> Config:
+    if name not in PRESETS:
+        raise HangnetError(f"unknown preset {name!r}: choose one of {', '.join(PRESETS)}")
+    return PRESETS[name]
+
+
+def config_from_dict(data: dict, source: str = "config") -> Config:
+    """Validate a plain dict, turning pydantic's report into one readable line."""
+    try:
+        return Config.model_validate(data)
+    except ValidationError as exc:
+        raise HangnetError(f"{source}: {describe_validation_error(exc)}") from None
+
+
+def describe_validation_error(exc: ValidationError) -> str:
+    err = exc.errors()[0]
+    where = ".".join(str(p) for p in err["loc"] if not str(p).startswith("function-after"))
+    what = err["msg"].removeprefix("Value error, ")
+    if err["type"] == "extra_forbidden":
+        what = "unknown key (check the spelling against `hangnet config --show`)"
+    got = (
+        f" (got {err['input']!r})" if "input" in err and not isinstance(err["input"], dict) else ""
+    )
+    more = f"; {len(exc.errors()) - 1} more problem(s)" if len(exc.errors()) > 1 else ""
+    return f"{where + ': ' if where else ''}{what}{got}{more}"
+
+
+def load_config(path: str | Path) -> Config:
+    """Read a YAML or TOML config; keys left out take the paper defaults."""
+    path = Path(path)
+    if not path.is_file():
+        raise HangnetError(f"config file {path} does not exist")
+    try:
+        text = path.read_text()
+        if path.suffix == ".toml":
+            import tomllib
+
+            data = tomllib.loads(text)
+        else:
+            data = yaml.safe_load(text) or {}
+    except Exception as exc:  # noqa: BLE001 - any parse failure is a user error
+        raise HangnetError(
+            f"config file {path} could not be parsed: {exc}".splitlines()[0]
+        ) from None
+    if not isinstance(data, dict):
+        raise HangnetError(f"config file {path} must hold a mapping of sections")
+    return config_from_dict(data, source=str(path))

@@ -1,0 +1,211 @@
+"""The dataset on disk: one Zarr v3 group per dataset, described in docs/dataset.md.
+
+`DatasetWriter` creates a dataset (or reopens one to resume it) and writes
+whole shards; `Dataset` reads one. The format is self-describing: the group's
+attributes hold the format number, the full generation config and the camera,
+so plain `zarr` can open it without hangnet.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import fields
+from pathlib import Path
+
+import numpy as np
+import zarr
+
+from hangnet.config import Config, config_from_dict
+from hangnet.errors import HangnetError
+from hangnet.sim.trial import STATUS_EMPTY, STATUS_FAILED, STATUS_OK, TrialBatch
+
+FORMAT = 1
+
+
+def array_specs(n: int, height: int, width: int, n_vertices: int, n_frames: int) -> dict:
+    """name -> (dtype, shape) of every per-sample array."""
+    return {
+        "depth_mm": ("uint16", (n, height, width)),
+        "com": ("float32", (n, n_frames, 3)),
+        "floor": ("uint8", (n,)),
+        "pin_vertex": ("int32", (n,)),
+        "pin_xyz": ("float32", (n, 3)),
+        "seed": ("uint64", (n,)),
+        "status": ("uint8", (n,)),
+        "settle_s": ("float32", (n,)),
+        "verts_release": ("float16", (n, n_vertices, 3)),
+        "verts_final": ("float16", (n, n_vertices, 3)),
+    }
+
+
+def config_difference(a: dict, b: dict, prefix: str = "") -> str | None:
+    """The first key where two nested config dicts differ, as 'key: a vs b'."""
+    for key in sorted(set(a) | set(b)):
+        va, vb = a.get(key), b.get(key)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            found = config_difference(va, vb, f"{prefix}{key}.")
+            if found:
+                return found
+        elif va != vb:
+            return f"{prefix}{key}: {va!r} on disk vs {vb!r} requested"
+    return None
+
+
+class DatasetWriter:
+    """Creates a dataset, or reopens one written with the same config to finish it."""
+
+    def __init__(self, group: zarr.Group, cfg: Config):
+        self.group = group
+        self.cfg = cfg
+        self.n = group["status"].shape[0]
+        self.chunk = group["status"].chunks[0]
+
+    @staticmethod
+    def open(path: str | Path, cfg: Config, n: int, attrs: dict, n_vertices: int) -> DatasetWriter:
+        """Create `path`, or reopen it when it holds this very dataset, half written."""
+        path = Path(path)
+        if path.exists():
+            group = _open_existing_for_resume(path, cfg, n)
+            return DatasetWriter(group, cfg)
+        group = zarr.open_group(str(path), mode="w-", zarr_format=3)
+        cam = attrs["camera"]
+        specs = array_specs(n, cam["height"], cam["width"], n_vertices, cfg.protocol.n_frames)
+        chunk = cfg.generation.chunk_size
+        for name, (dtype, shape) in specs.items():
+            group.create_array(
+                name, shape=shape, chunks=(chunk, *shape[1:]), dtype=dtype, fill_value=0
+            )
+        group.attrs.update({**attrs, "hangnet_format": FORMAT, "n": n})
+        return DatasetWriter(group, cfg)
+
+    def missing(self) -> np.ndarray:
+        """Indices of samples not yet written (status 0)."""
+        return np.flatnonzero(self.group["status"][:] == STATUS_EMPTY)
+
+    def write(self, start: int, batch: TrialBatch) -> None:
+        """Write samples start.. of a shard: data first, `status` last.
+
+        A reader treats status 0 as absent, so a shard killed half way is
+        simply written again on resume.
+        """
+        stop = start + len(batch.status)
+        for f in fields(batch):
+            if f.name != "status":
+                self.group[f.name][start:stop] = getattr(batch, f.name)
+        self.group["status"][start:stop] = batch.status
+
+
+def _open_existing_for_resume(path: Path, cfg: Config, n: int) -> zarr.Group:
+    try:
+        group = zarr.open_group(str(path), mode="r+")
+        attrs = dict(group.attrs)
+    except Exception:  # noqa: BLE001 - anything unreadable is "something else"
+        attrs = {}
+    if "hangnet_format" not in attrs:
+        raise HangnetError(
+            f"{path} exists and is not a hangnet dataset: choose another --out or remove it"
+        )
+    if attrs["hangnet_format"] != FORMAT:
+        raise HangnetError(
+            f"{path} is hangnet format {attrs['hangnet_format']}, this version writes {FORMAT}: "
+            "choose another --out"
+        )
+    diff = config_difference(attrs["config"], cfg.to_dict())
+    if diff:
+        raise HangnetError(
+            f"{path} holds a dataset with another config ({diff}): choose another --out"
+        )
+    if attrs["n"] != n:
+        raise HangnetError(
+            f"{path} holds {attrs['n']} samples, not {n}: pass --n {attrs['n']} to resume"
+        )
+    return group
+
+
+class Dataset:
+    """Read access to a dataset; arrays load lazily through `dataset[name]`."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        if not self.path.exists():
+            raise HangnetError(f"dataset {self.path} does not exist")
+        try:
+            self.group = zarr.open_group(str(self.path), mode="r")
+            self.attrs = dict(self.group.attrs)
+        except Exception as exc:  # noqa: BLE001
+            raise HangnetError(f"{self.path} is not a readable Zarr dataset ({exc})") from None
+        fmt = self.attrs.get("hangnet_format")
+        if fmt is None:
+            raise HangnetError(
+                f"{self.path} is not a hangnet dataset (no hangnet_format attribute)"
+            )
+        if fmt != FORMAT:
+            raise HangnetError(
+                f"{self.path} is hangnet format {fmt}; this version reads format {FORMAT}: "
+                "regenerate it with this version"
+            )
+        self.config: Config = config_from_dict(self.attrs["config"], source=f"{self.path} config")
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.group[name][:]
+
+    def __len__(self) -> int:
+        return int(self.attrs["n"])
+
+    @property
+    def status(self) -> np.ndarray:
+        return self["status"]
+
+    def summary(self) -> dict:
+        status = self.status
+        ok = status == STATUS_OK
+        floor = self["floor"][ok]
+        return {
+            "n": len(self),
+            "written": int((status != STATUS_EMPTY).sum()),
+            "ok": int(ok.sum()),
+            "failed": int((status == STATUS_FAILED).sum()),
+            "hang_rate": float(1.0 - floor.mean()) if ok.any() else float("nan"),
+        }
+
+    def describe(self) -> str:
+        s = self.summary()
+        cfg = self.config
+        cam = self.attrs["camera"]
+        g = cfg.garment
+        version = self.attrs["hangnet_version"]
+        fps = 1 / self.attrs["frame_dt_s"]
+        lines = [
+            f"dataset   {self.path}  (hangnet format {FORMAT}, written by {version})",
+            f"samples   {s['n']}  written {s['written']}  ok {s['ok']}  failed {s['failed']}",
+            f"hang rate {s['hang_rate']:.1%} of ok samples "
+            f"(floor threshold {self.attrs['floor_threshold_m']} m)",
+            f"garment   {g.kind} {g.width_m}x{g.height_m} m, "
+            f"{g.resolution[0]}x{g.resolution[1]} vertices, {g.mass_kg} kg",
+            f"pins      mean {cfg.sampling.pin_mean} m, std {cfg.sampling.pin_std} m",
+            f"camera    {cam['width']}x{cam['height']} px, range {cam['max_range_m']} m",
+            f"frames    {self.attrs['n_frames']} at {fps:.0f} fps; seed {cfg.seed}",
+        ]
+        if "split" in self.group:
+            counts = np.bincount(self["split"][self.status == STATUS_OK], minlength=3)
+            lines.append(f"split     train {counts[0]}  val {counts[1]}  test {counts[2]}")
+        if s["failed"]:
+            failed = np.flatnonzero(self.status == STATUS_FAILED)
+            lines.append(
+                f"failures  {s['failed']}: samples {', '.join(map(str, failed[:10]))}"
+                + (" ..." if len(failed) > 10 else "")
+            )
+        return "\n".join(lines)
+
+
+def dataset_attrs(cfg: Config, camera_attrs: dict) -> dict:
+    from hangnet import __version__
+
+    return {
+        "hangnet_version": __version__,
+        "config": json.loads(json.dumps(cfg.to_dict())),
+        "camera": camera_attrs,
+        "frame_dt_s": cfg.protocol.frame_dt_s,
+        "n_frames": cfg.protocol.n_frames,
+        "floor_threshold_m": cfg.protocol.floor_threshold_m,
+    }

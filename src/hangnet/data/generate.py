@@ -1,0 +1,260 @@
+"""The dataset generator: shards of trials, run by local processes or Ray actors.
+
+Work is cut into shards of one batch each, aligned to the Zarr chunks, so
+every chunk has exactly one writer. Each shard is simulated in one batch with
+one CPU thread per worker, which makes a sample's arrays independent of how
+many workers ran: the same config and seed give bit-identical datasets.
+Finished shards survive a kill; running the same command again finishes only
+the missing ones.
+"""
+
+from __future__ import annotations
+
+import errno
+import hashlib
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, fields
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from hangnet.config import Config
+from hangnet.data.dataset import Dataset, DatasetWriter, dataset_attrs
+from hangnet.errors import HangnetError
+from hangnet.sim.camera import Camera
+from hangnet.sim.garment import build_garment
+from hangnet.sim.trial import RestShapes, Simulator, TrialBatch, sample_seeds
+
+
+@dataclass
+class Summary:
+    n: int
+    ok: int
+    failed: int
+    hang_rate: float
+    wall_s: float
+    trials_run: int
+
+    def __str__(self) -> str:
+        rate = self.trials_run / self.wall_s if self.wall_s > 0 else float("nan")
+        return (
+            f"ok {self.ok}  failed {self.failed}  hang rate {self.hang_rate:.1%}  "
+            f"wall {self.wall_s:.1f} s  ({self.trials_run} trials run, {rate:.1f} trials/s)"
+        )
+
+
+# --- the worker: one per process or Ray actor ----------------------------------
+
+
+class ShardWorker:
+    """Holds one simulator and runs shards with it, on one CPU thread."""
+
+    def __init__(self, cfg_json: str, device: str = "cpu", compile: bool = False):
+        torch.set_num_threads(1)
+        self.cfg = Config.model_validate_json(cfg_json)
+        self.device = device
+        self.compile = compile
+        self.sim: Simulator | None = None
+
+    def rest_group(self, rows: np.ndarray):
+        shapes, secs = RestShapes.compute_group(self.cfg, rows, self.device, self.compile)
+        return rows, shapes, secs
+
+    def run_shard(self, out: str, start: int, stop: int, rest) -> tuple[int, int]:
+        """Simulate samples [start, stop) and write them; returns (ok, failed) counts."""
+        if self.sim is None:
+            shapes, secs = _load_rest(rest) if isinstance(rest, str) else rest
+            rest_shapes = RestShapes.from_arrays(shapes, secs, self.device)
+            self.sim = Simulator(self.cfg, self.device, self.compile, rest_shapes=rest_shapes)
+        seeds = sample_seeds(self.cfg.seed, np.arange(start, stop))
+        # Always simulate a full batch, so every shard runs the same kernels.
+        padded = np.resize(seeds, self.cfg.generation.batch_size)
+        batch = _take(self.sim.run(padded), stop - start)
+        writer = DatasetWriter(_open_group(out), self.cfg)
+        writer.write(start, batch)
+        return int((batch.status == 1).sum()), int((batch.status == 2).sum())
+
+
+_WORKER: ShardWorker | None = None
+
+
+def _init_process(cfg_json: str, device: str, compile: bool) -> None:
+    global _WORKER
+    _WORKER = ShardWorker(cfg_json, device, compile)
+
+
+def _call(method: str, *args):
+    return getattr(_WORKER, method)(*args)
+
+
+def _take(batch: TrialBatch, n: int) -> TrialBatch:
+    return TrialBatch(**{f.name: getattr(batch, f.name)[:n] for f in fields(batch)})
+
+
+def _open_group(out: str):
+    import zarr
+
+    return zarr.open_group(out, mode="r+")
+
+
+# --- executors ---------------------------------------------------------------
+
+
+class LocalExecutor:
+    """Runs worker calls in this process (one worker) or in a process pool."""
+
+    def __init__(self, cfg: Config, workers: int, device: str, compile: bool):
+        args = (cfg.model_dump_json(), device, compile)
+        if workers == 1:
+            self.pool = None
+            _init_process(*args)
+        else:
+            ctx = get_context("spawn")  # no forked torch thread pools
+            self.pool = ProcessPoolExecutor(workers, ctx, initializer=_init_process, initargs=args)
+
+    def map(self, method: str, arg_list):
+        if self.pool is None:
+            for args in arg_list:
+                yield _call(method, *args)
+            return
+        futures = [self.pool.submit(_call, method, *args) for args in arg_list]
+        for fut in as_completed(futures):
+            yield fut.result()
+
+    def shutdown(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(cancel_futures=True)
+
+
+class RayExecutor:
+    """The same worker calls on Ray actors, on this machine or a cluster at `address`.
+
+    On a cluster the output path must be on storage every node can write.
+    """
+
+    def __init__(self, cfg: Config, workers: int, device: str, compile: bool, address=None):
+        import ray
+
+        if not ray.is_initialized():
+            kwargs = {"address": address} if address else {"num_cpus": workers}
+            ray.init(include_dashboard=False, log_to_driver=False, **kwargs)
+        actor = ray.remote(num_cpus=1, num_gpus=1 if device == "cuda" else 0)(ShardWorker)
+        self.actors = [actor.remote(cfg.model_dump_json(), device, compile) for _ in range(workers)]
+        self.ray = ray
+
+    def map(self, method: str, arg_list):
+        pool = self.ray.util.ActorPool(self.actors)
+        yield from pool.map_unordered(
+            lambda a, args: getattr(a, method).remote(*args), list(arg_list)
+        )
+
+    def shutdown(self) -> None:
+        for a in self.actors:
+            self.ray.kill(a)
+
+
+# --- rest-shape cache ----------------------------------------------------------
+
+
+def rest_cache_path(cfg: Config) -> Path:
+    """Rest shapes depend on the garment, material, solver and protocol only."""
+    key = cfg.to_dict()
+    relevant = {k: key[k] for k in ("garment", "material", "solver", "protocol", "generation")}
+    relevant["gravity"] = key["scene"]["gravity"]
+    relevant["torch"] = torch.__version__
+    digest = hashlib.sha256(json.dumps(relevant, sort_keys=True).encode()).hexdigest()[:16]
+    root = Path(os.environ.get("HANGNET_CACHE", Path.home() / ".cache" / "hangnet"))
+    return root / f"rest-{digest}.npz"
+
+
+def _load_rest(path: str):
+    data = np.load(path)
+    return data["shapes"], data["settle_s"]
+
+
+def ensure_rest_shapes(cfg: Config, executor, n_vertices: int, progress: bool) -> Path:
+    path = rest_cache_path(cfg)
+    if path.exists():
+        return path
+    groups = RestShapes.groups(cfg, n_vertices)
+    shapes = np.empty((n_vertices, n_vertices, 3), dtype=np.float32)
+    secs = np.empty(n_vertices)
+    bar = tqdm(total=n_vertices, desc="rest shapes", unit="pin", disable=not progress)
+    for rows, s, t in executor.map("rest_group", [(g,) for g in groups]):
+        shapes[rows], secs[rows] = s, t
+        bar.update(len(rows))
+    bar.close()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, shapes=shapes, settle_s=secs)
+    tmp.replace(path)  # atomic: a killed run never leaves half a cache
+    return path
+
+
+# --- the generator -------------------------------------------------------------
+
+
+def generate(
+    cfg: Config,
+    n: int,
+    out: str | Path,
+    workers: int = 1,
+    device: str = "cpu",
+    executor: str = "local",
+    address: str | None = None,
+    compile: bool = False,
+    progress: bool = True,
+) -> Summary:
+    """Generate (or finish) the dataset of `n` samples at `out`; returns its summary."""
+    if n <= 0:
+        raise HangnetError(f"--n must be positive (got {n})")
+    if workers <= 0:
+        raise HangnetError(f"--workers must be positive (got {workers})")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise HangnetError("--device cuda: no CUDA device is available here; use --device cpu")
+    out = str(out)
+    t0 = time.perf_counter()
+    camera = Camera.from_config(cfg.camera)
+    n_vertices = build_garment(cfg.garment, cfg.material).n_vertices
+    try:
+        writer = DatasetWriter.open(out, cfg, n, dataset_attrs(cfg, camera.attrs()), n_vertices)
+        missing = writer.missing()
+        size = cfg.generation.batch_size
+        shard_starts = np.unique(missing // size * size)
+        shards = [(s, min(n, s + size)) for s in shard_starts]
+        todo = sum(b - a for a, b in shards)
+        if shards:
+            run = _make_executor(cfg, min(workers, len(shards)), device, compile, executor, address)
+            try:
+                rest = ensure_rest_shapes(cfg, run, n_vertices, progress)
+                rest_arg = str(rest) if executor == "local" else _load_rest(str(rest))
+                bar = tqdm(total=todo, desc="trials", unit="trial", disable=not progress)
+                for ok, failed in run.map("run_shard", [(out, a, b, rest_arg) for a, b in shards]):
+                    bar.update(ok + failed)
+                bar.close()
+            finally:
+                run.shutdown()
+    except OSError as exc:
+        if exc.errno == errno.ENOSPC:
+            done = Dataset(out).summary()["written"] if Path(out).exists() else 0
+            raise HangnetError(
+                f"disk full while writing {out}: the {done} samples written are valid; "
+                "free space and rerun the same command to finish"
+            ) from None
+        raise
+    s = Dataset(out).summary()
+    return Summary(s["n"], s["ok"], s["failed"], s["hang_rate"], time.perf_counter() - t0, todo)
+
+
+def _make_executor(cfg, workers, device, compile, kind, address):
+    if kind == "local":
+        return LocalExecutor(cfg, workers, device, compile)
+    if kind == "ray":
+        return RayExecutor(cfg, workers, device, compile, address)
+    raise HangnetError(f"unknown executor {kind!r}: use local or ray")

@@ -1,0 +1,62 @@
+"""Pictures of a dataset: depth images with their labels, and CoM trajectories."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from hangnet.data.dataset import Dataset  # noqa: E402
+from hangnet.errors import HangnetError  # noqa: E402
+from hangnet.sim.trial import STATUS_OK  # noqa: E402
+
+HANG_COLOR, FLOOR_COLOR = "tab:green", "tab:red"
+
+
+def preprocess_for_display(depth_mm: np.ndarray, max_range_m: float = 2.0) -> np.ndarray:
+    """The shared preprocessing (docs/dataset.md, 2): metres, missing -> 2 m, / 2."""
+    depth = depth_mm.astype(np.float32) / 1000.0
+    depth = np.where((depth_mm == 0) | (depth > max_range_m), max_range_m, depth)
+    return depth / max_range_m
+
+
+def show(dataset: Dataset, n: int, out: str | Path, seed: int = 0) -> Path:
+    """Write a PNG: `n` depth images (gist_stern) labelled, and every CoM height vs time."""
+    ok = np.flatnonzero(dataset.status == STATUS_OK)
+    if len(ok) == 0:
+        raise HangnetError(f"{dataset.path} has no finished samples to show")
+    pick = np.sort(np.random.default_rng(seed).choice(ok, size=min(n, len(ok)), replace=False))
+    depth = dataset.group["depth_mm"].get_orthogonal_selection((pick, slice(None), slice(None)))
+    floor = dataset["floor"]
+    com = dataset["com"]
+    cols = int(np.ceil(np.sqrt(len(pick))))
+    rows = int(np.ceil(len(pick) / cols))
+    fig = plt.figure(figsize=(2.2 * cols + 6, 2.3 * rows + 0.6))
+    grid = fig.add_gridspec(rows, cols + 3)
+    for k, i in enumerate(pick):
+        ax = fig.add_subplot(grid[k // cols, k % cols])
+        ax.imshow(preprocess_for_display(depth[k]), cmap="gist_stern", vmin=0, vmax=1)
+        label = "floor" if floor[i] else "hanged"
+        ax.set_title(f"#{i} {label}", fontsize=8, color=FLOOR_COLOR if floor[i] else HANG_COLOR)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    ax = fig.add_subplot(grid[:, cols:])
+    t = np.arange(com.shape[1]) * dataset.attrs["frame_dt_s"]
+    for i in ok:
+        ax.plot(t, com[i, :, 2], color=FLOOR_COLOR if floor[i] else HANG_COLOR, alpha=0.25, lw=0.8)
+    ax.axhline(dataset.attrs["floor_threshold_m"], color="k", ls="--", lw=1, label="T_floor")
+    ax.set_xlabel("time after release (s)")
+    ax.set_ylabel("centre of mass height (m)")
+    hang = 1.0 - floor[ok].mean()
+    ax.set_title(f"{len(ok)} trials: hanged (green) {hang:.0%}, floor (red) {1 - hang:.0%}")
+    ax.legend(loc="upper right")
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

@@ -1,0 +1,1 @@
+"""Cloth simulation: garments, collision world, XPBD solver, depth camera, trial protocol."""

@@ -1,0 +1,217 @@
+"""Garments as triangle meshes plus the distance constraints that hold them together.
+
+A garment is built once, on the CPU, then moved to the simulation device.
+Every internal force is a distance constraint (stretch, shear or bending) with
+its own compliance, so the solver has a single constraint type to handle.
+Constraints are split into colours: no two constraints of one colour share a
+vertex, so a colour can be projected in one vectorised Gauss-Seidel pass.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from hangnet.config import GarmentConfig, MaterialConfig
+from hangnet.errors import HangnetError
+
+
+@dataclass(frozen=True)
+class ConstraintColor:
+    i: torch.Tensor  # [K] long, first vertex
+    j: torch.Tensor  # [K] long, second vertex
+    rest: torch.Tensor  # [K] rest length, m
+    compliance: torch.Tensor  # [K] XPBD alpha, m/N
+
+
+@dataclass(frozen=True)
+class Garment:
+    rest_positions: torch.Tensor  # [V, 3] flat pose, centred on the origin
+    triangles: torch.Tensor  # [F, 3] long
+    edges: torch.Tensor  # [E, 2] long, mesh edges used for collision
+    mass: torch.Tensor  # [V] kg, area-weighted lumped masses
+    colors: tuple[ConstraintColor, ...]
+    geodesic: torch.Tensor  # [V, V] shortest rest-state path lengths, m
+    name: str = "garment"
+
+    @property
+    def n_vertices(self) -> int:
+        return self.rest_positions.shape[0]
+
+    @property
+    def max_edge_length(self) -> float:
+        e = self.rest_positions[self.edges]
+        return float((e[:, 0] - e[:, 1]).norm(dim=-1).max())
+
+    def to(self, device: torch.device | str) -> Garment:
+        def move(t):
+            return t.to(device)
+
+        colors = tuple(
+            ConstraintColor(move(c.i), move(c.j), move(c.rest), move(c.compliance))
+            for c in self.colors
+        )
+        return replace(
+            self,
+            rest_positions=move(self.rest_positions),
+            triangles=move(self.triangles),
+            edges=move(self.edges),
+            mass=move(self.mass),
+            colors=colors,
+            geodesic=move(self.geodesic),
+        )
+
+
+def build_garment(cfg: GarmentConfig, material: MaterialConfig) -> Garment:
+    """The garment the config describes, as a mesh with coloured constraints."""
+    if cfg.kind == "towel":
+        verts, tris, pairs = _towel(cfg.width_m, cfg.height_m, *cfg.resolution)
+        name = f"towel {cfg.width_m}x{cfg.height_m} m, {cfg.resolution[0]}x{cfg.resolution[1]}"
+    else:
+        verts, tris = _load_mesh(Path(cfg.mesh_path), cfg.mesh_scale)
+        pairs = _mesh_pairs(tris)
+        name = f"mesh {Path(cfg.mesh_path).name}"
+    compliance = {
+        "stretch": material.stretch_compliance,
+        "shear": material.shear_compliance,
+        "bend": material.bend_compliance,
+    }
+    ij = np.concatenate([p for p in pairs.values()])
+    alpha = np.concatenate([np.full(len(p), compliance[k]) for k, p in pairs.items()])
+    rest = np.linalg.norm(verts[ij[:, 0]] - verts[ij[:, 1]], axis=1)
+    edges = _unique_edges(tris)
+    return Garment(
+        rest_positions=torch.tensor(verts, dtype=torch.float32),
+        triangles=torch.tensor(tris, dtype=torch.long),
+        edges=torch.tensor(edges, dtype=torch.long),
+        mass=torch.tensor(_lumped_mass(verts, tris, cfg.mass_kg), dtype=torch.float32),
+        colors=_color(ij, rest, alpha),
+        geodesic=torch.tensor(_geodesic(verts, edges), dtype=torch.float32),
+        name=name,
+    )
+
+
+def _towel(width: float, height: float, nx: int, ny: int):
+    """A flat rectangular grid in the XY plane with the paper's constraint set.
+
+    Stretch: the grid edges. Shear: both diagonals of each quad. Bending: pairs
+    two apart along rows and columns (Provot's bend springs). The triangulation
+    alternates its diagonal so that the mesh has the square's symmetry.
+    """
+    xs = np.linspace(-width / 2, width / 2, nx)
+    ys = np.linspace(-height / 2, height / 2, ny)
+    gx, gy = np.meshgrid(xs, ys, indexing="xy")
+    verts = np.stack([gx.ravel(), gy.ravel(), np.zeros(nx * ny)], axis=1)
+    idx = np.arange(nx * ny).reshape(ny, nx)
+
+    def pairs(a, b):
+        return np.stack([a.ravel(), b.ravel()], axis=1)
+
+    stretch = np.concatenate([pairs(idx[:, :-1], idx[:, 1:]), pairs(idx[:-1, :], idx[1:, :])])
+    shear = np.concatenate([pairs(idx[:-1, :-1], idx[1:, 1:]), pairs(idx[:-1, 1:], idx[1:, :-1])])
+    bend = np.concatenate([pairs(idx[:, :-2], idx[:, 2:]), pairs(idx[:-2, :], idx[2:, :])])
+    tris = []
+    for r in range(ny - 1):
+        for c in range(nx - 1):
+            a, b, d, e = idx[r, c], idx[r, c + 1], idx[r + 1, c], idx[r + 1, c + 1]
+            if (r + c) % 2 == 0:
+                tris += [(a, b, e), (a, e, d)]
+            else:
+                tris += [(a, b, d), (b, e, d)]
+    return verts, np.array(tris), {"stretch": stretch, "shear": shear, "bend": bend}
+
+
+def _load_mesh(path: Path, scale: float):
+    """A triangle mesh from OBJ/PLY, centred on the origin, in metres."""
+    import trimesh
+
+    if not path.is_file():
+        raise HangnetError(f"garment mesh {path} does not exist")
+    try:
+        mesh = trimesh.load(path, force="mesh", process=True)
+    except Exception as exc:  # noqa: BLE001 - trimesh raises many types
+        raise HangnetError(f"garment mesh {path} could not be read: {exc}") from None
+    if len(mesh.faces) == 0:
+        raise HangnetError(f"garment mesh {path} has no triangles")
+    verts = np.asarray(mesh.vertices, dtype=np.float64) * scale
+    verts -= verts.mean(axis=0)
+    return verts, np.asarray(mesh.faces, dtype=np.int64)
+
+
+def _mesh_pairs(tris: np.ndarray):
+    """Stretch on every mesh edge; bending across every interior edge.
+
+    On a triangle mesh the edges already resist shear, so there is no separate
+    shear set. Bending joins the two vertices opposite a shared edge.
+    """
+    edges = _unique_edges(tris)
+    opposite: dict[tuple[int, int], list[int]] = {}
+    for tri in tris:
+        for k in range(3):
+            a, b, c = tri[k], tri[(k + 1) % 3], tri[(k + 2) % 3]
+            opposite.setdefault((min(a, b), max(a, b)), []).append(int(c))
+    bend = np.array([o[:2] for o in opposite.values() if len(o) >= 2], dtype=np.int64)
+    return {"stretch": edges, "shear": np.zeros((0, 2), np.int64), "bend": bend.reshape(-1, 2)}
+
+
+def _unique_edges(tris: np.ndarray) -> np.ndarray:
+    e = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
+    return np.unique(np.sort(e, axis=1), axis=0)
+
+
+def _lumped_mass(verts: np.ndarray, tris: np.ndarray, total: float) -> np.ndarray:
+    """Each triangle gives a third of its area to each corner; scaled to `total` kg."""
+    a, b, c = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    mass = np.zeros(len(verts))
+    for k in range(3):
+        np.add.at(mass, tris[:, k], area / 3)
+    if (mass <= 0).any():
+        raise HangnetError("garment mesh has vertices that belong to no triangle")
+    return mass * (total / mass.sum())
+
+
+def _geodesic(verts: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """Shortest path lengths along mesh edges, an upper bound on surface distance.
+
+    They bound how far a vertex can be from a held vertex (long-range
+    attachments), so an upper bound keeps the bound safe.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    n = len(verts)
+    length = np.linalg.norm(verts[edges[:, 0]] - verts[edges[:, 1]], axis=1)
+    graph = coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(n, n))
+    dist = dijkstra(graph, directed=False)
+    if np.isinf(dist).any():
+        raise HangnetError("garment mesh is not connected: load one piece of cloth")
+    return dist
+
+
+def _color(ij: np.ndarray, rest: np.ndarray, alpha: np.ndarray) -> tuple[ConstraintColor, ...]:
+    """Greedy colouring: each constraint takes the first colour free at both ends."""
+    n_vertices = int(ij.max()) + 1
+    used: list[set[int]] = [set() for _ in range(n_vertices)]
+    color = np.empty(len(ij), dtype=np.int64)
+    for k, (a, b) in enumerate(ij):
+        taken = used[a] | used[b]
+        c = next(c for c in range(len(taken) + 1) if c not in taken)
+        color[k] = c
+        used[a].add(c)
+        used[b].add(c)
+    out = []
+    for c in range(color.max() + 1):
+        m = color == c
+        out.append(
+            ConstraintColor(
+                i=torch.tensor(ij[m, 0]),
+                j=torch.tensor(ij[m, 1]),
+                rest=torch.tensor(rest[m], dtype=torch.float32),
+                compliance=torch.tensor(alpha[m], dtype=torch.float32),
+            )
+        )
+    return tuple(out)

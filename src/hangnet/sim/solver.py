@@ -1,0 +1,343 @@
+"""A batched small-steps XPBD cloth solver on PyTorch tensors.
+
+Method: extended position-based dynamics (Macklin et al. 2016) with one
+constraint pass per substep and many substeps (Macklin et al. 2019, "Small
+Steps in Physics Simulation"). Small steps converge stiff constraints far
+better than extra iterations and keep the integrator symplectic Euler, so free
+fall is exact to O(dt) and a resting cloth's energy cannot grow.
+
+Layout: every trial of a batch advances in the same tensor operations. Arrays
+are component-first with the batch last, x and v of shape [3, V, B]: gathering
+a vertex then copies a contiguous row of B trials, and every constraint
+expression vectorises over trials. (A [B, V, 3] layout is 5-10x slower on the
+CPU: its size-3 inner axis defeats SIMD.)
+
+The solver knows nothing of the trial protocol: it owns a `ClothState`, an
+optional `Pin` that holds one vertex per trial on a kinematic path, and
+`step_frame`, which advances one frame of substeps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from hangnet.config import MaterialConfig
+from hangnet.sim.garment import Garment
+from hangnet.sim.world import World
+
+
+@dataclass
+class ClothState:
+    x: torch.Tensor  # [3, V, B] positions, m
+    v: torch.Tensor  # [3, V, B] velocities, m/s
+
+    @property
+    def batch(self) -> int:
+        return self.x.shape[-1]
+
+    def positions(self) -> torch.Tensor:
+        """Positions as [B, V, 3]."""
+        return self.x.permute(2, 1, 0)
+
+    def com(self) -> torch.Tensor:
+        """Centre of mass as the paper defines it, the mean vertex position [B, 3]."""
+        return self.x.mean(dim=1).T
+
+    @staticmethod
+    def from_positions(positions: torch.Tensor, velocities=None) -> ClothState:
+        x = positions.permute(2, 1, 0).contiguous()
+        v = torch.zeros_like(x) if velocities is None else velocities.permute(2, 1, 0).contiguous()
+        return ClothState(x, v)
+
+
+@dataclass
+class Pin:
+    """One held vertex per trial, moving at a constant velocity (zero to hold still)."""
+
+    vertex: torch.Tensor  # [B] long
+    target: torch.Tensor  # [3, B] where the held vertex is now
+    velocity: torch.Tensor  # [3, B]
+    # Long-range attachments (Kim et al. 2012): no vertex may be farther from the
+    # pin than its geodesic rest distance. Stops a hanging sheet from sagging
+    # under the whole garment's weight concentrated on the pin's few edges.
+    max_distance: torch.Tensor  # [V, B]
+
+
+class Solver:
+    def __init__(
+        self,
+        garment: Garment,
+        world: World,
+        material: MaterialConfig,
+        frame_dt: float,
+        substeps: int,
+        compile: bool = False,
+        symmetric: bool = False,
+    ):
+        self.garment = garment
+        self.world = world
+        self.frame_dt = frame_dt
+        self.substeps = substeps
+        self.dt = frame_dt / substeps
+        self.thickness = material.thickness_m
+        self.friction = material.friction
+        self.damping_per_s = material.damping_per_s
+        self.mass = garment.mass[:, None]  # [V, 1]
+        self.inv_mass = 1.0 / self.mass
+        self.gravity = world.gravity
+        # Per colour: vertex indices, rest lengths and XPBD's alpha / dt^2, as [K, 1].
+        self.colors = [
+            (c.i, c.j, c.rest[:, None], c.compliance[:, None] / self.dt**2) for c in garment.colors
+        ]
+        self.color_order = self.colors + self.colors[::-1] if symmetric else self.colors
+        self.edge_a, self.edge_b = garment.edges[:, 0], garment.edges[:, 1]
+        self.incidence = _incidence(garment.edges, garment.n_vertices)
+        self._substep_fn = torch.compile(self._substep, dynamic=False) if compile else self._substep
+
+    # --- public API ----------------------------------------------------------
+
+    def rest_state(self, batch: int) -> ClothState:
+        x = self.garment.rest_positions.T[:, :, None].expand(3, -1, batch).contiguous()
+        return ClothState(x, torch.zeros_like(x))
+
+    def pin(self, vertex: torch.Tensor, target: torch.Tensor, velocity=None) -> Pin:
+        """Hold `vertex` [B] at `target` [B, 3], moving at `velocity` [B, 3]."""
+        velocity = torch.zeros_like(target) if velocity is None else velocity
+        return Pin(
+            vertex, target.T.contiguous(), velocity.T.contiguous(), self.garment.geodesic[:, vertex]
+        )
+
+    def step_frame(self, state: ClothState, pin: Pin | None = None, pinned_damping: float = 0.0):
+        """Advance one frame of substeps in place.
+
+        Returns each trial's largest vertex speed averaged over the frame [B]:
+        displacement over frame time, as a camera at the frame rate would see
+        it. (The last substep's velocity also carries the solver's sub-frame
+        jitter, about 1e-5 m per substep.)
+        """
+        w = self._inverse_masses(state.batch, pin)
+        keep = math.exp(-pinned_damping * self.dt)
+        x_start = x = state.x
+        v = state.v
+        for _ in range(self.substeps):
+            if pin is None:
+                x, v = self._substep_fn(x, v, w)
+            else:
+                x, v, pin.target = self._substep_fn(
+                    x, v, w, pin.vertex, pin.target, pin.velocity, pin.max_distance, keep
+                )
+        state.x, state.v = x, v
+        if self.damping_per_s > 0:
+            damp_deformation(state, self.mass, 1.0 - math.exp(-self.damping_per_s * self.frame_dt))
+        moved = x - x_start
+        return (moved * moved).sum(0).amax(0).sqrt() / self.frame_dt
+
+    def energy(self, state: ClothState) -> torch.Tensor:
+        """Kinetic plus gravitational energy per trial [B], J."""
+        kinetic = 0.5 * (self.mass * (state.v * state.v).sum(0)).sum(0)
+        height = sum(state.x[k] * self.gravity[k] for k in range(3))
+        return kinetic - (self.mass * height).sum(0)
+
+    # --- one substep ---------------------------------------------------------
+
+    def _inverse_masses(self, batch: int, pin: Pin | None) -> torch.Tensor:
+        w = self.inv_mass.expand(-1, batch).clone()
+        if pin is not None:
+            w[pin.vertex, torch.arange(batch, device=w.device)] = 0.0  # kinematic: infinite mass
+        return w
+
+    def _substep(
+        self,
+        x,
+        v,
+        w,
+        pin_vertex=None,
+        target=None,
+        pin_velocity=None,
+        tether=None,
+        keep=1.0,
+    ):
+        dt = self.dt
+        x_prev = x
+        v = v + torch.tensor(self.gravity, dtype=x.dtype, device=x.device).reshape(3, 1, 1) * dt
+        if pin_vertex is not None:
+            # Decay motion relative to the pin only, so a moving pin feels no drag.
+            v = pin_velocity[:, None] + (v - pin_velocity[:, None]) * keep
+            v = _hold_yaw(x_prev, v, target, self.mass)
+            target = target + pin_velocity * dt
+        x = x_prev + v * dt
+        if pin_vertex is not None:
+            x = x.clone()
+            x[:, pin_vertex, torch.arange(x.shape[-1], device=x.device)] = target
+        x = self._project_distances(x, w)
+        if pin_vertex is not None:
+            x = _project_tethers(x, target, tether)
+        if not self.world.empty:
+            x = self._collide_edges(x, x_prev, w)
+            x = self._collide_vertices(x, x_prev)
+        v = (x - x_prev) / dt
+        return (x, v) if pin_vertex is None else (x, v, target)
+
+    def _project_distances(self, x, w):
+        """One Gauss-Seidel pass of XPBD distance constraints, a colour at a time.
+
+        No two constraints of a colour share a vertex, so a colour's corrections
+        are written with plain indexed stores.
+        """
+        x = x.clone()
+        for i, j, rest, alpha in self.color_order:
+            xi, xj = x[:, i], x[:, j]
+            wi, wj = w[i], w[j]
+            d = xi - xj
+            length = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
+            # With one pass per substep the Lagrange multiplier starts at zero.
+            dlam = (rest - length) / (wi + wj + alpha).clamp_min(1e-12)
+            scale = dlam / length.clamp_min(1e-9)
+            x[:, i] = xi + (wi * scale) * d
+            x[:, j] = xj - (wj * scale) * d
+        return x
+
+    def _collide_vertices(self, x, x_prev):
+        sd, n = self.world.signed_distance(x)
+        depth = (self.thickness - sd).clamp_min(0.0)
+        x = x + depth * n
+        dx = x - x_prev
+        tangential = dx - (dx * n).sum(0) * n
+        cancel = self._friction_fraction(tangential, depth)
+        return x - cancel * tangential
+
+    def _friction_fraction(self, tangential, depth):
+        """Coulomb: static when the slide is within mu * depth, else kinetic."""
+        slide = (tangential * tangential).sum(0).sqrt()
+        cancel = (self.friction * depth / slide.clamp_min(1e-12)).clamp_max(1.0)
+        return torch.where(depth > 0, cancel, 0.0)
+
+    def _collide_edges(self, x, x_prev, w):
+        """Push edges out of capsules, so a thin bar cannot pass between vertices.
+
+        Each edge finds its closest point to each capsule axis; a contact
+        moves that point out by its depth and cancels its tangential slide
+        (friction), with the correction split over the edge's two vertices.
+        """
+        if not self.world.capsules:
+            return x
+        a, b = x[:, self.edge_a], x[:, self.edge_b]
+        s, normal, depth = edge_capsule_contact(a, b, self.world.capsules, self.thickness)
+        depth = depth.clamp_min(0.0)
+        pa, pb = x_prev[:, self.edge_a], x_prev[:, self.edge_b]
+        slide = (1 - s) * (a - pa) + s * (b - pb) + depth * normal
+        tangential = slide - (slide * normal).sum(0) * normal
+        move = depth * normal - self._friction_fraction(tangential, depth) * tangential
+        wa, wb = w[self.edge_a], w[self.edge_b]
+        # Smallest vertex motion that moves the contact point by `move`.
+        lam = 1.0 / (wa * (1 - s) ** 2 + wb * s**2).clamp_min(1e-12)
+        hit = (depth > 0).to(x.dtype)
+        delta_a = torch.cat([(wa * (1 - s) * lam) * move, hit[None]], 0)
+        delta_b = torch.cat([(wb * s * lam) * move, hit[None]], 0)
+        # Gather each vertex's incident edge ends (one padding row of zeros),
+        # and average so that a vertex on several contacting edges moves once.
+        per_end = torch.cat([delta_a, delta_b, torch.zeros_like(delta_a[:, :1])], 1)
+        total = per_end[:, self.incidence].sum(2)
+        return x + total[:3] / total[3:].clamp_min(1.0)
+
+
+def _hold_yaw(x, v, pivot, mass):
+    """Remove the spin about the vertical through the pin: a pinch grip resists it.
+
+    A garment hanging from one point has no restoring force about that axis,
+    so without this the solver's tiny Gauss-Seidel ordering torques keep a
+    held garment turning slowly forever and it never becomes static.
+    """
+    rx, ry = x[0] - pivot[0], x[1] - pivot[1]
+    spin = (mass * (rx * v[1] - ry * v[0])).sum(0) / (mass * (rx * rx + ry * ry)).sum(0).clamp_min(
+        1e-12
+    )
+    return torch.stack([v[0] + spin * ry, v[1] - spin * rx, v[2]])
+
+
+def _project_tethers(x, target, max_distance):
+    r = x - target[:, None]
+    dist = (r * r).sum(0).sqrt()
+    excess = (dist - max_distance).clamp_min(0.0)
+    return x - (excess / dist.clamp_min(1e-9)) * r
+
+
+def _incidence(edges: torch.Tensor, n_vertices: int) -> torch.Tensor:
+    """[V, D] indices into the stacked edge ends [a-ends, b-ends, pad]."""
+    n_edges = len(edges)
+    ends: list[list[int]] = [[] for _ in range(n_vertices)]
+    for e, (a, b) in enumerate(edges.tolist()):
+        ends[a].append(e)
+        ends[b].append(n_edges + e)
+    degree = max(len(x) for x in ends)
+    pad = 2 * n_edges
+    return torch.tensor([x + [pad] * (degree - len(x)) for x in ends], dtype=torch.long)
+
+
+def edge_capsule_contact(a, b, capsules, thickness):
+    """Deepest contact of segments a-b [3, E, B] against capsules.
+
+    Returns the edge parameter s in [0, 1] of the closest point, the contact
+    normal pointing away from the capsule, and the penetration depth (<= 0 when
+    apart), each for the capsule nearest to each edge.
+    """
+    d1 = b - a
+    best_depth = torch.full_like(a[0], -math.inf)
+    best_s = torch.zeros_like(best_depth)
+    best_n = torch.zeros_like(a)
+    for cap in capsules:
+        s, gap = _segment_segment(a, d1, cap.start, cap.end)
+        dist = (gap * gap).sum(0).sqrt()
+        depth = cap.radius + thickness - dist
+        deeper = depth > best_depth
+        best_depth = torch.where(deeper, depth, best_depth)
+        best_s = torch.where(deeper, s, best_s)
+        best_n = torch.where(deeper, gap / dist.clamp_min(1e-9), best_n)
+    return best_s, best_n, best_depth
+
+
+def _segment_segment(a, d1, p, q):
+    """Closest points of segments a + s*d1 and p + t*(q-p) (Ericson, 5.1.9).
+
+    Returns s and the gap vector from the second segment's point to the first's.
+    """
+    d2 = [qk - pk for pk, qk in zip(p, q)]
+    r = torch.stack([a[k] - p[k] for k in range(3)])
+    aa = (d1 * d1).sum(0).clamp_min(1e-12)
+    ee = max(sum(c * c for c in d2), 1e-12)
+    f = r[0] * d2[0] + r[1] * d2[1] + r[2] * d2[2]
+    c = (d1 * r).sum(0)
+    bb = d1[0] * d2[0] + d1[1] * d2[1] + d1[2] * d2[2]
+    denom = aa * ee - bb * bb
+    s = torch.where(denom > 1e-12, (bb * f - c * ee) / denom.clamp_min(1e-12), 0.0).clamp(0, 1)
+    t = (bb * s + f) / ee
+    # Clamp t to the capsule axis and recompute s for that t.
+    s = torch.where(
+        t < 0, (-c / aa).clamp(0, 1), torch.where(t > 1, ((bb - c) / aa).clamp(0, 1), s)
+    )
+    t = t.clamp(0, 1)
+    gap = torch.stack([a[k] + s * d1[k] - (p[k] + t * d2[k]) for k in range(3)])
+    return s, gap
+
+
+def damp_deformation(state: ClothState, mass: torch.Tensor, fraction: float) -> None:
+    """Remove `fraction` of each vertex's velocity relative to the rigid motion.
+
+    Rigid motion (translation plus rotation, Mueller et al. 2007) is kept, so
+    damping never slows free fall or a free spin. mass is [V, 1].
+    """
+    total = mass.sum()
+    xc = (mass * state.x).sum(1, keepdim=True) / total  # [3, 1, B]
+    vc = (mass * state.v).sum(1, keepdim=True) / total
+    r = state.x - xc
+    momentum = (mass * torch.cross(r, state.v - vc, dim=0)).sum(1)  # [3, B]
+    rr = (r * r).sum(0)  # [V, B]
+    eye = torch.eye(3, dtype=r.dtype, device=r.device)
+    outer = torch.einsum("ivb,jvb->bij", mass * r, r)
+    inertia = eye * (mass * rr).sum(0)[:, None, None] - outer + 1e-9 * eye
+    omega = torch.linalg.solve(inertia, momentum.T).T  # [3, B]
+    v_rigid = vc + torch.cross(omega[:, None].expand_as(r), r, dim=0)
+    state.v = state.v - fraction * (state.v - v_rigid)

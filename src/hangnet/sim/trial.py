@@ -1,0 +1,313 @@
+"""The paper's trial (section 2), batched: hang, settle, photograph, release, track.
+
+A trial holds the garment by one vertex at a sampled point near the hanger.
+The held garment arrives from above: it hangs freely from the pin and is
+lowered vertically into place at `lower_speed_m_s`, as a robot gripper would
+bring it, then held until it is static. A depth image is taken, the pin is
+released, and the centre of mass is recorded for `n_frames` frames.
+
+A garment hanging freely from a vertex has the same static shape wherever it
+is, so that shape is computed once per pin vertex (`RestShapes`). When the
+lowered garment would touch nothing on its way down, it arrives already static
+and needs no simulation before release; only trials that meet the hanger while
+being lowered are simulated from the height of first contact.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from hangnet.config import Config, SceneConfig
+from hangnet.sim.camera import Camera
+from hangnet.sim.garment import Garment, build_garment
+from hangnet.sim.solver import ClothState, Solver
+from hangnet.sim.world import World
+
+STATUS_EMPTY, STATUS_OK, STATUS_FAILED = 0, 1, 2
+
+
+@dataclass
+class TrialBatch:
+    """Everything the dataset stores for a batch of trials, as numpy arrays."""
+
+    depth_mm: np.ndarray  # uint16 [B, H, W]
+    com: np.ndarray  # float32 [B, T, 3]
+    floor: np.ndarray  # uint8 [B]
+    pin_vertex: np.ndarray  # int32 [B]
+    pin_xyz: np.ndarray  # float32 [B, 3]
+    seed: np.ndarray  # uint64 [B]
+    status: np.ndarray  # uint8 [B]
+    settle_s: np.ndarray  # float32 [B]
+    verts_release: np.ndarray  # float16 [B, V, 3]
+    verts_final: np.ndarray  # float16 [B, V, 3]
+
+
+def sample_seeds(seed: int, indices: np.ndarray) -> np.ndarray:
+    """Per-sample seeds: sample i's randomness depends only on (seed, i)."""
+    return np.array(
+        [
+            np.random.SeedSequence(seed, spawn_key=(int(i),)).generate_state(1, np.uint64)[0]
+            for i in indices
+        ],
+        dtype=np.uint64,
+    )
+
+
+def sample_pins(cfg: Config, seeds: np.ndarray, n_vertices: int):
+    """Pin vertex and pin location for each per-sample seed."""
+    allowed = (
+        np.arange(n_vertices)
+        if cfg.sampling.pin_vertices == "all"
+        else np.array(cfg.sampling.pin_vertices)
+    )
+    if allowed.max() >= n_vertices:
+        from hangnet.errors import HangnetError
+
+        raise HangnetError(
+            f"sampling.pin_vertices names vertex {allowed.max()}, but the garment has {n_vertices}"
+        )
+    vertex = np.empty(len(seeds), dtype=np.int64)
+    xyz = np.empty((len(seeds), 3), dtype=np.float64)
+    for k, s in enumerate(seeds):
+        rng = np.random.default_rng(int(s))
+        vertex[k] = allowed[rng.integers(len(allowed))]
+        xyz[k] = rng.normal(cfg.sampling.pin_mean, cfg.sampling.pin_std)
+    return vertex, xyz
+
+
+class Simulator:
+    """The solver, camera and cached rest shapes for one config."""
+
+    def __init__(self, cfg: Config, device: str = "cpu", compile: bool = False, rest_shapes=None):
+        self.cfg = cfg
+        self.device = torch.device(device)
+        self.garment: Garment = build_garment(cfg.garment, cfg.material).to(self.device)
+        self.world = World.from_config(cfg.scene)
+        self.solver = make_solver(cfg, self.garment, self.world, held=False, compile=compile)
+        self.held_solver = make_solver(cfg, self.garment, self.world, held=True, compile=compile)
+        self.camera = Camera.from_config(cfg.camera)
+        self.scene_depth = self.camera.scene_depth(self.world).to(self.device)
+        self.rest = (
+            rest_shapes if rest_shapes is not None else RestShapes.compute(cfg, device, compile)
+        )
+
+    # --- the trial -------------------------------------------------------------
+
+    def run(self, seeds: np.ndarray, record_frames: bool = False) -> TrialBatch:
+        """Run one trial per seed. With `record_frames`, also keeps every frame's vertices."""
+        vertex, xyz = sample_pins(self.cfg, seeds, self.garment.n_vertices)
+        b = len(seeds)
+        status = np.full(b, STATUS_OK, dtype=np.uint8)
+        released, settle_s, settled = self.settle(vertex, xyz)
+        status[~settled] = STATUS_FAILED
+        depth = self.camera.depth_mm(released, self.garment.triangles, self.scene_depth)
+        com, final, exploded, frames = self.drop(released, record_frames)
+        status[exploded] = STATUS_FAILED
+        floor = (com[:, -1, 2] < self.cfg.protocol.floor_threshold_m).astype(np.uint8)
+        floor[status != STATUS_OK] = 0  # failed trials carry no label
+        batch = TrialBatch(
+            depth_mm=depth,
+            com=com.astype(np.float32),
+            floor=floor,
+            pin_vertex=vertex.astype(np.int32),
+            pin_xyz=xyz.astype(np.float32),
+            seed=seeds.astype(np.uint64),
+            status=status,
+            settle_s=settle_s.astype(np.float32),
+            verts_release=_half(released),
+            verts_final=_half(final),
+        )
+        if record_frames:
+            batch.frames = frames  # [T, B, V, 3] float32, for tests and debugging
+        return batch
+
+    def settle(self, vertex: np.ndarray, xyz: np.ndarray):
+        """Release positions [B, V, 3] of garments lowered onto their pins and held still.
+
+        Returns (positions, seconds simulated until static, settled mask).
+        """
+        p = self.cfg.protocol
+        pins = torch.tensor(xyz, dtype=torch.float32, device=self.device)
+        shape = self.rest.shapes[torch.as_tensor(vertex, device=self.device)] + pins[:, None]
+        settle_s = self.rest.settle_s[vertex].astype(np.float64)
+        settled = self.rest.settled[vertex].copy()
+        lift = first_contact_lift(
+            shape, self.world, self.cfg.material.thickness_m, self.garment.max_edge_length
+        )
+        touching = np.flatnonzero(np.isfinite(lift))
+        if len(touching):
+            step = p.lower_speed_m_s * p.frame_dt_s
+            # Start above first contact, a whole number of frames of lowering away.
+            n_lower = np.floor(lift[touching] / step).astype(np.int64) + 1
+            x, secs, ok = self._lower_and_hold(
+                shape[touching], vertex[touching], pins[touching], n_lower
+            )
+            shape[touching] = x
+            settle_s[touching] = secs
+            settled[touching] = ok
+        return shape, settle_s, settled
+
+    def _lower_and_hold(self, rest_at_pin, vertex, pins, n_lower):
+        p = self.cfg.protocol
+        down = torch.tensor([0.0, 0.0, -p.lower_speed_m_s], device=self.device)
+        start_lift = torch.tensor(
+            n_lower * p.lower_speed_m_s * p.frame_dt_s, dtype=torch.float32, device=self.device
+        )
+        offset = torch.zeros_like(pins)
+        offset[:, 2] = start_lift
+        state = ClothState.from_positions(
+            rest_at_pin + offset[:, None], down.expand_as(rest_at_pin)
+        )
+        pin = self.held_solver.pin(
+            torch.as_tensor(vertex, device=self.device), pins + offset, down.expand_as(pins)
+        )
+        lowering = torch.as_tensor(n_lower, device=self.device)
+        result = state.positions().clone()
+        done = np.zeros(len(vertex), dtype=bool)
+        secs = np.full(len(vertex), math.inf)
+        max_frames = int(math.ceil(p.settle_max_s / p.frame_dt_s))
+        for frame in range(max_frames):
+            arrived = lowering <= frame
+            pin.velocity = torch.where(arrived[None], 0.0, pin.velocity)
+            pin.target = torch.where(arrived[None], pins.T, pin.target)
+            speed = self.held_solver.step_frame(state, pin, p.pinned_damping_per_s)
+            now_static = (speed < p.settle_speed_m_s).cpu().numpy() & (
+                lowering <= frame + 1
+            ).cpu().numpy()
+            now_static &= np.isfinite(speed.cpu().numpy())
+            new = now_static & ~done
+            if new.any():
+                rows = torch.as_tensor(np.flatnonzero(new), device=self.device)
+                result[rows] = state.positions()[rows]
+                secs[new] = (frame + 1) * p.frame_dt_s
+                done |= new
+            if done.all():
+                break
+        return result, secs, done
+
+    def drop(self, released: torch.Tensor, record_frames: bool = False):
+        """Release and track the centre of mass; frame 0 is the release instant."""
+        p = self.cfg.protocol
+        state = ClothState.from_positions(released)
+        com = [state.com()]
+        frames = [state.positions().clone()] if record_frames else None
+        exploded = torch.zeros(state.batch, dtype=torch.bool, device=self.device)
+        for _ in range(p.n_frames - 1):
+            speed = self.solver.step_frame(state)
+            exploded |= ~torch.isfinite(speed) | (speed > self.cfg.solver.max_speed_m_s)
+            com.append(state.com())
+            if record_frames:
+                frames.append(state.positions().clone())
+        com = torch.stack(com, 1).cpu().numpy()
+        final = state.positions()
+        frames = torch.stack(frames).cpu().numpy() if record_frames else None
+        return com, final, exploded.cpu().numpy(), frames
+
+
+def make_solver(cfg: Config, garment: Garment, world: World, held: bool, compile: bool) -> Solver:
+    """The solver for the free drop, or the stiffer one for a held garment."""
+    substeps = cfg.solver.held_substeps_per_frame if held else cfg.solver.substeps_per_frame
+    return Solver(garment, world, cfg.material, cfg.protocol.frame_dt_s, substeps, compile)
+
+
+def _half(x: torch.Tensor) -> np.ndarray:
+    return torch.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0).cpu().numpy().astype(np.float16)
+
+
+def first_contact_lift(
+    shape: torch.Tensor, world: World, thickness: float, edge: float, step: float = 0.01
+):
+    """Highest lift (m) at which `shape` [B, V, 3], raised by it, is near any primitive.
+
+    Samples lifts from 0 up to where the garment clears the top of every
+    capsule and box, every `step` m. "Near" is conservative: within the cloth
+    thickness plus an edge length plus a step, so a miss here is a sure miss
+    for the cloth's edges and triangles on the whole way down. Returns inf for
+    garments that touch nothing.
+    """
+    tops = [max(c.start[2], c.end[2]) + c.radius for c in world.capsules]
+    tops += [b.center[2] + math.hypot(*b.half_extents) for b in world.boxes]
+    lowest = shape[..., 2].amin(-1)
+    reach = thickness + edge + step
+    max_lift = (max(tops, default=-math.inf) + reach - lowest).clamp_min(0.0)
+    n = int(max_lift.max().item() / step) + 2
+    lifts = torch.arange(n, device=shape.device, dtype=shape.dtype) * step
+    best = torch.full((shape.shape[0],), -math.inf, device=shape.device)
+    for chunk in torch.split(torch.arange(n, device=shape.device), 16):
+        pts = (
+            shape[:, None]
+            + torch.stack([torch.zeros_like(lifts[chunk])] * 2 + [lifts[chunk]], -1)[None, :, None]
+        )
+        sd, _ = world.signed_distance(pts.permute(3, 0, 1, 2))  # [B, K, V]
+        near = (sd.amin(-1) < reach) & (lifts[chunk] <= max_lift[:, None])
+        best = torch.maximum(best, torch.where(near, lifts[chunk], -math.inf).amax(-1))
+    best = best.cpu().numpy().astype(np.float64)
+    return np.where(best >= 0, best, math.inf)
+
+
+@dataclass
+class RestShapes:
+    """Free-hanging static shape of the garment for every pin vertex, pin at the origin."""
+
+    shapes: torch.Tensor  # [V, V, 3]
+    settle_s: np.ndarray  # [V] seconds to reach the static state (inf: never)
+
+    @property
+    def settled(self) -> np.ndarray:
+        return np.isfinite(self.settle_s)
+
+    @staticmethod
+    def groups(cfg: Config, n_vertices: int) -> list[np.ndarray]:
+        """Pin vertices in fixed groups of one batch: each group's result is reproducible."""
+        size = cfg.generation.batch_size
+        return [np.arange(s, min(n_vertices, s + size)) for s in range(0, n_vertices, size)]
+
+    @staticmethod
+    def compute_group(cfg: Config, rows: np.ndarray, device: str = "cpu", compile: bool = False):
+        """Hang the flat garment from each vertex in `rows` in empty space until static.
+
+        Returns (shapes [R, V, 3] as numpy, settle seconds [R], inf where the
+        garment never became static within the cap).
+        """
+        garment = build_garment(cfg.garment, cfg.material).to(device)
+        empty = World.from_config(SceneConfig(primitives=[], gravity=cfg.scene.gravity))
+        solver = make_solver(cfg, garment, empty, held=True, compile=compile)
+        p = cfg.protocol
+        rows_t = torch.as_tensor(rows, device=device)
+        state = ClothState.from_positions(
+            garment.rest_positions[None] - garment.rest_positions[rows_t][:, None]
+        )
+        pin = solver.pin(rows_t, torch.zeros(len(rows), 3, device=device))
+        shapes = state.positions().clone()
+        secs = np.full(len(rows), math.inf)
+        for frame in range(int(math.ceil(p.settle_max_s / p.frame_dt_s))):
+            speed = solver.step_frame(state, pin, p.pinned_damping_per_s).cpu().numpy()
+            new = (speed < p.settle_speed_m_s) & ~np.isfinite(secs)
+            if new.any():
+                idx = np.flatnonzero(new)
+                shapes[idx] = state.positions()[idx]
+                secs[idx] = (frame + 1) * p.frame_dt_s
+            if np.isfinite(secs).all():
+                break
+        unsettled = np.flatnonzero(~np.isfinite(secs))
+        shapes[unsettled] = state.positions()[unsettled]
+        return shapes.cpu().numpy(), secs
+
+    @staticmethod
+    def compute(cfg: Config, device: str = "cpu", compile: bool = False) -> RestShapes:
+        n = build_garment(cfg.garment, cfg.material).n_vertices
+        parts = [
+            RestShapes.compute_group(cfg, rows, device, compile)
+            for rows in RestShapes.groups(cfg, n)
+        ]
+        return RestShapes.from_arrays(
+            np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]), device
+        )
+
+    @staticmethod
+    def from_arrays(shapes: np.ndarray, settle_s: np.ndarray, device: str = "cpu") -> RestShapes:
+        return RestShapes(torch.as_tensor(shapes, device=device), np.asarray(settle_s))
