@@ -31,7 +31,7 @@ class ConstraintColor:
 class Garment:
     rest_positions: torch.Tensor  # [V, 3] flat pose, centred on the origin
     triangles: torch.Tensor  # [F, 3] long
-    edges: torch.Tensor  # [E, 2] long, mesh edges used for collision
+    edges: torch.Tensor  # [E, 2] long, the edges that collide with capsules
     mass: torch.Tensor  # [V] kg, area-weighted lumped masses
     colors: tuple[ConstraintColor, ...]
     geodesic: torch.Tensor  # [V, V] shortest rest-state path lengths, m
@@ -69,10 +69,14 @@ def build_garment(cfg: GarmentConfig, material: MaterialConfig) -> Garment:
     """The garment the config describes, as a mesh with coloured constraints."""
     if cfg.kind == "towel":
         verts, tris, pairs = _towel(cfg.width_m, cfg.height_m, *cfg.resolution)
+        # The grid edges bound every quad: a bar through a quad must cross two
+        # of them, so the quads' diagonals need not collide.
+        edges = pairs["stretch"]
         name = f"towel {cfg.width_m}x{cfg.height_m} m, {cfg.resolution[0]}x{cfg.resolution[1]}"
     else:
         verts, tris = _load_mesh(Path(cfg.mesh_path), cfg.mesh_scale)
         pairs = _mesh_pairs(tris)
+        edges = _unique_edges(tris)
         name = f"mesh {Path(cfg.mesh_path).name}"
     compliance = {
         "stretch": material.stretch_compliance,
@@ -82,14 +86,13 @@ def build_garment(cfg: GarmentConfig, material: MaterialConfig) -> Garment:
     ij = np.concatenate([p for p in pairs.values()])
     alpha = np.concatenate([np.full(len(p), compliance[k]) for k, p in pairs.items()])
     rest = np.linalg.norm(verts[ij[:, 0]] - verts[ij[:, 1]], axis=1)
-    edges = _unique_edges(tris)
     return Garment(
         rest_positions=torch.tensor(verts, dtype=torch.float32),
         triangles=torch.tensor(tris, dtype=torch.long),
         edges=torch.tensor(edges, dtype=torch.long),
         mass=torch.tensor(_lumped_mass(verts, tris, cfg.mass_kg), dtype=torch.float32),
         colors=_color(ij, rest, alpha),
-        geodesic=torch.tensor(_geodesic(verts, edges), dtype=torch.float32),
+        geodesic=torch.tensor(_geodesic(verts, _unique_edges(tris)), dtype=torch.float32),
         name=name,
     )
 

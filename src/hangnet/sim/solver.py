@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import torch
 
 from hangnet.config import MaterialConfig
+from hangnet.sim.contact import Contacts
 from hangnet.sim.garment import Garment
 from hangnet.sim.world import World
 
@@ -93,9 +94,18 @@ class Solver:
             (c.i, c.j, c.rest[:, None], c.compliance[:, None] / self.dt**2) for c in garment.colors
         ]
         self.color_order = self.colors + self.colors[::-1] if symmetric else self.colors
-        self.edge_a, self.edge_b = garment.edges[:, 0], garment.edges[:, 1]
-        self.incidence = _incidence(garment.edges, garment.n_vertices)
-        self._substep_fn = torch.compile(self._substep, dynamic=False) if compile else self._substep
+        self.contacts = Contacts(garment, world, material)
+        self.collides = not world.empty  # a plain bool: torch.compile cannot test tuples
+        # Contact candidates are found every `refresh` substeps, with a margin
+        # for how far a vertex can move in that time.
+        self.refresh = max(1, substeps // 4)
+        # Only the constraint pass is compiled: it is the dense, fusable part
+        # (3x faster compiled); the sparse contact code is faster eager.
+        # dynamic=True gives one kernel for every batch size, so a trial's
+        # numerics never depend on which shapes came first.
+        if compile:
+            self._project_distances = torch.compile(self._project_distances, dynamic=True)
+        self._substep_fn = self._substep
 
     # --- public API ----------------------------------------------------------
 
@@ -122,12 +132,14 @@ class Solver:
         keep = math.exp(-pinned_damping * self.dt)
         x_start = x = state.x
         v = state.v
-        for _ in range(self.substeps):
+        for k in range(self.substeps):
+            if k % self.refresh == 0:
+                near = self.contacts.find(x, v, w, self.refresh * self.dt)
             if pin is None:
-                x, v = self._substep_fn(x, v, w)
+                x, v = self._substep_fn(x, v, w, near)
             else:
                 x, v, pin.target = self._substep_fn(
-                    x, v, w, pin.vertex, pin.target, pin.velocity, pin.max_distance, keep
+                    x, v, w, near, pin.vertex, pin.target, pin.velocity, pin.max_distance, keep
                 )
         state.x, state.v = x, v
         if self.damping_per_s > 0:
@@ -154,6 +166,7 @@ class Solver:
         x,
         v,
         w,
+        near,
         pin_vertex=None,
         target=None,
         pin_velocity=None,
@@ -175,9 +188,8 @@ class Solver:
         x = self._project_distances(x, w)
         if pin_vertex is not None:
             x = _project_tethers(x, target, tether)
-        if not self.world.empty:
-            x = self._collide_edges(x, x_prev, w)
-            x = self._collide_vertices(x, x_prev)
+        if self.collides:
+            x = self.contacts.collide(x, x_prev, w, near)
         v = (x - x_prev) / dt
         return (x, v) if pin_vertex is None else (x, v, target)
 
@@ -189,59 +201,17 @@ class Solver:
         """
         x = x.clone()
         for i, j, rest, alpha in self.color_order:
-            xi, xj = x[:, i], x[:, j]
-            wi, wj = w[i], w[j]
+            # index_select/index_copy_: plain x[:, i] indexing is ~8x slower on the CPU.
+            xi, xj = x.index_select(1, i), x.index_select(1, j)
+            wi, wj = w.index_select(0, i), w.index_select(0, j)
             d = xi - xj
             length = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
             # With one pass per substep the Lagrange multiplier starts at zero.
             dlam = (rest - length) / (wi + wj + alpha).clamp_min(1e-12)
             scale = dlam / length.clamp_min(1e-9)
-            x[:, i] = xi + (wi * scale) * d
-            x[:, j] = xj - (wj * scale) * d
+            x.index_copy_(1, i, xi + (wi * scale) * d)
+            x.index_copy_(1, j, xj - (wj * scale) * d)
         return x
-
-    def _collide_vertices(self, x, x_prev):
-        sd, n = self.world.signed_distance(x)
-        depth = (self.thickness - sd).clamp_min(0.0)
-        x = x + depth * n
-        dx = x - x_prev
-        tangential = dx - (dx * n).sum(0) * n
-        cancel = self._friction_fraction(tangential, depth)
-        return x - cancel * tangential
-
-    def _friction_fraction(self, tangential, depth):
-        """Coulomb: static when the slide is within mu * depth, else kinetic."""
-        slide = (tangential * tangential).sum(0).sqrt()
-        cancel = (self.friction * depth / slide.clamp_min(1e-12)).clamp_max(1.0)
-        return torch.where(depth > 0, cancel, 0.0)
-
-    def _collide_edges(self, x, x_prev, w):
-        """Push edges out of capsules, so a thin bar cannot pass between vertices.
-
-        Each edge finds its closest point to each capsule axis; a contact
-        moves that point out by its depth and cancels its tangential slide
-        (friction), with the correction split over the edge's two vertices.
-        """
-        if not self.world.capsules:
-            return x
-        a, b = x[:, self.edge_a], x[:, self.edge_b]
-        s, normal, depth = edge_capsule_contact(a, b, self.world.capsules, self.thickness)
-        depth = depth.clamp_min(0.0)
-        pa, pb = x_prev[:, self.edge_a], x_prev[:, self.edge_b]
-        slide = (1 - s) * (a - pa) + s * (b - pb) + depth * normal
-        tangential = slide - (slide * normal).sum(0) * normal
-        move = depth * normal - self._friction_fraction(tangential, depth) * tangential
-        wa, wb = w[self.edge_a], w[self.edge_b]
-        # Smallest vertex motion that moves the contact point by `move`.
-        lam = 1.0 / (wa * (1 - s) ** 2 + wb * s**2).clamp_min(1e-12)
-        hit = (depth > 0).to(x.dtype)
-        delta_a = torch.cat([(wa * (1 - s) * lam) * move, hit[None]], 0)
-        delta_b = torch.cat([(wb * s * lam) * move, hit[None]], 0)
-        # Gather each vertex's incident edge ends (one padding row of zeros),
-        # and average so that a vertex on several contacting edges moves once.
-        per_end = torch.cat([delta_a, delta_b, torch.zeros_like(delta_a[:, :1])], 1)
-        total = per_end[:, self.incidence].sum(2)
-        return x + total[:3] / total[3:].clamp_min(1.0)
 
 
 def _hold_yaw(x, v, pivot, mass):
@@ -263,64 +233,6 @@ def _project_tethers(x, target, max_distance):
     dist = (r * r).sum(0).sqrt()
     excess = (dist - max_distance).clamp_min(0.0)
     return x - (excess / dist.clamp_min(1e-9)) * r
-
-
-def _incidence(edges: torch.Tensor, n_vertices: int) -> torch.Tensor:
-    """[V, D] indices into the stacked edge ends [a-ends, b-ends, pad]."""
-    n_edges = len(edges)
-    ends: list[list[int]] = [[] for _ in range(n_vertices)]
-    for e, (a, b) in enumerate(edges.tolist()):
-        ends[a].append(e)
-        ends[b].append(n_edges + e)
-    degree = max(len(x) for x in ends)
-    pad = 2 * n_edges
-    return torch.tensor([x + [pad] * (degree - len(x)) for x in ends], dtype=torch.long)
-
-
-def edge_capsule_contact(a, b, capsules, thickness):
-    """Deepest contact of segments a-b [3, E, B] against capsules.
-
-    Returns the edge parameter s in [0, 1] of the closest point, the contact
-    normal pointing away from the capsule, and the penetration depth (<= 0 when
-    apart), each for the capsule nearest to each edge.
-    """
-    d1 = b - a
-    best_depth = torch.full_like(a[0], -math.inf)
-    best_s = torch.zeros_like(best_depth)
-    best_n = torch.zeros_like(a)
-    for cap in capsules:
-        s, gap = _segment_segment(a, d1, cap.start, cap.end)
-        dist = (gap * gap).sum(0).sqrt()
-        depth = cap.radius + thickness - dist
-        deeper = depth > best_depth
-        best_depth = torch.where(deeper, depth, best_depth)
-        best_s = torch.where(deeper, s, best_s)
-        best_n = torch.where(deeper, gap / dist.clamp_min(1e-9), best_n)
-    return best_s, best_n, best_depth
-
-
-def _segment_segment(a, d1, p, q):
-    """Closest points of segments a + s*d1 and p + t*(q-p) (Ericson, 5.1.9).
-
-    Returns s and the gap vector from the second segment's point to the first's.
-    """
-    d2 = [qk - pk for pk, qk in zip(p, q)]
-    r = torch.stack([a[k] - p[k] for k in range(3)])
-    aa = (d1 * d1).sum(0).clamp_min(1e-12)
-    ee = max(sum(c * c for c in d2), 1e-12)
-    f = r[0] * d2[0] + r[1] * d2[1] + r[2] * d2[2]
-    c = (d1 * r).sum(0)
-    bb = d1[0] * d2[0] + d1[1] * d2[1] + d1[2] * d2[2]
-    denom = aa * ee - bb * bb
-    s = torch.where(denom > 1e-12, (bb * f - c * ee) / denom.clamp_min(1e-12), 0.0).clamp(0, 1)
-    t = (bb * s + f) / ee
-    # Clamp t to the capsule axis and recompute s for that t.
-    s = torch.where(
-        t < 0, (-c / aa).clamp(0, 1), torch.where(t > 1, ((bb - c) / aa).clamp(0, 1), s)
-    )
-    t = t.clamp(0, 1)
-    gap = torch.stack([a[k] + s * d1[k] - (p[k] + t * d2[k]) for k in range(3)])
-    return s, gap
 
 
 def damp_deformation(state: ClothState, mass: torch.Tensor, fraction: float) -> None:

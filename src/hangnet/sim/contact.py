@@ -1,0 +1,202 @@
+"""Cloth-versus-scene contact: vertices against every primitive, edges against capsules.
+
+Vertex-only collision lets a 1 cm bar slip between vertices 2.5 cm apart, so
+every mesh edge also collides with every capsule (bars and posts): the closest
+point of the edge to the capsule axis is pushed out and its slide is limited
+by Coulomb friction, with the correction split over the edge's two vertices.
+
+Most edges are far from the hanger most of the time. A broad phase (`find`)
+lists the (edge, trial) and (vertex, trial) pairs that can reach a capsule
+within the next few substeps; the narrow phase (`collide`) runs on those pairs
+only. Planes and boxes are cheap and are tested densely.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+
+from hangnet.config import MaterialConfig
+from hangnet.sim.garment import Garment
+from hangnet.sim.world import World, box_distance, plane_distance
+
+
+class Near(NamedTuple):
+    """Contact candidates, as flat indices into [V * B] (vertex-major, batch last)."""
+
+    vertex: torch.Tensor  # [Kv] a vertex near a capsule
+    vertex_capsule: torch.Tensor  # [Kv] which capsule
+    edge_a: torch.Tensor  # [Ke] first end of an edge near a capsule
+    edge_b: torch.Tensor  # [Ke] second end
+    edge_capsule: torch.Tensor  # [Ke]
+
+
+class Contacts:
+    def __init__(self, garment: Garment, world: World, material: MaterialConfig):
+        self.world = world
+        self.thickness = material.thickness_m
+        self.friction = material.friction
+        self.edge_a, self.edge_b = garment.edges[:, 0], garment.edges[:, 1]
+        self.max_edge = garment.max_edge_length
+        dev = garment.mass.device
+        caps = world.capsules
+        self.cap_start = torch.tensor([c.start for c in caps], device=dev).reshape(-1, 3).T
+        self.cap_end = torch.tensor([c.end for c in caps], device=dev).reshape(-1, 3).T
+        self.cap_radius = torch.tensor([c.radius for c in caps], device=dev)
+        self.gravity = sum(g * g for g in world.gravity) ** 0.5
+        self.dense = len(world.planes) + len(world.boxes) > 0
+
+    # --- broad phase -----------------------------------------------------------
+
+    def find(self, x, v, w, horizon: float) -> Near:
+        """Pairs that may touch a capsule within `horizon` seconds.
+
+        A vertex moves at most (|v| + g t) t in time t, so anything farther
+        than that plus the cloth thickness (and half an edge, for edges)
+        cannot make contact before the next search.
+        """
+        b = x.shape[-1]
+        speed = (v * v).sum(0).amax(0).sqrt()  # [B]
+        reach = self.thickness + (speed + self.gravity * horizon) * horizon * 1.5 + 1e-4
+        verts, vcaps, ea, eb, ecaps = [], [], [], [], []
+        for c, cap in enumerate(self.world.capsules):
+            sd = capsule_sd(x, cap.start, cap.end, cap.radius)  # [V, B]
+            vi, bi = torch.nonzero(sd < reach, as_tuple=True)
+            verts.append(vi * b + bi)
+            vcaps.append(torch.full_like(vi, c))
+            edge_sd = torch.minimum(sd[self.edge_a], sd[self.edge_b])
+            # An edge's closest point to the capsule is within half its length of an end.
+            ei, bj = torch.nonzero(edge_sd < reach + 0.5 * self.max_edge, as_tuple=True)
+            ea.append(self.edge_a[ei] * b + bj)
+            eb.append(self.edge_b[ei] * b + bj)
+            ecaps.append(torch.full_like(ei, c))
+        if not verts:
+            empty = torch.zeros(0, dtype=torch.long, device=x.device)
+            return Near(empty, empty, empty, empty, empty)
+        return Near(*(torch.cat(t) for t in (verts, vcaps, ea, eb, ecaps)))
+
+    # --- narrow phase ----------------------------------------------------------
+
+    def collide(self, x, x_prev, w, near: Near):
+        """Resolve contacts of positions x [3, V, B]; x_prev is the substep's start."""
+        shape = x.shape
+        free = (w > 0).to(x.dtype)  # a held vertex is kinematic
+        x = self._edges(x.reshape(3, -1), x_prev.reshape(3, -1), w.reshape(-1), near)
+        x = self._capsule_vertices(x, x_prev.reshape(3, -1), free.reshape(-1), near)
+        x = x.reshape(shape)
+        return self._planes_and_boxes(x, x_prev, free)
+
+    def _friction(self, tangential, depth):
+        """Fraction of the slide to cancel: all within mu * depth (static), else mu * depth."""
+        slide = (tangential * tangential).sum(0).sqrt()
+        cancel = (self.friction * depth / slide.clamp_min(1e-12)).clamp_max(1.0)
+        return torch.where(depth > 0, cancel, 0.0)
+
+    def _respond(self, x, x_prev, normal, depth):
+        """Push points out by `depth` along `normal` and apply friction to their slide."""
+        x = x + depth * normal
+        dx = x - x_prev
+        tangential = dx - (dx * normal).sum(0) * normal
+        return x - self._friction(tangential, depth) * tangential
+
+    def _planes_and_boxes(self, x, x_prev, free):
+        if not self.dense:
+            return x
+        sd = torch.full_like(x[0], float("inf"))
+        normal = torch.zeros_like(x)
+        for p in self.world.planes:
+            sd, normal = _deepest(sd, normal, *plane_distance(x, p))
+        for bx in self.world.boxes:
+            sd, normal = _deepest(sd, normal, *box_distance(x, bx))
+        depth = (self.thickness - sd).clamp_min(0.0) * free
+        return self._respond(x, x_prev, normal, depth)
+
+    def _capsule_vertices(self, xf, pf, free, near: Near):
+        idx = near.vertex
+        p = xf.index_select(1, idx)
+        c = near.vertex_capsule
+        sd, normal = _capsule_sd_normal(
+            p,
+            self.cap_start.index_select(1, c),
+            self.cap_end.index_select(1, c),
+            self.cap_radius[c],
+        )
+        depth = (self.thickness - sd).clamp_min(0.0) * free[idx]
+        moved = self._respond(p, pf.index_select(1, idx), normal, depth) - p
+        return xf.index_add(1, idx, moved)
+
+    def _edges(self, xf, pf, wf, near: Near):
+        ia, ib, c = near.edge_a, near.edge_b, near.edge_capsule
+        a, b = xf.index_select(1, ia), xf.index_select(1, ib)
+        s, gap = _segment_segment(
+            a, b - a, self.cap_start.index_select(1, c), self.cap_end.index_select(1, c)
+        )
+        dist = (gap * gap).sum(0).sqrt()
+        depth = (self.cap_radius[c] + self.thickness - dist).clamp_min(0.0)
+        normal = gap / dist.clamp_min(1e-9)
+        # The contact point's slide over the substep, after pushing it out.
+        slide = (
+            (1 - s) * (a - pf.index_select(1, ia))
+            + s * (b - pf.index_select(1, ib))
+            + depth * normal
+        )
+        tangential = slide - (slide * normal).sum(0) * normal
+        move = depth * normal - self._friction(tangential, depth) * tangential
+        wa, wb = wf[ia], wf[ib]
+        # Smallest vertex motion that moves the contact point by `move`.
+        lam = 1.0 / (wa * (1 - s) ** 2 + wb * s**2).clamp_min(1e-12)
+        hit = (depth > 0).to(xf.dtype)[None]
+        acc = torch.zeros(4, xf.shape[1], dtype=xf.dtype, device=xf.device)
+        acc = acc.index_add(1, ia, torch.cat([(wa * (1 - s) * lam) * move, hit]))
+        acc = acc.index_add(1, ib, torch.cat([(wb * s * lam) * move, hit]))
+        # A vertex on several contacting edges moves by their average, not their sum.
+        return xf + acc[:3] / acc[3].clamp_min(1.0)
+
+
+def _deepest(sd, normal, new_sd, new_normal):
+    closer = new_sd < sd
+    return torch.where(closer, new_sd, sd), torch.where(closer, new_normal, normal)
+
+
+def capsule_sd(x, start, end, radius):
+    """Signed distance [...] of points x [3, ...] to one capsule (constants)."""
+    ab = [e - s for s, e in zip(start, end)]
+    ab2 = max(sum(c * c for c in ab), 1e-12)
+    rel = [x[k] - start[k] for k in range(3)]
+    t = ((rel[0] * ab[0] + rel[1] * ab[1] + rel[2] * ab[2]) / ab2).clamp(0.0, 1.0)
+    d = [rel[k] - t * ab[k] for k in range(3)]
+    return (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() - radius
+
+
+def _capsule_sd_normal(p, start, end, radius):
+    """sd [K] and outward normal [3, K] of points p [3, K], one capsule per point."""
+    ab = end - start
+    rel = p - start
+    t = ((rel * ab).sum(0) / (ab * ab).sum(0).clamp_min(1e-12)).clamp(0.0, 1.0)
+    d = rel - t * ab
+    dist = (d * d).sum(0).sqrt()
+    return dist - radius, d / dist.clamp_min(1e-9)
+
+
+def _segment_segment(a, d1, p, q):
+    """Closest points of segments a + s*d1 and p + t*(q-p), all [3, K] (Ericson, 5.1.9).
+
+    Returns s [K] and the gap vector [3, K] from the second segment's point to the first's.
+    """
+    d2 = q - p
+    r = a - p
+    aa = (d1 * d1).sum(0).clamp_min(1e-12)
+    ee = (d2 * d2).sum(0).clamp_min(1e-12)
+    f = (r * d2).sum(0)
+    c = (d1 * r).sum(0)
+    bb = (d1 * d2).sum(0)
+    denom = aa * ee - bb * bb
+    s = torch.where(denom > 1e-12, (bb * f - c * ee) / denom.clamp_min(1e-12), 0.0).clamp(0, 1)
+    t = (bb * s + f) / ee
+    # Clamp t to the capsule axis and recompute s for that t.
+    s = torch.where(
+        t < 0, (-c / aa).clamp(0, 1), torch.where(t > 1, ((bb - c) / aa).clamp(0, 1), s)
+    )
+    t = t.clamp(0, 1)
+    return s, a + s * d1 - (p + t * d2)
