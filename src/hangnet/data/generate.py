@@ -178,18 +178,23 @@ def _load_rest(path: str):
     return data["shapes"], data["settle_s"]
 
 
-def ensure_rest_shapes(cfg: Config, executor, n_vertices: int, progress: bool) -> Path:
+def ensure_rest_shapes(cfg: Config, executor, progress: bool) -> Path:
     path = rest_cache_path(cfg)
     if path.exists():
         return path
-    groups = RestShapes.groups(cfg, n_vertices)
-    shapes = np.empty((n_vertices, n_vertices, 3), dtype=np.float32)
-    secs = np.empty(n_vertices)
-    bar = tqdm(total=n_vertices, desc="rest shapes", unit="pin", disable=not progress)
-    for rows, s, t in executor.map("rest_group", [(g,) for g in groups]):
-        shapes[rows], secs[rows] = s, t
-        bar.update(len(rows))
+    garment = build_garment(cfg.garment, cfg.material)
+    groups = RestShapes.groups(cfg, garment)
+    rows = np.concatenate(groups)
+    slot = {int(u): k for k, u in enumerate(rows)}
+    shapes = np.empty((len(rows), garment.n_vertices, 3), dtype=np.float32)
+    secs = np.empty(len(rows))
+    bar = tqdm(total=len(rows), desc="rest shapes", unit="pin", disable=not progress)
+    for done, s, t in executor.map("rest_group", [(g,) for g in groups]):
+        k = [slot[int(u)] for u in done]
+        shapes[k], secs[k] = s, t
+        bar.update(len(done))
     bar.close()
+    shapes, secs = RestShapes.expand(garment, rows, shapes, secs)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
     np.savez(tmp, shapes=shapes, settle_s=secs)
@@ -232,7 +237,7 @@ def generate(
         if shards:
             run = _make_executor(cfg, min(workers, len(shards)), device, compile, executor, address)
             try:
-                rest = ensure_rest_shapes(cfg, run, n_vertices, progress)
+                rest = ensure_rest_shapes(cfg, run, progress)
                 rest_arg = str(rest) if executor == "local" else _load_rest(str(rest))
                 bar = tqdm(total=todo, desc="trials", unit="trial", disable=not progress)
                 for ok, failed in run.map("run_shard", [(out, a, b, rest_arg) for a, b in shards]):

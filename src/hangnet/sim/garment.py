@@ -36,6 +36,9 @@ class Garment:
     colors: tuple[ConstraintColor, ...]
     geodesic: torch.Tensor  # [V, V] shortest rest-state path lengths, m
     name: str = "garment"
+    # Vertex permutations [G, V] and the matching XY isometries [G, 2, 2] under
+    # which the garment (mesh, masses, constraints) is unchanged; identity first.
+    symmetries: tuple[torch.Tensor, torch.Tensor] | None = None
 
     @property
     def n_vertices(self) -> int:
@@ -62,13 +65,16 @@ class Garment:
             mass=move(self.mass),
             colors=colors,
             geodesic=move(self.geodesic),
+            symmetries=None if self.symmetries is None else tuple(map(move, self.symmetries)),
         )
 
 
 def build_garment(cfg: GarmentConfig, material: MaterialConfig) -> Garment:
     """The garment the config describes, as a mesh with coloured constraints."""
+    symmetries = None
     if cfg.kind == "towel":
         verts, tris, pairs = _towel(cfg.width_m, cfg.height_m, *cfg.resolution)
+        symmetries = _grid_symmetries(verts, *cfg.resolution, cfg.width_m == cfg.height_m)
         # The grid edges bound every quad: a bar through a quad must cross two
         # of them, so the quads' diagonals need not collide.
         edges = pairs["stretch"]
@@ -86,15 +92,56 @@ def build_garment(cfg: GarmentConfig, material: MaterialConfig) -> Garment:
     ij = np.concatenate([p for p in pairs.values()])
     alpha = np.concatenate([np.full(len(p), compliance[k]) for k, p in pairs.items()])
     rest = np.linalg.norm(verts[ij[:, 0]] - verts[ij[:, 1]], axis=1)
+    if cfg.kind == "towel":
+        mass = _grid_mass(*cfg.resolution, cfg.mass_kg)
+    else:
+        mass = _lumped_mass(verts, tris, cfg.mass_kg)
     return Garment(
         rest_positions=torch.tensor(verts, dtype=torch.float32),
         triangles=torch.tensor(tris, dtype=torch.long),
         edges=torch.tensor(edges, dtype=torch.long),
-        mass=torch.tensor(_lumped_mass(verts, tris, cfg.mass_kg), dtype=torch.float32),
+        mass=torch.tensor(mass, dtype=torch.float32),
         colors=_color(ij, rest, alpha),
         geodesic=torch.tensor(_geodesic(verts, _unique_edges(tris)), dtype=torch.float32),
         name=name,
+        symmetries=symmetries,
     )
+
+
+def _grid_mass(nx: int, ny: int, total: float) -> np.ndarray:
+    """Each quad gives a quarter of its mass to each corner: a uniform towel.
+
+    (Lumping by triangles would make vertices on the alternating diagonals
+    twice as heavy as their neighbours.)
+    """
+    share = np.zeros((ny, nx))
+    for dr in (0, 1):
+        for dc in (0, 1):
+            share[dr : ny - 1 + dr, dc : nx - 1 + dc] += 0.25
+    return (share / share.sum() * total).ravel()
+
+
+def _grid_symmetries(verts: np.ndarray, nx: int, ny: int, square: bool):
+    """Grid maps (r, c) -> (r', c') that keep the towel, with their XY isometries.
+
+    A rectangle keeps its two mirror lines; a square grid all eight symmetries
+    of the square. Odd resolutions keep the alternating triangulation too.
+    """
+    if nx % 2 == 0 or ny % 2 == 0:
+        return None
+    r, c = np.divmod(np.arange(nx * ny), nx)
+    maps = [(r, c), (r, nx - 1 - c), (ny - 1 - r, c), (ny - 1 - r, nx - 1 - c)]
+    if square and nx == ny:
+        n = nx - 1
+        maps += [(c, r), (c, n - r), (n - c, r), (n - c, n - r)]
+    perms, isos = [], []
+    for rr, cc in maps:
+        perm = rr * nx + cc
+        # The linear map taking each vertex's XY to its image's XY.
+        iso, *_ = np.linalg.lstsq(verts[:, :2], verts[perm, :2], rcond=None)
+        perms.append(perm)
+        isos.append(iso.T)
+    return torch.tensor(np.array(perms)), torch.tensor(np.array(isos), dtype=torch.float32)
 
 
 def _towel(width: float, height: float, nx: int, ny: int):

@@ -261,10 +261,50 @@ class RestShapes:
         return np.isfinite(self.settle_s)
 
     @staticmethod
-    def groups(cfg: Config, n_vertices: int) -> list[np.ndarray]:
-        """Pin vertices in fixed groups of one batch: each group's result is reproducible."""
+    def representatives(garment: Garment) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pin vertices that need simulating, and how every vertex maps onto one.
+
+        A symmetry of the garment maps its free-hanging shapes onto each other,
+        so only one vertex per symmetry orbit is simulated (66 of a 21 x 21
+        square towel's 441). Returns (representatives, for each vertex the
+        symmetry index g and its representative u = g(v)).
+        """
+        n = garment.n_vertices
+        if garment.symmetries is None:
+            return np.arange(n), np.zeros(n, dtype=np.int64), np.arange(n)
+        perms = garment.symmetries[0].cpu().numpy()  # [G, V]
+        which = perms.argmin(axis=0)  # the symmetry taking v to its smallest image
+        rep_of = perms[which, np.arange(n)]
+        return np.unique(rep_of), which, rep_of
+
+    @staticmethod
+    def groups(cfg: Config, garment: Garment) -> list[np.ndarray]:
+        """Representative pins in fixed groups of one batch: each group is reproducible."""
+        reps = RestShapes.representatives(garment)[0]
         size = cfg.generation.batch_size
-        return [np.arange(s, min(n_vertices, s + size)) for s in range(0, n_vertices, size)]
+        return [reps[s : s + size] for s in range(0, len(reps), size)]
+
+    @staticmethod
+    def expand(garment: Garment, rows: np.ndarray, shapes: np.ndarray, secs: np.ndarray):
+        """Shapes for every pin vertex from those of the representatives `rows`.
+
+        If u = g(v), the garment pinned at v is the one pinned at u seen
+        through g: S_v[k] = T_g^-1 S_u[g(k)], with T_g the XY isometry.
+        """
+        _, which, rep_of = RestShapes.representatives(garment)
+        slot = {int(u): k for k, u in enumerate(rows)}
+        idx = np.array([slot[int(u)] for u in rep_of])
+        if garment.symmetries is None:
+            return shapes[idx], secs[idx]
+        perms = garment.symmetries[0].cpu().numpy()
+        isos = garment.symmetries[1].cpu().numpy()
+        out = np.empty((len(rep_of), shapes.shape[1], 3), dtype=np.float32)
+        for v in range(len(rep_of)):
+            g = which[v]
+            s = shapes[idx[v]][perms[g]]
+            out[v, :, :2] = s[:, :2] @ isos[g]  # row vectors: x @ T^T^-1 = x @ T
+            out[v, :, 2] = s[:, 2]
+        return out, secs[idx]
 
     @staticmethod
     def compute_group(cfg: Config, rows: np.ndarray, device: str = "cpu", compile: bool = False):
@@ -299,14 +339,16 @@ class RestShapes:
 
     @staticmethod
     def compute(cfg: Config, device: str = "cpu", compile: bool = False) -> RestShapes:
-        n = build_garment(cfg.garment, cfg.material).n_vertices
-        parts = [
-            RestShapes.compute_group(cfg, rows, device, compile)
-            for rows in RestShapes.groups(cfg, n)
-        ]
-        return RestShapes.from_arrays(
-            np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]), device
+        garment = build_garment(cfg.garment, cfg.material)
+        groups = RestShapes.groups(cfg, garment)
+        parts = [RestShapes.compute_group(cfg, rows, device, compile) for rows in groups]
+        shapes, secs = RestShapes.expand(
+            garment,
+            np.concatenate(groups),
+            np.concatenate([p[0] for p in parts]),
+            np.concatenate([p[1] for p in parts]),
         )
+        return RestShapes.from_arrays(shapes, secs, device)
 
     @staticmethod
     def from_arrays(shapes: np.ndarray, settle_s: np.ndarray, device: str = "cpu") -> RestShapes:

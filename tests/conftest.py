@@ -1,0 +1,25 @@
+import os
+
+import pytest
+import torch
+
+from hangnet.config import Config, GarmentConfig, GenerationConfig
+
+# One thread: the generator runs each worker on one thread, and the tests
+# check the same numbers.
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _private_cache(tmp_path_factory):
+    """Rest shapes are cached per session, never in the user's ~/.cache."""
+    os.environ["HANGNET_CACHE"] = str(tmp_path_factory.mktemp("hangnet-cache"))
+
+
+def tiny_config(**update) -> Config:
+    """A 7 x 7 towel in the paper's scene: seconds per dataset instead of minutes."""
+    cfg = Config(
+        garment=GarmentConfig(width_m=0.3, height_m=0.3, resolution=(7, 7), mass_kg=0.05),
+        generation=GenerationConfig(batch_size=8, chunk_size=8),
+    )
+    return cfg.model_copy(update=update)

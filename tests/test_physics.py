@@ -1,0 +1,169 @@
+"""The solver against physical facts. Each test can fail: no tolerance is tuned to pass."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from hangnet.config import Config, MaterialConfig, SceneConfig
+from hangnet.sim.garment import build_garment
+from hangnet.sim.solver import ClothState, Solver
+from hangnet.sim.world import World
+
+PAPER = Config()
+
+
+def solver_for(scene=None, material=None, substeps=24):
+    material = material or PAPER.material
+    garment = build_garment(PAPER.garment, material)
+    world = World.from_config(scene if scene is not None else PAPER.scene)
+    return garment, Solver(garment, world, material, 1 / 24, substeps)
+
+
+def flat_cloth_at(garment, *offsets):
+    """Flat towels [B, V, 3], one per (x, y, z) offset."""
+    pts = garment.rest_positions[None] + torch.tensor(offsets, dtype=torch.float32)[:, None]
+    return ClothState.from_positions(pts)
+
+
+def test_free_fall_drops_g_t_squared_over_two_in_one_second():
+    garment, solver = solver_for(scene=SceneConfig(primitives=[]))
+    state = flat_cloth_at(garment, (0.0, 0.0, 10.0))
+    z0 = state.com()[0, 2].item()
+    for _ in range(24):
+        solver.step_frame(state)
+    drop = z0 - state.com()[0, 2].item()
+    assert drop == pytest.approx(9.81 / 2, rel=0.005)
+
+
+def test_damping_does_not_slow_a_spinning_free_fall():
+    material = MaterialConfig(damping_per_s=50.0)  # absurdly strong internal damping
+    garment, solver = solver_for(scene=SceneConfig(primitives=[]), material=material)
+    state = flat_cloth_at(garment, (0.0, 0.0, 10.0))
+    # Spin about the vertical axis at 2 rad/s: a rigid motion, which damping must keep.
+    r = state.x - state.x.mean(1, keepdim=True)
+    state.v = torch.stack([-2.0 * r[1], 2.0 * r[0], torch.zeros_like(r[2])])
+    for _ in range(12):
+        solver.step_frame(state)
+    r = state.x - state.x.mean(1, keepdim=True)
+    spin = (r[0] * state.v[1] - r[1] * state.v[0]).sum() / (r[0] ** 2 + r[1] ** 2).sum()
+    assert spin.item() == pytest.approx(2.0, rel=0.05)
+    assert state.v[2].mean().item() == pytest.approx(-9.81 * 0.5, rel=0.01)
+
+
+def drop_for(solver, state, seconds):
+    for _ in range(int(seconds * 24)):
+        solver.step_frame(state)
+    return state
+
+
+def test_flat_cloth_dropped_centred_over_the_bar_drapes_and_stays():
+    garment, solver = solver_for()
+    state = drop_for(solver, flat_cloth_at(garment, (0.0, 0.0, 1.1)), 2.5)
+    z = state.com()[0, 2].item()
+    assert 0.8 < z < 1.0
+
+
+def test_flat_cloth_dropped_beside_the_bar_lands_on_the_floor():
+    garment, solver = solver_for()
+    state = drop_for(solver, flat_cloth_at(garment, (0.0, 0.7, 1.1)), 2.0)
+    assert state.com()[0, 2].item() < 0.05
+
+
+def surface_samples(positions, triangles, n=6):
+    """Points spread over every triangle [B, F * n(n+1)/2, 3]."""
+    bary = [(i / n, j / n) for i in range(n + 1) for j in range(n + 1 - i)]
+    tri = positions[:, triangles]  # [B, F, 3, 3]
+    pts = [(1 - a - b) * tri[:, :, 0] + a * tri[:, :, 1] + b * tri[:, :, 2] for a, b in bary]
+    return torch.cat(pts, 1)
+
+
+def bar_distance(points):
+    """Distance of points [..., 3] to the paper bar's axis (x in [-0.5, 0.5], y=0, z=1)."""
+    dy, dz = points[..., 1], points[..., 2] - 1.0
+    return torch.sqrt(dy * dy + dz * dz)
+
+
+def test_the_bar_cannot_slip_between_vertices():
+    """Half an edge off a vertex row, the bar meets the cloth between vertices only."""
+    garment, solver = solver_for()
+    half_edge = 0.0125
+    state = drop_for(solver, flat_cloth_at(garment, (0.0, half_edge, 1.05)), 0.6)
+    samples = surface_samples(state.positions(), garment.triangles)
+    inside = (bar_distance(samples) < 0.01 - 0.003) & (samples[..., 0].abs() < 0.5)
+    assert not inside.any(), "the cloth surface passed through the bar"
+    assert state.com()[0, 2].item() > 0.8  # it hangs on the bar, not through it
+
+
+def test_a_cloth_resting_on_the_floor_does_not_gain_energy():
+    garment, solver = solver_for()
+    state = drop_for(solver, flat_cloth_at(garment, (0.0, 0.8, 0.01)), 1.0)
+    energy = [solver.energy(state)]
+    for _ in range(48):
+        solver.step_frame(state)
+        energy.append(solver.energy(state))
+    growth = (torch.stack(energy)[1:] - energy[0]).max().item()
+    assert growth < 1e-6, f"energy grew by {growth} J"
+
+
+def test_a_cloth_draped_on_the_bar_loses_energy_over_time():
+    """Position-based contact on a curved bar is not exactly conservative frame to
+    frame (fluctuations below 1 mJ of 1.3 J), but energy must not grow over time."""
+    garment, solver = solver_for()
+    state = drop_for(solver, flat_cloth_at(garment, (0.0, 0.0, 1.05)), 3.0)
+    energy = [solver.energy(state).item()]
+    for _ in range(72):
+        solver.step_frame(state)
+        energy.append(solver.energy(state).item())
+    energy = np.array(energy)
+    assert energy[-1] <= energy[0], "energy grew over 3 s"
+    assert (energy[1:] - energy[0]).max() < 1e-3
+
+
+@pytest.fixture(scope="module")
+def paper_trials():
+    """200 random trials of the paper preset, with every frame recorded."""
+    from hangnet.sim.trial import Simulator, sample_seeds
+
+    cfg = PAPER.model_copy(
+        update={"generation": PAPER.generation.model_copy(update={"batch_size": 200})}
+    )
+    sim = Simulator(cfg, compile=True)
+    return sim, sim.run(sample_seeds(123, np.arange(200)), record_frames=True)
+
+
+def test_paper_trials_never_penetrate_the_floor_or_bar_by_more_than_3_mm(paper_trials):
+    sim, batch = paper_trials
+    frames = torch.as_tensor(batch.frames)  # [T, B, V, 3]
+    floor_depth = (-frames[..., 2]).max().item()
+    along_bar = frames[..., 0].abs() <= 0.5
+    bar_depth = torch.where(along_bar, 0.01 - bar_distance(frames), -1.0).max().item()
+    assert floor_depth < 0.003, f"{floor_depth * 1000:.1f} mm into the floor"
+    assert bar_depth < 0.003, f"{bar_depth * 1000:.1f} mm into the bar"
+
+
+def test_paper_trials_have_no_nan_and_are_all_accounted_for(paper_trials):
+    _, batch = paper_trials
+    assert np.isfinite(batch.frames).all()
+    assert np.isfinite(batch.com).all()
+    assert set(np.unique(batch.status)) <= {1, 2}
+
+
+def test_no_edge_of_a_resting_garment_stretches_more_than_10_percent(paper_trials):
+    sim, batch = paper_trials
+    edges = sim.garment.edges
+    rest = sim.garment.rest_positions
+    rest_len = (rest[edges[:, 0]] - rest[edges[:, 1]]).norm(dim=-1)
+    ok = batch.status == 1
+    for name, verts in (("release", batch.frames[0]), ("final", batch.frames[-1])):
+        v = torch.as_tensor(verts[ok])
+        stretch = ((v[:, edges[:, 0]] - v[:, edges[:, 1]]).norm(dim=-1) / rest_len).max().item()
+        assert stretch < 1.10, f"an edge stretched {stretch - 1:.1%} at {name}"
+
+
+def test_failed_trials_are_never_labelled(paper_trials):
+    _, batch = paper_trials
+    assert (batch.floor[batch.status == 2] == 0).all()
+    assert (batch.status == 1).mean() > 0.95, "more than 5% of paper trials failed"
+    _ = math  # keep the import for readers extending these tests
