@@ -15,7 +15,7 @@ $(VENV_STAMP): requirements.txt requirements-dev.txt pyproject.toml
 
 # Generate a small dataset with the paper preset and draw a picture of it.
 demo: $(VENV_STAMP)
-	.venv/bin/hangnet generate --preset paper --n 256 --seed 0 --out demo/paper-256.zarr
+	.venv/bin/hangnet generate --preset paper --n 256 --seed 0 --out demo/paper-256.zarr --workers 2 --batch 128 --compile
 	.venv/bin/hangnet info demo/paper-256.zarr
 	.venv/bin/hangnet show demo/paper-256.zarr --n 16 --out demo/paper-256.png
 	@echo "demo: wrote demo/paper-256.zarr and demo/paper-256.png"

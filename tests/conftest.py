@@ -23,3 +23,16 @@ def tiny_config(**update) -> Config:
         generation=GenerationConfig(batch_size=8, chunk_size=8),
     )
     return cfg.model_copy(update=update)
+
+
+def pytest_addoption(parser):
+    parser.addoption("--runslow", action="store_true", help="also run the slow statistical tests")
+
+
+def pytest_collection_modifyitems(config, items):
+    if config.getoption("--runslow"):
+        return
+    skip = pytest.mark.skip(reason="slow statistical test: run with --runslow")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)

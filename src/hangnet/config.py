@@ -158,7 +158,7 @@ class SolverConfig(_Strict):
     """
 
     substeps_per_frame: PositiveInt = 24
-    held_substeps_per_frame: PositiveInt = 48
+    held_substeps_per_frame: PositiveInt = 96
     # A trial whose vertices move faster than this has exploded.
     max_speed_m_s: PositiveFloat = 30.0
 

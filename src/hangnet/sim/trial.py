@@ -16,6 +16,8 @@ being lowered are simulated from the height of first contact.
 from __future__ import annotations
 
 import math
+import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -97,15 +99,22 @@ class Simulator:
 
     # --- the trial -------------------------------------------------------------
 
-    def run(self, seeds: np.ndarray, record_frames: bool = False) -> TrialBatch:
-        """Run one trial per seed. With `record_frames`, also keeps every frame's vertices."""
+    def run(self, seeds: np.ndarray, record_frames: bool = False, timings=None) -> TrialBatch:
+        """Run one trial per seed.
+
+        With `record_frames`, also keeps every frame's vertices (`batch.frames`).
+        A `timings` dict accumulates seconds per phase: settle, depth, drop.
+        """
+        clock = _PhaseClock(timings)
         vertex, xyz = sample_pins(self.cfg, seeds, self.garment.n_vertices)
-        b = len(seeds)
-        status = np.full(b, STATUS_OK, dtype=np.uint8)
-        released, settle_s, settled = self.settle(vertex, xyz)
+        status = np.full(len(seeds), STATUS_OK, dtype=np.uint8)
+        with clock("settle"):
+            released, settle_s, settled = self.settle(vertex, xyz)
         status[~settled] = STATUS_FAILED
-        depth = self.camera.depth_mm(released, self.garment.triangles, self.scene_depth)
-        com, final, exploded, frames = self.drop(released, record_frames)
+        with clock("depth"):
+            depth = self.camera.depth_mm(released, self.garment.triangles, self.scene_depth)
+        with clock("drop"):
+            com, final, exploded, frames = self.drop(released, record_frames)
         status[exploded] = STATUS_FAILED
         floor = (com[:, -1, 2] < self.cfg.protocol.floor_threshold_m).astype(np.uint8)
         floor[status != STATUS_OK] = 0  # failed trials carry no label
@@ -206,6 +215,20 @@ class Simulator:
         final = state.positions()
         frames = torch.stack(frames).cpu().numpy() if record_frames else None
         return com, final, exploded.cpu().numpy(), frames
+
+
+class _PhaseClock:
+    """`with clock("name"):` adds the block's wall time to timings["name"]."""
+
+    def __init__(self, timings):
+        self.timings = timings
+
+    @contextmanager
+    def __call__(self, name):
+        t = time.perf_counter()
+        yield
+        if self.timings is not None:
+            self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t
 
 
 def make_solver(cfg: Config, garment: Garment, world: World, held: bool, compile: bool) -> Solver:

@@ -1,0 +1,70 @@
+"""Generation throughput of the paper preset: trials/s and where the time goes.
+
+    .venv/bin/python benchmarks/generate_throughput.py [--batches 64 128 256] [--trials 256]
+
+For each batch size it times one worker on one thread (the generator runs one
+such worker per core), split into the phases of a trial: settle (lowering and
+holding the garments that meet the hanger), depth rendering, the 51-frame drop,
+and writing to Zarr. Rest shapes are computed first and reported separately:
+they are cached on disk per garment and material, so a dataset pays once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+
+import numpy as np
+import torch
+
+from hangnet.config import Config, GenerationConfig
+from hangnet.data.dataset import DatasetWriter, dataset_attrs
+from hangnet.sim.trial import RestShapes, Simulator, sample_seeds
+
+BLENDER_PER_CORE = 1 / 1.43  # trials/s, measured in the issue (Blender 5.0.1, quality 5)
+GOAL_PER_CORE = 50 / 2  # the issue's goal: 50 trials/s on this 2-core machine
+
+
+def bench(batch: int, trials: int, device: str, compile: bool, rest: RestShapes) -> dict:
+    cfg = Config(generation=GenerationConfig(batch_size=batch, chunk_size=min(64, batch)))
+    sim = Simulator(cfg, device, compile, rest_shapes=rest)
+    sim.run(sample_seeds(99, np.arange(batch)))  # warm-up: compilation and caches
+    times: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        attrs = dataset_attrs(cfg, sim.camera.attrs())
+        writer = DatasetWriter.open(f"{tmp}/b.zarr", cfg, trials, attrs, sim.garment.n_vertices)
+        for start in range(0, trials, batch):
+            out = sim.run(sample_seeds(0, np.arange(start, start + batch)), timings=times)
+            t = time.perf_counter()
+            writer.write(start, out)
+            times["write"] = times.get("write", 0.0) + time.perf_counter() - t
+    return dict(batch=batch, trials=trials, **times, rate=trials / sum(times.values()))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--batches", type=int, nargs="+", default=[64, 128, 256])
+    p.add_argument("--trials", type=int, default=256, help="per batch size; rounded up")
+    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--no-compile", action="store_true")
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    compile = not args.no_compile
+    t = time.perf_counter()
+    rest = RestShapes.compute(Config(), args.device, compile)
+    print(f"device {args.device}, 1 thread, compile={compile}, torch {torch.__version__}")
+    print(f"rest shapes (once per garment, cached on disk): {time.perf_counter() - t:.1f} s")
+    print("batch  trials  settle_s  depth_s  drop_s  write_s  trials/s/core  x Blender  x goal")
+    for b in args.batches:
+        trials = -(-args.trials // b) * b
+        r = bench(b, trials, args.device, compile, rest)
+        print(
+            f"{b:5d}  {trials:6d}  {r['settle']:8.1f}  {r['depth']:7.2f}  {r['drop']:6.1f}  "
+            f"{r['write']:7.2f}  {r['rate']:13.2f}  {r['rate'] / BLENDER_PER_CORE:9.2f}  "
+            f"{r['rate'] / GOAL_PER_CORE:6.2f}"
+        )
+
+
+if __name__ == "__main__":
+    main()

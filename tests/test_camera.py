@@ -1,0 +1,57 @@
+import math
+
+import numpy as np
+import torch
+
+from hangnet.config import CameraConfig, Plane, SceneConfig
+from hangnet.sim.camera import Camera
+from hangnet.sim.world import World
+
+
+def test_default_camera_looks_along_the_bar_from_1_5_m():
+    cam = Camera.from_config(CameraConfig())
+    assert (cam.width, cam.height) == (240, 240)
+    assert cam.fy == 120 / math.tan(math.radians(30))
+    forward = cam.world_from_camera[:3, 2]
+    expected = np.array([-1.5, 0.0, -0.2]) / np.hypot(1.5, 0.2)
+    np.testing.assert_allclose(forward, expected, atol=1e-12)
+
+
+def test_a_wall_facing_the_camera_reads_its_distance_in_every_pixel():
+    cam = Camera.from_config(CameraConfig(position=(1.5, 0, 1), look_at=(0, 0, 1)))
+    wall = World.from_config(SceneConfig(primitives=[Plane(point=(0.25, 0, 0), normal=(1, 0, 0))]))
+    depth = cam.scene_depth(wall)
+    np.testing.assert_allclose(depth.numpy(), 1.25, rtol=1e-6)
+
+
+def test_garment_depth_is_exact_along_the_optical_axis():
+    """A square facing the camera at 1.2 m: 1200 mm inside, no return outside."""
+    cam = Camera.from_config(CameraConfig(position=(1.5, 0, 1), look_at=(0, 0, 1)))
+    verts = torch.tensor([[[0.3, -0.2, 0.8], [0.3, 0.2, 0.8], [0.3, 0.2, 1.2], [0.3, -0.2, 1.2]]])
+    tris = torch.tensor([[0, 1, 2], [0, 2, 3]])
+    empty = torch.full((cam.height, cam.width), math.inf)
+    mm = cam.depth_mm(verts, tris, empty)[0]
+    # The square spans +-0.2 m at 1.2 m: +-0.2 / 1.2 * fx pixels about the centre.
+    half = 0.2 / 1.2 * cam.fx
+    u = np.arange(cam.width) + 0.5 - cam.cx
+    inside = np.abs(u) < half - 1
+    outside = np.abs(u) > half + 1
+    assert (mm[np.ix_(inside, inside)] == 1200).all()
+    assert (mm[np.ix_(outside, outside)] == 0).all()
+    assert mm.dtype == np.uint16
+
+
+def test_depth_of_a_tilted_triangle_matches_ray_casting():
+    """Perspective-correct interpolation: z-buffer depth equals the ray-plane hit."""
+    cam = Camera.from_config(CameraConfig())
+    verts = torch.tensor([[[0.2, -0.5, 0.6], [-0.3, 0.5, 0.9], [0.1, 0.1, 1.6]]])
+    tris = torch.tensor([[0, 1, 2]])
+    depth = cam.garment_depth(verts, tris)[0].reshape(-1)
+    rays = cam.pixel_rays().float()
+    origin = torch.tensor(cam.world_from_camera[:3, 3], dtype=torch.float32)
+    a, b, c = verts[0]
+    normal = torch.linalg.cross(b - a, c - a)
+    t = ((a - origin) @ normal) / (rays @ normal)
+    hit = torch.isfinite(depth)
+    assert hit.sum() > 500
+    np.testing.assert_allclose(depth[hit].numpy(), t[hit].numpy(), rtol=1e-4)

@@ -1,0 +1,168 @@
+"""Generator and dataset: layout, determinism, resume, refusal, inspection."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import zarr
+from conftest import tiny_config
+
+from hangnet.data.dataset import Dataset
+from hangnet.data.generate import generate
+from hangnet.errors import HangnetError
+
+N = 24  # three shards of eight
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ref") / "ref.zarr"
+    summary = generate(tiny_config(seed=3), N, out, workers=1, progress=False)
+    return out, summary
+
+
+def arrays(path):
+    group = zarr.open_group(str(path), mode="r")
+    return {name: group[name][:] for name in group.array_keys()}
+
+
+def test_layout_follows_docs_dataset_md(reference):
+    out, summary = reference
+    ds = Dataset(out)
+    assert ds.attrs["hangnet_format"] == 1
+    assert ds.attrs["n_frames"] == 51 and ds.attrs["floor_threshold_m"] == 0.81
+    assert ds.attrs["camera"]["depth_unit"] == "mm"
+    a = arrays(out)
+    assert a["depth_mm"].dtype == np.uint16 and a["depth_mm"].shape == (N, 240, 240)
+    assert a["com"].shape == (N, 51, 3) and a["com"].dtype == np.float32
+    assert a["verts_release"].dtype == np.float16 and a["verts_release"].shape == (N, 49, 3)
+    assert a["seed"].dtype == np.uint64
+    assert zarr.open_group(str(out), mode="r")["depth_mm"].chunks[0] <= 64
+    assert (a["status"] > 0).all()
+    ok = a["status"] == 1
+    np.testing.assert_array_equal(a["floor"][ok], (a["com"][ok, -1, 2] < 0.81).astype(np.uint8))
+    assert summary.ok + summary.failed == N
+
+
+def test_the_config_on_disk_regenerates_the_same_dataset(reference, tmp_path):
+    out, _ = reference
+    cfg = Dataset(out).config
+    generate(cfg, N, tmp_path / "again.zarr", progress=False)
+    a, b = arrays(out), arrays(tmp_path / "again.zarr")
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
+def test_two_workers_give_bit_identical_arrays(reference, tmp_path):
+    out, _ = reference
+    generate(tiny_config(seed=3), N, tmp_path / "w2.zarr", workers=2, progress=False)
+    a, b = arrays(out), arrays(tmp_path / "w2.zarr")
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
+def test_a_hard_killed_run_resumes_to_the_uninterrupted_result(reference, tmp_path):
+    out, _ = reference
+    cfg_path = tmp_path / "tiny.yaml"
+    tiny_config(seed=3).save(cfg_path)
+    target = tmp_path / "killed.zarr"
+    cmd = [sys.executable, "-m", "hangnet.cli", "generate", "--config", str(cfg_path),
+           "--seed", "3", "--n", str(N), "--out", str(target)]  # fmt: skip
+    proc = subprocess.Popen(cmd, start_new_session=True, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 300
+    while time.time() < deadline:  # kill once the first shard has landed
+        try:
+            if (zarr.open_group(str(target), mode="r")["status"][:] > 0).any():
+                break
+        except Exception:  # noqa: BLE001 - not created yet
+            pass
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    partial = zarr.open_group(str(target), mode="r")["status"][:]
+    assert 0 < (partial > 0).sum() < N, "the kill should land between shards"
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    a, b = arrays(out), arrays(target)
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
+def test_another_config_at_the_same_path_is_refused_naming_the_difference(reference):
+    out, _ = reference
+    cfg = tiny_config(seed=3)
+    heavier = cfg.model_copy(update={"garment": cfg.garment.model_copy(update={"mass_kg": 0.2})})
+    with pytest.raises(HangnetError, match="garment.mass_kg"):
+        generate(heavier, N, out, progress=False)
+
+
+def test_an_output_path_holding_something_else_is_refused(tmp_path):
+    other = tmp_path / "notes.zarr"
+    other.mkdir()
+    (other / "readme.txt").write_text("mine")
+    with pytest.raises(HangnetError, match="not a hangnet dataset"):
+        generate(tiny_config(), 8, other, progress=False)
+    assert (other / "readme.txt").read_text() == "mine"
+
+
+def test_a_dataset_of_another_format_is_refused(reference, tmp_path):
+    out, _ = reference
+    copy = tmp_path / "old.zarr"
+    subprocess.run(["cp", "-r", str(out), str(copy)], check=True)
+    zarr.open_group(str(copy), mode="r+").attrs["hangnet_format"] = 99
+    with pytest.raises(HangnetError, match="format 99"):
+        Dataset(copy)
+
+
+def test_info_and_show(reference, tmp_path):
+    out, _ = reference
+    text = Dataset(out).describe()
+    assert "hang rate" in text and "samples   24" in text
+    res = subprocess.run(
+        [sys.executable, "-m", "hangnet.cli", "show", str(out), "--n", "4",
+         "--out", str(tmp_path / "g.png")], capture_output=True, text=True,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "g.png").stat().st_size > 10_000
+
+
+def test_ray_executor_gives_the_same_dataset(reference, tmp_path):
+    pytest.importorskip("ray")
+    import ray
+
+    out, _ = reference
+    try:
+        generate(tiny_config(seed=3), N, tmp_path / "ray.zarr", workers=2, executor="ray",
+                 progress=False)  # fmt: skip
+    finally:
+        ray.shutdown()
+    a, b = arrays(out), arrays(tmp_path / "ray.zarr")
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    res = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=300k", "tmpfs", str(mount)],
+                         capture_output=True)  # fmt: skip
+    if res.returncode != 0:
+        pytest.skip("cannot mount a small tmpfs here (needs root)")
+    yield mount
+    subprocess.run(["umount", str(mount)])
+
+
+def test_a_full_disk_stops_with_one_line_and_keeps_written_samples(small_disk):
+    out = small_disk / "full.zarr"
+    with pytest.raises(HangnetError, match="disk full") as err:
+        generate(tiny_config(), 64, out, progress=False)
+    assert "\n" not in str(err.value)
+    ds = Dataset(out)
+    written = ds.status > 0
+    assert written.any(), "the disk should fit a few shards"
+    assert np.isfinite(ds["com"][written]).all()
