@@ -83,8 +83,6 @@ class Solver:
         self.frame_dt = frame_dt
         self.substeps = substeps
         self.dt = frame_dt / substeps
-        self.thickness = material.thickness_m
-        self.friction = material.friction
         self.damping_per_s = material.damping_per_s
         self.mass = garment.mass[:, None]  # [V, 1]
         self.inv_mass = 1.0 / self.mass

@@ -304,7 +304,9 @@ class RestShapes:
     def groups(cfg: Config, garment: Garment) -> list[np.ndarray]:
         """Representative pins in fixed groups of one batch: each group is reproducible."""
         reps = RestShapes.representatives(garment)[0]
-        size = cfg.generation.batch_size
+        # Small fixed groups, so that several workers share the work; the size
+        # must not depend on the worker count.
+        size = min(cfg.generation.batch_size, 32)
         return [reps[s : s + size] for s in range(0, len(reps), size)]
 
     @staticmethod
