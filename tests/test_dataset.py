@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 import pytest
+import torch
 import zarr
 from conftest import tiny_config
 
@@ -166,3 +167,15 @@ def test_a_full_disk_stops_with_one_line_and_keeps_written_samples(small_disk):
     written = ds.status > 0
     assert written.any(), "the disk should fit a few shards"
     assert np.isfinite(ds["com"][written]).all()
+
+
+def test_yaw_turns_a_free_hanging_garment_about_its_pin():
+    from hangnet.sim.trial import Simulator
+
+    sim = Simulator(tiny_config())
+    vertex, pin = np.array([0, 0]), np.array([[0.0, 0.9, 1.6], [0.0, 0.9, 1.6]])  # far from the bar
+    released, _, settled = sim.settle(vertex, pin, np.array([0.0, 90.0]))
+    assert settled.all()
+    rel = released - torch.tensor(pin, dtype=torch.float32)[:, None]
+    turned = np.stack([-rel[0, :, 1], rel[0, :, 0], rel[0, :, 2]], -1)
+    np.testing.assert_allclose(rel[1].numpy(), turned, atol=1e-6)

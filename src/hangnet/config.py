@@ -136,6 +136,10 @@ class SamplingConfig(_Strict):
     pin_mean: Vec3 = (0.0, 0.0, 1.5)
     pin_std: tuple[NonNeg, NonNeg, NonNeg] = (0.01, 0.4, 0.2)
     pin_vertices: Literal["all"] | list[Annotated[int, Field(ge=0)]] = "all"
+    # The garment's turn about the vertical, uniform in [-range/2, range/2].
+    # The paper keeps one orientation (0); 360 makes every orientation equally
+    # likely, as for a garment picked up from a table.
+    yaw_range_deg: Annotated[float, Field(ge=0, le=360)] = 0.0
 
 
 class CameraConfig(_Strict):

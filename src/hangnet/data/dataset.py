@@ -30,6 +30,7 @@ def array_specs(n: int, height: int, width: int, n_vertices: int, n_frames: int)
         "floor": ("uint8", (n,)),
         "pin_vertex": ("int32", (n,)),
         "pin_xyz": ("float32", (n, 3)),
+        "pin_yaw_deg": ("float32", (n,)),
         "seed": ("uint64", (n,)),
         "status": ("uint8", (n,)),
         "settle_s": ("float32", (n,)),

@@ -41,6 +41,7 @@ class TrialBatch:
     floor: np.ndarray  # uint8 [B]
     pin_vertex: np.ndarray  # int32 [B]
     pin_xyz: np.ndarray  # float32 [B, 3]
+    pin_yaw_deg: np.ndarray  # float32 [B], the garment's turn about the vertical
     seed: np.ndarray  # uint64 [B]
     status: np.ndarray  # uint8 [B]
     settle_s: np.ndarray  # float32 [B]
@@ -60,7 +61,7 @@ def sample_seeds(seed: int, indices: np.ndarray) -> np.ndarray:
 
 
 def sample_pins(cfg: Config, seeds: np.ndarray, n_vertices: int):
-    """Pin vertex and pin location for each per-sample seed."""
+    """Pin vertex, pin location and garment yaw (degrees) for each per-sample seed."""
     allowed = (
         np.arange(n_vertices)
         if cfg.sampling.pin_vertices == "all"
@@ -74,11 +75,14 @@ def sample_pins(cfg: Config, seeds: np.ndarray, n_vertices: int):
         )
     vertex = np.empty(len(seeds), dtype=np.int64)
     xyz = np.empty((len(seeds), 3), dtype=np.float64)
+    yaw = np.empty(len(seeds), dtype=np.float64)
+    half = cfg.sampling.yaw_range_deg / 2
     for k, s in enumerate(seeds):
         rng = np.random.default_rng(int(s))
         vertex[k] = allowed[rng.integers(len(allowed))]
         xyz[k] = rng.normal(cfg.sampling.pin_mean, cfg.sampling.pin_std)
-    return vertex, xyz
+        yaw[k] = rng.uniform(-half, half)
+    return vertex, xyz, yaw
 
 
 class Simulator:
@@ -106,10 +110,10 @@ class Simulator:
         A `timings` dict accumulates seconds per phase: settle, depth, drop.
         """
         clock = _PhaseClock(timings)
-        vertex, xyz = sample_pins(self.cfg, seeds, self.garment.n_vertices)
+        vertex, xyz, yaw = sample_pins(self.cfg, seeds, self.garment.n_vertices)
         status = np.full(len(seeds), STATUS_OK, dtype=np.uint8)
         with clock("settle"):
-            released, settle_s, settled = self.settle(vertex, xyz)
+            released, settle_s, settled = self.settle(vertex, xyz, yaw)
         status[~settled] = STATUS_FAILED
         with clock("depth"):
             depth = self.camera.depth_mm(released, self.garment.triangles, self.scene_depth)
@@ -124,6 +128,7 @@ class Simulator:
             floor=floor,
             pin_vertex=vertex.astype(np.int32),
             pin_xyz=xyz.astype(np.float32),
+            pin_yaw_deg=yaw.astype(np.float32),
             seed=seeds.astype(np.uint64),
             status=status,
             settle_s=settle_s.astype(np.float32),
@@ -134,14 +139,19 @@ class Simulator:
             batch.frames = frames  # [T, B, V, 3] float32, for tests and debugging
         return batch
 
-    def settle(self, vertex: np.ndarray, xyz: np.ndarray):
+    def settle(self, vertex: np.ndarray, xyz: np.ndarray, yaw_deg=None):
         """Release positions [B, V, 3] of garments lowered onto their pins and held still.
 
+        Each free-hanging shape is turned by `yaw_deg` about the vertical
+        through its pin (a turn keeps a free-hanging garment static).
         Returns (positions, seconds simulated until static, settled mask).
         """
         p = self.cfg.protocol
         pins = torch.tensor(xyz, dtype=torch.float32, device=self.device)
-        shape = self.rest.shapes[torch.as_tensor(vertex, device=self.device)] + pins[:, None]
+        shape = self.rest.shapes[torch.as_tensor(vertex, device=self.device)]
+        if yaw_deg is not None:
+            shape = _turn_about_z(shape, torch.tensor(np.radians(yaw_deg), device=self.device))
+        shape = shape + pins[:, None]
         settle_s = self.rest.settle_s[vertex].astype(np.float64)
         settled = self.rest.settled[vertex].copy()
         lift = first_contact_lift(
@@ -215,6 +225,13 @@ class Simulator:
         final = state.positions()
         frames = torch.stack(frames).cpu().numpy() if record_frames else None
         return com, final, exploded.cpu().numpy(), frames
+
+
+def _turn_about_z(points: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
+    """Rotate points [B, V, 3] about the z axis by angle [B] (radians)."""
+    c, s = torch.cos(angle)[:, None].float(), torch.sin(angle)[:, None].float()
+    x, y = points[..., 0], points[..., 1]
+    return torch.stack([c * x - s * y, s * x + c * y, points[..., 2]], -1)
 
 
 class _PhaseClock:
