@@ -162,12 +162,17 @@ class RayExecutor:
 # --- rest-shape cache ----------------------------------------------------------
 
 
+# Bump when the rest-shape computation changes, so old caches are not reused.
+REST_SHAPES_VERSION = 2
+
+
 def rest_cache_path(cfg: Config) -> Path:
     """Rest shapes depend on the garment, material, solver and protocol only."""
     key = cfg.to_dict()
     relevant = {k: key[k] for k in ("garment", "material", "solver", "protocol", "generation")}
     relevant["gravity"] = key["scene"]["gravity"]
     relevant["torch"] = torch.__version__
+    relevant["algorithm"] = REST_SHAPES_VERSION
     digest = hashlib.sha256(json.dumps(relevant, sort_keys=True).encode()).hexdigest()[:16]
     root = Path(os.environ.get("HANGNET_CACHE", Path.home() / ".cache" / "hangnet"))
     return root / f"rest-{digest}.npz"
