@@ -55,3 +55,11 @@ def test_depth_of_a_tilted_triangle_matches_ray_casting():
     hit = torch.isfinite(depth)
     assert hit.sum() > 500
     np.testing.assert_allclose(depth[hit].numpy(), t[hit].numpy(), rtol=1e-4)
+
+
+def test_preprocessing_maps_missing_and_far_to_one_and_metres_to_halves():
+    from hangnet.data.preprocess import preprocess_depth
+
+    mm = np.array([[0, 1000, 2000, 2500, 500]], dtype=np.uint16)
+    np.testing.assert_allclose(preprocess_depth(mm), [[1.0, 0.5, 1.0, 1.0, 0.25]])
+    assert preprocess_depth(mm).dtype == np.float32

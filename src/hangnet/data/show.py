@@ -11,17 +11,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from hangnet.data.dataset import Dataset  # noqa: E402
+from hangnet.data.preprocess import preprocess_depth  # noqa: E402
 from hangnet.errors import HangnetError  # noqa: E402
 from hangnet.sim.trial import STATUS_OK  # noqa: E402
 
 HANG_COLOR, FLOOR_COLOR = "tab:green", "tab:red"
-
-
-def preprocess_for_display(depth_mm: np.ndarray, max_range_m: float = 2.0) -> np.ndarray:
-    """The shared preprocessing (docs/dataset.md, 2): metres, missing -> 2 m, / 2."""
-    depth = depth_mm.astype(np.float32) / 1000.0
-    depth = np.where((depth_mm == 0) | (depth > max_range_m), max_range_m, depth)
-    return depth / max_range_m
 
 
 def show(dataset: Dataset, n: int, out: str | Path, seed: int = 0) -> Path:
@@ -39,7 +33,7 @@ def show(dataset: Dataset, n: int, out: str | Path, seed: int = 0) -> Path:
     grid = fig.add_gridspec(rows, cols + 3)
     for k, i in enumerate(pick):
         ax = fig.add_subplot(grid[k // cols, k % cols])
-        ax.imshow(preprocess_for_display(depth[k]), cmap="gist_stern", vmin=0, vmax=1)
+        ax.imshow(preprocess_depth(depth[k]), cmap="gist_stern", vmin=0, vmax=1)
         label = "floor" if floor[i] else "hanged"
         ax.set_title(f"#{i} {label}", fontsize=8, color=FLOOR_COLOR if floor[i] else HANG_COLOR)
         ax.set_xticks([])

@@ -19,7 +19,7 @@ import torch
 
 from hangnet.config import MaterialConfig
 from hangnet.sim.garment import Garment
-from hangnet.sim.world import World, box_distance, plane_distance
+from hangnet.sim.world import World, capsule_distance
 
 
 class Near(NamedTuple):
@@ -61,7 +61,7 @@ class Contacts:
         reach = self.thickness + (speed + self.gravity * horizon) * horizon * 1.5 + 1e-4
         verts, vcaps, ea, eb, ecaps = [], [], [], [], []
         for c, cap in enumerate(self.world.capsules):
-            sd = capsule_sd(x, cap.start, cap.end, cap.radius)  # [V, B]
+            sd, _ = capsule_distance(x, cap.start, cap.end, cap.radius)  # [V, B]
             vi, bi = torch.nonzero(sd < reach, as_tuple=True)
             verts.append(vi * b + bi)
             vcaps.append(torch.full_like(vi, c))
@@ -103,12 +103,7 @@ class Contacts:
     def _planes_and_boxes(self, x, x_prev, free):
         if not self.dense:
             return x
-        sd = torch.full_like(x[0], float("inf"))
-        normal = torch.zeros_like(x)
-        for p in self.world.planes:
-            sd, normal = _deepest(sd, normal, *plane_distance(x, p))
-        for bx in self.world.boxes:
-            sd, normal = _deepest(sd, normal, *box_distance(x, bx))
+        sd, normal = self.world.signed_distance(x, capsules=False)
         depth = (self.thickness - sd).clamp_min(0.0) * free
         return self._respond(x, x_prev, normal, depth)
 
@@ -152,21 +147,6 @@ class Contacts:
         acc = acc.index_add(1, ib, torch.cat([(wb * s * lam) * move, hit]))
         # A vertex on several contacting edges moves by their average, not their sum.
         return xf + acc[:3] / acc[3].clamp_min(1.0)
-
-
-def _deepest(sd, normal, new_sd, new_normal):
-    closer = new_sd < sd
-    return torch.where(closer, new_sd, sd), torch.where(closer, new_normal, normal)
-
-
-def capsule_sd(x, start, end, radius):
-    """Signed distance [...] of points x [3, ...] to one capsule (constants)."""
-    ab = [e - s for s, e in zip(start, end)]
-    ab2 = max(sum(c * c for c in ab), 1e-12)
-    rel = [x[k] - start[k] for k in range(3)]
-    t = ((rel[0] * ab[0] + rel[1] * ab[1] + rel[2] * ab[2]) / ab2).clamp(0.0, 1.0)
-    d = [rel[k] - t * ab[k] for k in range(3)]
-    return (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() - radius
 
 
 def _capsule_sd_normal(p, start, end, radius):

@@ -50,25 +50,27 @@ class World:
 
     # --- signed distance ---------------------------------------------------
 
-    def signed_distance(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def signed_distance(
+        self, x: torch.Tensor, capsules: bool = True
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Distance from points x [3, ...] to the nearest surface, and its normal.
 
         Negative inside a solid. Returns (sd [...], normal [3, ...]); with no
-        primitives at all, sd is +inf.
+        primitives at all, sd is +inf. `capsules=False` leaves capsules out.
         """
         best_sd = torch.full_like(x[0], math.inf)
         best_n = torch.zeros_like(x)
-        for sd, n in self.distances(x):
+        for sd, n in self.distances(x, capsules):
             closer = sd < best_sd
             best_sd = torch.where(closer, sd, best_sd)
             best_n = torch.where(closer, n, best_n)
         return best_sd, best_n
 
-    def distances(self, x):
+    def distances(self, x, capsules: bool = True):
         """(sd, normal) of x to each primitive in turn."""
         for p in self.planes:
             yield plane_distance(x, p)
-        for c in self.capsules:
+        for c in self.capsules if capsules else ():
             yield capsule_distance(x, c.start, c.end, c.radius)
         for b in self.boxes:
             yield box_distance(x, b)
