@@ -189,17 +189,13 @@ def ensure_rest_shapes(cfg: Config, executor, progress: bool) -> Path:
         return path
     garment = build_garment(cfg.garment, cfg.material)
     groups = RestShapes.groups(cfg, garment)
-    rows = np.concatenate(groups)
-    slot = {int(u): k for k, u in enumerate(rows)}
-    shapes = np.empty((len(rows), garment.n_vertices, 3), dtype=np.float32)
-    secs = np.empty(len(rows))
-    bar = tqdm(total=len(rows), desc="rest shapes", unit="pin", disable=not progress)
-    for done, s, t in executor.map("rest_group", [(g,) for g in groups]):
-        k = [slot[int(u)] for u in done]
-        shapes[k], secs[k] = s, t
-        bar.update(len(done))
+    bar = tqdm(total=sum(map(len, groups)), desc="rest shapes", unit="pin", disable=not progress)
+    parts = []
+    for part in executor.map("rest_group", [(g,) for g in groups]):
+        parts.append(part)
+        bar.update(len(part[0]))
     bar.close()
-    shapes, secs = RestShapes.expand(garment, rows, shapes, secs)
+    shapes, secs = RestShapes.assemble(garment, parts)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
     np.savez(tmp, shapes=shapes, settle_s=secs)

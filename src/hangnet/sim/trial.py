@@ -327,12 +327,18 @@ class RestShapes:
         return [reps[s : s + size] for s in range(0, len(reps), size)]
 
     @staticmethod
-    def expand(garment: Garment, rows: np.ndarray, shapes: np.ndarray, secs: np.ndarray):
-        """Shapes for every pin vertex from those of the representatives `rows`.
+    def assemble(garment: Garment, parts) -> tuple[np.ndarray, np.ndarray]:
+        """Shapes [V, V, 3] and settle times [V] for every pin vertex.
 
-        If u = g(v), the garment pinned at v is the one pinned at u seen
-        through g: S_v[k] = T_g^-1 S_u[g(k)], with T_g the XY isometry.
+        `parts` are (rows, shapes, secs) results of `compute_group` for the
+        representatives, in any order. If u = g(v), the garment pinned at v is
+        the one pinned at u seen through g: S_v[k] = T_g^-1 S_u[g(k)], with
+        T_g the XY isometry.
         """
+        parts = list(parts)
+        rows = np.concatenate([p[0] for p in parts])
+        shapes = np.concatenate([p[1] for p in parts])
+        secs = np.concatenate([p[2] for p in parts])
         _, which, rep_of = RestShapes.representatives(garment)
         slot = {int(u): k for k, u in enumerate(rows)}
         idx = np.array([slot[int(u)] for u in rep_of])
@@ -344,7 +350,8 @@ class RestShapes:
         for v in range(len(rep_of)):
             g = which[v]
             s = shapes[idx[v]][perms[g]]
-            out[v, :, :2] = s[:, :2] @ isos[g]  # row vectors: x @ T^T^-1 = x @ T
+            # Row vectors and an orthogonal T: (T^-1 x)^T = x^T T.
+            out[v, :, :2] = s[:, :2] @ isos[g]
             out[v, :, 2] = s[:, 2]
         return out, secs[idx]
 
@@ -382,15 +389,11 @@ class RestShapes:
     @staticmethod
     def compute(cfg: Config, device: str = "cpu", compile: bool = False) -> RestShapes:
         garment = build_garment(cfg.garment, cfg.material)
-        groups = RestShapes.groups(cfg, garment)
-        parts = [RestShapes.compute_group(cfg, rows, device, compile) for rows in groups]
-        shapes, secs = RestShapes.expand(
-            garment,
-            np.concatenate(groups),
-            np.concatenate([p[0] for p in parts]),
-            np.concatenate([p[1] for p in parts]),
+        parts = (
+            (rows, *RestShapes.compute_group(cfg, rows, device, compile))
+            for rows in RestShapes.groups(cfg, garment)
         )
-        return RestShapes.from_arrays(shapes, secs, device)
+        return RestShapes.from_arrays(*RestShapes.assemble(garment, parts), device)
 
     @staticmethod
     def from_arrays(shapes: np.ndarray, settle_s: np.ndarray, device: str = "cpu") -> RestShapes:
