@@ -179,3 +179,32 @@ def test_yaw_turns_a_free_hanging_garment_about_its_pin():
     rel = released - torch.tensor(pin, dtype=torch.float32)[:, None]
     turned = np.stack([-rel[0, :, 1], rel[0, :, 0], rel[0, :, 2]], -1)
     np.testing.assert_allclose(rel[1].numpy(), turned, atol=1e-6)
+
+
+def test_split_is_stratified_seeded_and_stored(reference, tmp_path):
+    from hangnet.data.split import TEST, TRAIN, VAL, split_indices, stratified_split, write_split
+
+    floor = np.r_[np.zeros(750, np.uint8), np.ones(250, np.uint8)]
+    ok = np.ones(1000, bool)
+    ok[:10] = False
+    split = stratified_split(floor, ok, seed=1)
+    assert (split[:10] == 255).all()
+    for code, frac in ((TEST, 0.2), (VAL, 0.16), (TRAIN, 0.64)):
+        chosen = split == code
+        assert abs(chosen.sum() / ok.sum() - frac) < 0.01
+        assert abs(floor[chosen].mean() - floor[ok].mean()) < 0.01
+    assert (stratified_split(floor, ok, seed=1) == split).all()
+    assert (stratified_split(floor, ok, seed=2) != split).any()
+
+    copy = tmp_path / "copy.zarr"
+    subprocess.run(["cp", "-r", str(reference[0]), str(copy)], check=True)
+    ds = Dataset(copy)
+    with pytest.raises(HangnetError, match="hangnet split"):
+        split_indices(ds, "test")
+    stored = write_split(copy, seed=5)
+    ds = Dataset(copy)
+    assert ds.attrs["split_seed"] == 5
+    assert (ds["split"] == stored).all()
+    parts = [split_indices(ds, name) for name in ("train", "val", "test")]
+    assert sum(map(len, parts)) == (ds.status == 1).sum()
+    assert "split     train" in ds.describe()

@@ -71,6 +71,22 @@ def show(
     typer.echo(f"wrote {draw(Dataset(dataset), n, out)}")
 
 
+@app.command()
+def split(
+    dataset: Path,
+    seed: int = typer.Option(0, "--seed", help="Split seed (stored as split_seed)"),
+    test: float = typer.Option(0.2, "--test", help="Fraction held out for test"),
+    val: float = typer.Option(0.2, "--val", help="Fraction of the rest for validation"),
+) -> None:
+    """Write stratified train/val/test splits into a finished dataset."""
+    import numpy as np
+
+    from hangnet.data.split import write_split
+
+    counts = np.bincount(write_split(dataset, seed, test, val), minlength=256)
+    typer.echo(f"{dataset}: train {counts[0]}  val {counts[1]}  test {counts[2]} (seed {seed})")
+
+
 @app.command("config")
 def show_config(
     preset: str = typer.Option("paper", "--preset"),
