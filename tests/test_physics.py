@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from hangnet.config import Config, MaterialConfig, SceneConfig
+from hangnet.config import Config, GarmentConfig, MaterialConfig, SceneConfig
 from hangnet.sim.garment import build_garment
 from hangnet.sim.solver import ClothState, Solver
 from hangnet.sim.world import World
@@ -67,6 +67,43 @@ def test_flat_cloth_dropped_beside_the_bar_lands_on_the_floor():
     garment, solver = solver_for()
     state = drop_for(solver, flat_cloth_at(garment, (0.0, 0.7, 1.1)), 2.0)
     assert state.com()[0, 2].item() < 0.05
+
+
+def strip_over_bar(ratios, friction, length=0.6, rows=25):
+    """Cloth strips 10 cm wide hung over the bar, side lengths in the given ratios."""
+    material = MaterialConfig(friction=friction)
+    strip = GarmentConfig(width_m=0.1, height_m=length, resolution=(5, rows), mass_kg=0.036)
+    garment = build_garment(strip, material)
+    solver = Solver(garment, World.from_config(PAPER.scene), material, 1 / 24, 24)
+    radius = 0.01 + material.thickness_m + 5e-4  # just clear of the bar
+    arc = np.pi * radius
+    flat = garment.rest_positions.numpy()
+    s = flat[:, 1] + length / 2  # arc length from the end of side A
+    states = []
+    for ratio in ratios:
+        b = (length - arc) / (1 + ratio)
+        a = length - arc - b
+        angle = (s - a) / radius
+        y = np.where(s < a, -radius, np.where(s < a + arc, -radius * np.cos(angle), radius))
+        over = 1.0 + radius * np.sin(np.clip(angle, 0, np.pi))
+        z = np.where(s < a, 1.0 - (a - s), np.where(s < a + arc, over, 1.0 - (s - a - arc)))
+        states.append(np.stack([flat[:, 0], y, z], 1))
+    return solver, ClothState.from_positions(torch.tensor(np.array(states), dtype=torch.float32))
+
+
+def test_friction_holds_a_strip_on_the_bar_as_coulomb_allows():
+    """Capstan law: a strip over a bar holds while the heavier side's tension is
+    below e^(mu pi) times the lighter's (4.8 for mu = 0.5). A 2.5 cm mesh
+    touches a 1 cm bar at one or two points, where Coulomb's bound is
+    (1 + mu) / (1 - mu) = 3. So ratio 2 must hold, 6 must slide, and without
+    friction any imbalance slides."""
+    solver, state = strip_over_bar([1.0, 2.0, 6.0], friction=0.5)
+    drop_for(solver, state, 1.5)
+    held = state.com()[:, 2] > 0.75
+    assert held.tolist() == [True, True, False]
+    solver, state = strip_over_bar([1.5], friction=0.0)
+    drop_for(solver, state, 1.5)
+    assert state.com()[0, 2].item() < 0.2
 
 
 def surface_samples(positions, triangles, n=6):

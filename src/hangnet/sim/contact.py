@@ -122,6 +122,12 @@ class Contacts:
         return xf.index_add(1, idx, moved)
 
     def _edges(self, xf, pf, wf, near: Near):
+        """Push contacting edges out of the capsules, then apply friction at their vertices.
+
+        The push moves the edge's closest point out along the contact normal.
+        Friction acts on the vertices, where the mass is: each vertex's slide
+        over the substep is limited by mu times its share of the push.
+        """
         ia, ib, c = near.edge_a, near.edge_b, near.edge_capsule
         a, b = xf.index_select(1, ia), xf.index_select(1, ib)
         s, gap = _segment_segment(
@@ -130,23 +136,32 @@ class Contacts:
         dist = (gap * gap).sum(0).sqrt()
         depth = (self.cap_radius[c] + self.thickness - dist).clamp_min(0.0)
         normal = gap / dist.clamp_min(1e-9)
-        # The contact point's slide over the substep, after pushing it out.
-        slide = (
-            (1 - s) * (a - pf.index_select(1, ia))
-            + s * (b - pf.index_select(1, ib))
-            + depth * normal
-        )
-        tangential = slide - (slide * normal).sum(0) * normal
-        move = depth * normal - self._friction(tangential, depth) * tangential
         wa, wb = wf[ia], wf[ib]
-        # Smallest vertex motion that moves the contact point by `move`.
+        # Smallest vertex motion that moves the contact point out by `depth`.
         lam = 1.0 / (wa * (1 - s) ** 2 + wb * s**2).clamp_min(1e-12)
-        hit = (depth > 0).to(xf.dtype)[None]
-        acc = torch.zeros(4, xf.shape[1], dtype=xf.dtype, device=xf.device)
-        acc = acc.index_add(1, ia, torch.cat([(wa * (1 - s) * lam) * move, hit]))
-        acc = acc.index_add(1, ib, torch.cat([(wb * s * lam) * move, hit]))
-        # A vertex on several contacting edges moves by their average, not their sum.
-        return xf + acc[:3] / acc[3].clamp_min(1.0)
+        push = depth * normal
+        hit = (depth > 0).to(xf.dtype)
+        share_a, share_b = (hit * (1 - s))[None], (hit * s)[None]
+        cap = (self.cap_start.index_select(1, c), self.cap_end.index_select(1, c))
+        radial_a = _capsule_sd_normal(a, *cap, self.cap_radius[c])[1]
+        radial_b = _capsule_sd_normal(b, *cap, self.cap_radius[c])[1]
+        acc = torch.zeros(7, xf.shape[1], dtype=xf.dtype, device=xf.device)
+        rows_a = [share_a * (wa * (1 - s) * lam) * push, share_a * radial_a, share_a]
+        rows_b = [share_b * (wb * s * lam) * push, share_b * radial_b, share_b]
+        acc = acc.index_add(1, ia, torch.cat(rows_a)).index_add(1, ib, torch.cat(rows_b))
+        # A vertex on several contacting edges moves by their average, weighted by
+        # its share of each contact.
+        weight = acc[6].clamp_min(1e-12)
+        moved = acc[:3] / weight
+        xf = xf + moved
+        # Friction resists each vertex's motion around the capsule's axis. (A
+        # straight edge can roll round a thin bar with its contact point still:
+        # friction at the contact point alone lets a strip slide off at a
+        # tension ratio of 1.5, where the capstan law holds it to 4.8.)
+        radial = acc[3:6] / (acc[3:6] * acc[3:6]).sum(0).sqrt().clamp_min(1e-12)
+        dx = xf - pf
+        tangential = dx - (dx * radial).sum(0) * radial
+        return xf - self._friction(tangential, (moved * moved).sum(0).sqrt()) * tangential
 
 
 def _capsule_sd_normal(p, start, end, radius):
