@@ -87,6 +87,58 @@ def split(
     typer.echo(f"{dataset}: train {counts[0]}  val {counts[1]}  test {counts[2]} (seed {seed})")
 
 
+def _echo_now(message: str) -> None:
+    """Print and flush at once: a server's URL must reach a pipe before it blocks."""
+    typer.echo(message)
+    sys.stdout.flush()
+
+
+@app.command()
+def label(
+    dataset: Path,
+    labels: Path = typer.Option(..., "--labels", help="CSV the answers are appended to"),
+    n: int = typer.Option(200, "--n", help="Samples to label (a seeded subset of the split)"),
+    split: str = typer.Option("test", "--split", help="train, val or test"),
+    seed: int = typer.Option(0, "--seed", help="Seed of the subset and its order"),
+    name: str = typer.Option(None, "--name", help="Labeller's name (default: your user name)"),
+    port: int = typer.Option(0, "--port", help="Port on 127.0.0.1 (default: a free one)"),
+    browser: bool = typer.Option(True, "--browser/--no-browser", help="Open a browser"),
+) -> None:
+    """Label depth images by hand (hang or floor) in a browser: the human baseline."""
+    import getpass
+
+    from hangnet.label.labelling import run_labelling
+
+    labeller = name if name is not None else getpass.getuser()
+    run_labelling(dataset, labels, n, split, seed, labeller, port, browser, _echo_now)
+
+
+@app.command()
+def compare(
+    dataset: Path,
+    human: Path = typer.Option(..., "--human", help="Labels file written by hangnet label"),
+    model: Path = typer.Option(..., "--model", help="Trained classification model directory"),
+    out: Path = typer.Option(..., "--out", help="Report directory (report.md and PNGs)"),
+) -> None:
+    """The paper's Table 2: a model against the human labels on the same samples."""
+    from hangnet.label.compare import compare_with_model
+
+    typer.echo(f"wrote {compare_with_model(dataset, human, model, out)}")
+
+
+@app.command()
+def view(
+    dataset: Path,
+    model: Path = typer.Option(None, "--model", help="Also show this model's predictions"),
+    port: int = typer.Option(0, "--port", help="Port on 127.0.0.1 (default: a free one)"),
+    browser: bool = typer.Option(True, "--browser/--no-browser", help="Open a browser"),
+) -> None:
+    """Browse a dataset: depth images, labels and CoM trajectories, by split and label."""
+    from hangnet.label.view import run_viewer
+
+    run_viewer(dataset, model, port, browser, _echo_now)
+
+
 @app.command("config")
 def show_config(
     preset: str = typer.Option("paper", "--preset"),
