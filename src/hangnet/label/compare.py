@@ -101,7 +101,8 @@ def _number(value: float) -> str:
 def table2(cmp: Comparison) -> str:
     """Markdown: ours and the paper's, row for row."""
     lines = [
-        "| | Class | Precision | Recall | F1 | # items | paper: Precision | Recall | F1 | # items |",
+        "| | Class | Precision | Recall | F1 | # items "
+        "| paper: Precision | Recall | F1 | # items |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for who, title in (("model", "Model"), ("human", "Human")):
