@@ -11,13 +11,15 @@ from pathlib import Path
 
 from conftest import tiny_config
 
-from hangnet.config import CameraConfig, SamplingConfig
+from hangnet.config import CameraConfig, SamplingConfig, SolverConfig
 from hangnet.data.generate import generate
 from hangnet.data.split import write_split
 
 N = 16
-# Pins close above the bar: about one garment in eight hangs, so both classes occur.
-SAMPLING = SamplingConfig(pin_std=(0.01, 0.12, 0.05))
+# Pins close above the bar, so that some garment hangs (one of these 16 does), and a
+# coarse solver: these tests need real samples of both classes, not accurate physics.
+SAMPLING = SamplingConfig(pin_std=(0.01, 0.06, 0.05))
+SOLVER = SolverConfig(substeps_per_frame=8, held_substeps_per_frame=24)
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = [
     "--headless",
@@ -34,12 +36,13 @@ _built: dict[str, Path] = {}
 
 
 def labelled_dataset(root: Path) -> Path:
-    """A real 16-sample dataset, simulated once per test session and split 50 % test."""
+    """A real 16-sample dataset, simulated once per test session; 60 % of it is test."""
     if "path" not in _built:
         path = root / "label.zarr"
-        cfg = tiny_config(seed=1, camera=CameraConfig(width=64, height=64), sampling=SAMPLING)
+        camera = CameraConfig(width=64, height=64)
+        cfg = tiny_config(seed=5, camera=camera, sampling=SAMPLING, solver=SOLVER)
         generate(cfg, N, path, workers=1, progress=False)
-        write_split(path, seed=0, test_frac=0.5, val_frac=0.2)
+        write_split(path, seed=0, test_frac=0.6, val_frac=0.2)
         _built["path"] = path
     return _built["path"]
 

@@ -1,7 +1,9 @@
 // The dataset viewer: one page of sample cards at a time, filtered on the server.
 "use strict";
 
-const token = new URLSearchParams(location.search).get("token") || "";
+const params = new URLSearchParams(location.search);
+const token = params.get("token") || "";
+const perPage = params.get("per_page") || "24";  // ?per_page=N in the URL for more or fewer
 const el = (id) => document.getElementById(id);
 const view = {split: "all", label: "all", page: 1, pages: 1};
 let meta = null;
@@ -54,7 +56,8 @@ function card(sample) {
 
 async function load() {
   try {
-    const query = new URLSearchParams({split: view.split, label: view.label, page: view.page});
+    const query = new URLSearchParams({split: view.split, label: view.label, page: view.page,
+                                       per_page: perPage});
     const data = await get(`/api/samples?${query}`);
     view.page = data.page;
     view.pages = data.pages;

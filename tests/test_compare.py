@@ -1,0 +1,109 @@
+"""Table 2: the metrics, the report on real labels, and (once models land) a real model."""
+
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from labelkit import hangnet, labelled_dataset
+
+from hangnet.data.dataset import Dataset
+from hangnet.errors import HangnetError
+from hangnet.label.compare import (
+    Comparison,
+    class_metrics,
+    compare_with_model,
+    human_comparison,
+    write_report,
+)
+from hangnet.label.labels import open_session
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return labelled_dataset(tmp_path_factory.getbasetemp())
+
+
+def test_class_metrics_match_hand_counts():
+    # 3 hanged, 5 floor. Predictions: hanged right 2, wrong 1; floor right 4, wrong 1.
+    truth = np.array([0, 0, 0, 1, 1, 1, 1, 1])
+    guess = np.array([0, 0, 1, 1, 1, 1, 1, 0])
+    m = class_metrics(truth, guess)
+    assert m["Hanged"].precision == pytest.approx(2 / 3) and m["Hanged"].recall == 2 / 3
+    assert m["Floor"].precision == pytest.approx(4 / 5) and m["Floor"].recall == 4 / 5
+    assert m["Floor"].f1 == pytest.approx(0.8)
+    assert (m["Hanged"].support, m["Floor"].support) == (3, 5)
+    never_hanged = class_metrics(truth, np.ones(8, dtype=int))
+    assert np.isnan(never_hanged["Hanged"].precision) and never_hanged["Hanged"].recall == 0
+
+
+def label(dataset, path, answers, n):
+    """Answer the session's first positions through the real labels file."""
+    _, session = open_session(dataset, path, n, "test", 3, "ada")
+    for position, answer in enumerate(answers):
+        session.answer(position, answer, f"r{position}")
+    session.close()
+
+
+def test_the_report_uses_the_answers_so_far_and_lists_disagreements(dataset, tmp_path):
+    ds = Dataset(dataset)
+    labels = tmp_path / "labels.csv"
+    label(dataset, labels, ["hang", "floor", "floor", "hang", "floor"], n=8)  # 5 of 8
+    floor = ds["floor"]
+    p_floor = np.where(floor == 1, 0.9, 0.1)  # a model that is right everywhere...
+    cmp, parsed = human_comparison(ds, labels, lambda indices: p_floor[indices])
+    assert len(cmp.indices) == 5
+    np.testing.assert_array_equal(cmp.model, cmp.truth)
+    np.testing.assert_array_equal(cmp.human, [0, 1, 1, 0, 1])
+    expected_wrong = cmp.indices[cmp.human != cmp.truth]
+    report = write_report(cmp, ds, parsed, "right-everywhere", tmp_path / "out")
+    text = report.read_text()
+    assert "5 of the session's 8" in text and "right-everywhere" in text
+    human = class_metrics(cmp.truth, cmp.human)["Floor"]
+    row = next(line for line in text.splitlines() if line.startswith("| Human | Floor"))
+    cells = [c.strip() for c in row.split("|")[3:7]]
+    assert cells == [f"{human.precision:.2f}", f"{human.recall:.2f}", f"{human.f1:.2f}",
+                     str(human.support)]  # fmt: skip
+    assert "| 0.80 | 0.90 | 0.85 | 146 |" in text  # the paper's model row beside ours
+    assert (tmp_path / "out" / "confusion.png").read_bytes().startswith(b"\x89PNG")
+    listed = [int(i) for i in re.findall(r"\]\(disagreements/(\d+)\.png\)", text)]
+    assert sorted(listed) == sorted(expected_wrong.tolist())
+    for index in listed:
+        assert (tmp_path / "out" / "disagreements" / f"{index}.png").exists()
+
+
+def test_compare_refuses_a_wrong_or_empty_labels_file_before_any_model(dataset, tmp_path):
+    empty = tmp_path / "empty.csv"
+    label(dataset, empty, [], n=4)
+    with pytest.raises(HangnetError, match="no answers yet"):
+        human_comparison(Dataset(dataset), empty, lambda indices: np.zeros(len(indices)))
+    broken = tmp_path / "broken.csv"
+    label(dataset, broken, ["hang"], n=4)
+    with open(broken, "a") as handle:
+        handle.write("5,1,hang,ada,t,r9\n")
+    result = hangnet("compare", dataset, "--human", broken, "--model", tmp_path / "no-model",
+                     "--out", tmp_path / "out")  # fmt: skip
+    assert result.returncode == 1 and "line 10: answers position 5, expected 1" in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_comparison_checks_its_arrays_line_up():
+    with pytest.raises(ValueError, match="differ in length"):
+        Comparison(np.arange(3), np.zeros(3), np.zeros(3), np.zeros(2))
+
+
+def test_compare_end_to_end_with_a_trained_model(dataset, tmp_path):
+    """Runs once the models branch provides `hangnet.load_model` and `hangnet train`."""
+    hangnet_pkg = pytest.importorskip("hangnet")
+    if not hasattr(hangnet_pkg, "load_model"):
+        pytest.skip("needs hangnet.load_model (the models branch)")
+    model = tmp_path / "model"
+    train = [sys.executable, "-m", "hangnet.cli", "train", str(dataset),
+             "--task", "classification", "--epochs", "1", "--out", str(model)]  # fmt: skip
+    subprocess.run(train, check=True, capture_output=True, timeout=600)
+    labels = tmp_path / "labels.csv"
+    label(dataset, labels, ["floor", "hang", "floor"], n=6)
+    report = compare_with_model(dataset, labels, model, tmp_path / "out")
+    text = report.read_text()
+    assert "3 of the session's 6" in text and (tmp_path / "out" / "confusion.png").exists()
