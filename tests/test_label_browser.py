@@ -95,15 +95,17 @@ def test_label_by_clicks_and_keys_undo_and_resume_after_sigkill(dataset, tmp_pat
     assert len(final.rows) == 8 and {r.labeller for r in final.rows} == {"tester"}
 
 
-def test_the_page_without_the_token_is_refused(dataset, tmp_path, browser):
-    server = CliServer("label", dataset, "--n", 2, "--labels", tmp_path / "l.csv")
+@pytest.mark.parametrize("command", ["label", "view"])
+def test_the_page_without_the_token_is_refused(dataset, tmp_path, browser, command):
+    args = ("--n", 2, "--labels", tmp_path / "l.csv") if command == "label" else ()
+    server = CliServer(command, dataset, *args)
     page = browser.new_page()
     try:
         response = page.goto(server.base + "/")
         assert response.status == 403
         assert "forbidden" in page.inner_text("body")
-        response = page.goto(server.base + "/?token=wrong" + server.token)
-        assert response.status == 403
+        assert page.goto(server.base + "/?token=wrong" + server.token).status == 403
+        assert page.goto(server.url).status == 200  # the printed URL works
     finally:
         server.kill()
         page.close()

@@ -90,4 +90,5 @@ document.addEventListener("keydown", (event) => {
   else if (key === "u" || key === "backspace") { event.preventDefault(); undo(); }
 });
 
+setBusy(true);  // until the first image is in
 call("/api/state").then(render).catch((error) => showMessage(`Cannot reach the server: ${error.message}`));
