@@ -1,8 +1,6 @@
 """Table 2: the metrics, the report on real labels, and (once models land) a real model."""
 
 import re
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -13,7 +11,6 @@ from hangnet.errors import HangnetError
 from hangnet.label.compare import (
     Comparison,
     class_metrics,
-    compare_with_model,
     human_comparison,
     write_report,
 )
@@ -91,19 +88,3 @@ def test_compare_refuses_a_wrong_or_empty_labels_file_before_any_model(dataset, 
 def test_comparison_checks_its_arrays_line_up():
     with pytest.raises(ValueError, match="differ in length"):
         Comparison(np.arange(3), np.zeros(3), np.zeros(3), np.zeros(2))
-
-
-def test_compare_end_to_end_with_a_trained_model(dataset, tmp_path):
-    """Runs once the models branch provides `hangnet.load_model` and `hangnet train`."""
-    hangnet_pkg = pytest.importorskip("hangnet")
-    if not hasattr(hangnet_pkg, "load_model"):
-        pytest.skip("needs hangnet.load_model (the models branch)")
-    model = tmp_path / "model"
-    train = [sys.executable, "-m", "hangnet.cli", "train", str(dataset),
-             "--task", "classification", "--epochs", "1", "--out", str(model)]  # fmt: skip
-    subprocess.run(train, check=True, capture_output=True, timeout=600)
-    labels = tmp_path / "labels.csv"
-    label(dataset, labels, ["floor", "hang", "floor"], n=6)
-    report = compare_with_model(dataset, labels, model, tmp_path / "out")
-    text = report.read_text()
-    assert "3 of the session's 6" in text and (tmp_path / "out" / "confusion.png").exists()

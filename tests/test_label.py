@@ -153,6 +153,7 @@ def test_bad_command_lines_get_one_line_errors(dataset, tmp_path):
             assert result.returncode == 1, result
             assert result.stderr.count("\n") == 1 and "Traceback" not in result.stderr
             assert result.stderr.startswith("hangnet: error: ") and message in result.stderr
+    assert not labels.exists()  # refused before the labels file was touched
 
 
 @pytest.fixture

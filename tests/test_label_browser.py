@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from labelkit import CHROMIUM, CHROMIUM_ARGS, CliServer, labelled_dataset
+from labelkit import CHROMIUM, CHROMIUM_ARGS, CliServer, hangnet, labelled_dataset
 
 from hangnet.data.dataset import Dataset
 from hangnet.label.labels import WITHDRAWN, pick_subset, read_labels
@@ -144,3 +144,36 @@ def test_the_viewer_filters_pages_and_shows_predictions(dataset, browser):
     finally:
         page.close()
         server.close()
+
+
+def test_table2_end_to_end_from_labels_entered_in_the_page(dataset, tmp_path, browser):
+    """A model trained by the project against labels typed into the page.
+
+    Runs once the models branch provides `hangnet.load_model` and `hangnet train`.
+    """
+    hangnet_pkg = pytest.importorskip("hangnet")
+    if not hasattr(hangnet_pkg, "load_model"):
+        pytest.skip("needs hangnet.load_model and hangnet train (the models branch)")
+    model = tmp_path / "model"
+    trained = hangnet("train", dataset, "--task", "classification", "--epochs", 1,
+                      "--out", model, timeout=600)  # fmt: skip
+    assert trained.returncode == 0, trained.stderr
+    labels = tmp_path / "labels.csv"
+    server = CliServer("label", dataset, "--n", 5, "--labels", labels, "--name", "browser")
+    page = browser.new_page()
+    try:
+        page.goto(server.url)
+        for k, key in enumerate("fhff"):  # 4 of the 5: compare says how many it used
+            ready(page, f"{k} / 5")
+            page.keyboard.press(key)
+        ready(page, "4 / 5")
+    finally:
+        server.kill()
+        page.close()
+    out = tmp_path / "report"
+    result = hangnet("compare", dataset, "--human", labels, "--model", model, "--out", out)
+    assert result.returncode == 0, result.stderr
+    text = (out / "report.md").read_text()
+    assert "4 of the session's 5" in text and "| Human | Floor |" in text
+    assert (out / "confusion.png").exists()
+    print(text)  # the Table 2 for the issue's resolution note (pytest -s shows it)

@@ -109,8 +109,12 @@ def label(
 
     from hangnet.label.labelling import run_labelling
 
-    labeller = name if name is not None else getpass.getuser()
-    run_labelling(dataset, labels, n, split, seed, labeller, port, browser, _echo_now)
+    if name is None:
+        try:
+            name = getpass.getuser()
+        except (OSError, KeyError):  # no user name in some containers
+            name = "anonymous"
+    run_labelling(dataset, labels, n, split, seed, name, port, browser, _echo_now)
 
 
 @app.command()

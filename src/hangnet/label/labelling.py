@@ -76,8 +76,9 @@ def run_labelling(
     """Serve the labelling page until Ctrl-C; every answer is already on disk by then."""
     from hangnet.label.server import Server, open_browser
 
+    server = Server(None, port)  # a busy port fails before the labels file is touched
     ds, session = open_session(dataset, labels, n, split, seed, labeller)
-    server = Server(LabelApp(ds, session), port)
+    server.mount(LabelApp(ds, session))
     if session.notice:
         echo(f"{labels}: {session.notice}")
     echo(f"{labels}: {session.position} of {n} answered; labelling as {session.labeller}")

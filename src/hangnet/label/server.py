@@ -152,7 +152,9 @@ class _Handler(BaseHTTPRequestHandler):
 class Server:
     """`app` on 127.0.0.1:`port` (0 = a free port) behind a fresh session token."""
 
-    def __init__(self, app: App, port: int = 0, host: str = "127.0.0.1"):
+    def __init__(self, app: App | None, port: int = 0, host: str = "127.0.0.1"):
+        if not 0 <= port <= 65535:
+            raise HangnetError(f"--port must lie in 0-65535 (got {port}; 0 picks a free one)")
         self.token = secrets.token_urlsafe(18)
         handler = type("Handler", (_Handler,), {"app": app, "token": self.token})
         try:
@@ -166,6 +168,10 @@ class Server:
             raise HangnetError(f"cannot listen on {host}:{port}: {exc.strerror}") from None
         self.httpd.daemon_threads = True
         self.host, self.port = self.httpd.server_address[:2]
+
+    def mount(self, app: App) -> None:
+        """Serve `app` (a port can be claimed first, before the app opens any file)."""
+        self.httpd.RequestHandlerClass.app = app
 
     @property
     def url(self) -> str:
