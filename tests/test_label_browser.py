@@ -85,6 +85,10 @@ def test_label_by_clicks_and_keys_undo_and_resume_after_sigkill(dataset, tmp_pat
         page.keyboard.press("f")
         ready(page, "6 / 6")
         expect(page.locator("#finished")).to_contain_text("All done")
+        page.keyboard.press("Backspace")  # undo from the finish screen, then answer again
+        ready(page, "5 / 6")
+        page.keyboard.press("f")
+        ready(page, "6 / 6")
     finally:
         server.kill()
         page.close()
@@ -92,7 +96,7 @@ def test_label_by_clicks_and_keys_undo_and_resume_after_sigkill(dataset, tmp_pat
     assert [r.answer for r in final.answers] == ["hang", "floor", "floor", "hang", "floor", "floor"]
     assert [r.index for r in final.answers] == subset.tolist()
     assert [r.position for r in final.answers] == list(range(6))
-    assert len(final.rows) == 8 and {r.labeller for r in final.rows} == {"tester"}
+    assert len(final.rows) == 10 and {r.labeller for r in final.rows} == {"tester"}
 
 
 @pytest.mark.parametrize("command", ["label", "view"])
