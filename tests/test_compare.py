@@ -14,7 +14,7 @@ from hangnet.label.compare import (
     human_comparison,
     write_report,
 )
-from hangnet.label.labels import open_session
+from hangnet.label.labels import open_session, pick_subset
 
 
 @pytest.fixture(scope="module")
@@ -35,9 +35,9 @@ def test_class_metrics_match_hand_counts():
     assert np.isnan(never_hanged["Hanged"].precision) and never_hanged["Hanged"].recall == 0
 
 
-def label(dataset, path, answers, n):
+def label(dataset, path, answers, n, seed=3):
     """Answer the session's first positions through the real labels file."""
-    _, session = open_session(dataset, path, n, "test", 3, "ada")
+    _, session = open_session(dataset, path, n, "test", seed, "ada")
     for position, answer in enumerate(answers):
         session.answer(position, answer, f"r{position}")
     session.close()
@@ -46,22 +46,29 @@ def label(dataset, path, answers, n):
 def test_the_report_uses_the_answers_so_far_and_lists_disagreements(dataset, tmp_path):
     ds = Dataset(dataset)
     labels = tmp_path / "labels.csv"
-    label(dataset, labels, ["hang", "floor", "floor", "hang", "floor"], n=8)  # 5 of 8
     floor = ds["floor"]
+    # A subset seed whose first five samples include a hanged one, where there is one.
+    hanged_first = (s for s in range(100) if not floor[pick_subset(ds, "test", 8, s)[:5]].all())
+    seed = next(hanged_first, 3)
+    label(dataset, labels, ["hang", "floor", "floor", "hang", "floor"], n=8, seed=seed)  # 5 of 8
     p_floor = np.where(floor == 1, 0.9, 0.1)  # a model that is right everywhere...
     cmp, parsed = human_comparison(ds, labels, lambda indices: p_floor[indices])
     assert len(cmp.indices) == 5
     np.testing.assert_array_equal(cmp.model, cmp.truth)
     np.testing.assert_array_equal(cmp.human, [0, 1, 1, 0, 1])
+    np.testing.assert_array_equal(cmp.truth, floor[cmp.indices])
     expected_wrong = cmp.indices[cmp.human != cmp.truth]
     report = write_report(cmp, ds, parsed, "right-everywhere", tmp_path / "out")
     text = report.read_text()
     assert "5 of the session's 8" in text and "right-everywhere" in text
-    human = class_metrics(cmp.truth, cmp.human)["Floor"]
-    row = next(line for line in text.splitlines() if line.startswith("| Human | Floor"))
-    cells = [c.strip() for c in row.split("|")[3:7]]
-    assert cells == [f"{human.precision:.2f}", f"{human.recall:.2f}", f"{human.f1:.2f}",
-                     str(human.support)]  # fmt: skip
+    for name in ("Hanged", "Floor"):
+        human = class_metrics(cmp.truth, cmp.human)[name]
+        row = next(line for line in text.splitlines() if line.startswith(f"| Human | {name}"))
+        cells = [c.strip() for c in row.split("|")[3:7]]
+        numbers = [human.precision, human.recall, human.f1]
+        assert cells == [("–" if np.isnan(x) else f"{x:.2f}") for x in numbers] + [
+            str(human.support)
+        ]
     assert "| 0.80 | 0.90 | 0.85 | 146 |" in text  # the paper's model row beside ours
     assert (tmp_path / "out" / "confusion.png").read_bytes().startswith(b"\x89PNG")
     listed = [int(i) for i in re.findall(r"\]\(disagreements/(\d+)\.png\)", text)]
