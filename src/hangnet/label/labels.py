@@ -213,8 +213,11 @@ def read_labels(path: str | Path, subset: np.ndarray | None = None) -> LabelsFil
     if len(lines) <= head or lines[head] != ",".join(COLUMNS):
         raise HangnetError(f"{path} line {head + 1}: expected the column row {','.join(COLUMNS)}")
     rows = []
-    body = csv.reader(io.StringIO("\n".join(lines[head + 1 :])))
-    for number, fields in enumerate(body, start=head + 2):
+    for number, text in enumerate(lines[head + 1 :], start=head + 2):
+        try:
+            fields = next(csv.reader([text]), [])  # one line, one row: the writer quotes no newline
+        except csv.Error as exc:
+            raise HangnetError(f"{path} line {number}: {exc}") from None
         rows.append(_parse_row(path, number, fields))
     answers = _replay(path, rows, subset, key.n)
     return LabelsFile(path, key, rows, answers, len(data) - len(complete))
@@ -252,14 +255,18 @@ class LabelSession:
         self.path = Path(path)
         self.key = key
         self.subset = subset
-        self.labeller = labeller.strip() or "anonymous"
+        self.labeller = " ".join(labeller.split()) or "anonymous"  # one line per row
         self.notice = ""
         self._mutex = threading.Lock()
         if not self.path.exists() or self.path.stat().st_size == 0:
             self._create()
         self._handle = open(self.path, "r+", encoding="utf-8", newline="")  # noqa: SIM115
-        _lock(self._handle)
-        parsed = self._load()
+        try:
+            _lock(self._handle)
+            parsed = self._load()
+        except BaseException:
+            self._handle.close()
+            raise
         self._answers = list(parsed.answers)
         self._requests = parsed.requests
         self._handle.seek(0, os.SEEK_END)
