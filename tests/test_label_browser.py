@@ -143,7 +143,7 @@ def test_the_viewer_filters_pages_and_shows_predictions(dataset, browser):
         expect(page.locator("#count")).to_have_text(f"{len(test)} samples")
         first = page.locator(".card").first
         expect(first).to_have_attribute("data-index", str(test[0]))
-        expect(first.locator(".prediction")).to_contain_text(f"{p_floor[test[0]]:.2f}")
+        expect(first).to_contain_text(f"model P(floor) {p_floor[test[0]]:.2f}")
         expect(first.locator("svg polyline")).to_have_count(1)
     finally:
         page.close()

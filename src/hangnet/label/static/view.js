@@ -40,16 +40,16 @@ function card(sample) {
   if (sample.p_floor !== null && sample.p_floor !== undefined) {
     const predicted = sample.p_floor > 0.5 ? 1 : 0;
     const wrong = predicted !== sample.floor ? " wrong" : "";
-    prediction = `<span class="tag prediction ${labelName(predicted)}${wrong}"
-      title="model P(floor) = ${sample.p_floor.toFixed(2)}">model ${sample.p_floor.toFixed(2)}</span>`;
+    prediction = `<div class="meta"><span class="index">model P(floor) ${sample.p_floor.toFixed(2)}</span>
+      <span class="tag prediction ${labelName(predicted)}${wrong}">${labelName(predicted)}</span></div>`;
   }
   const split = sample.split ? ` · ${sample.split}` : "";
   div.innerHTML = `
     <img loading="lazy" alt="depth image of sample ${sample.index}"
       src="/api/depth/${sample.index}.png?token=${encodeURIComponent(token)}">
     <div class="meta"><span class="index">#${sample.index}${split}</span>
-      <span><span class="tag truth ${labelName(sample.floor)}">${labelName(sample.floor)}</span>
-      ${prediction}</span></div>
+      <span class="tag truth ${labelName(sample.floor)}">${labelName(sample.floor)}</span></div>
+    ${prediction}
     ${trajectory(sample.com_z, sample.floor)}`;
   return div;
 }
@@ -97,7 +97,7 @@ get("/api/meta").then((m) => {
   document.title = `hangnet · ${m.dataset}`;
   el("split").disabled = !m.has_split;
   el("legend").textContent = m.has_model
-    ? "Left tag: the truth; right tag: the model's P(floor), outlined where it is wrong." : "";
+    ? "First tag: the truth; second: the model's answer, outlined where it is wrong." : "";
   load();
 }).catch((error) => {
   el("message").textContent = `Cannot reach the server: ${error.message}`;
