@@ -87,6 +87,96 @@ def split(
     typer.echo(f"{dataset}: train {counts[0]}  val {counts[1]}  test {counts[2]} (seed {seed})")
 
 
+@app.command()
+def train(
+    dataset: Path,
+    task: str = typer.Option(..., "--task", help="classification, regression or multi"),
+    out: Path = typer.Option(..., "--out", help="Model directory (a sweep: a folder of t*/)"),
+    epochs: int = typer.Option(None, "--epochs", help="Epochs (default 10, paper 4.1.1)"),
+    batch_size: int = typer.Option(None, "--batch-size", help="Batch size (default 32)"),
+    lr: float = typer.Option(None, "--lr", help="Adam learning rate (default 1e-4)"),
+    seed: int = typer.Option(0, "--seed", help="Weights and batch order seed"),
+    time_step: int = typer.Option(None, "--time-step", help="Regression: frame (default 50)"),
+    sweep: bool = typer.Option(False, "--sweep", help="Regression: one model per t=0,10,..,50"),
+    all_steps: bool = typer.Option(False, "--all-steps", help="Regression: sweep all 51 steps"),
+    l2: float = typer.Option(None, "--l2", help="L2 strength (classification default 0.01)"),
+    channels_last: bool = typer.Option(False, "--channels-last", help="NHWC memory layout"),
+    bf16: bool = typer.Option(False, "--bf16", help="bfloat16 autocast for the forward pass"),
+    device: str = typer.Option("cpu", "--device", help="cpu or cuda"),
+    threads: int = typer.Option(0, "--threads", help="CPU threads (0: all cores)"),
+) -> None:
+    """Train HANGnet (regression), HANGnet_classify or the multi-head net; resumes if killed."""
+    from hangnet.models.nets import ARCHITECTURE_FOR_TASK, parameter_report
+    from hangnet.train.config import TrainConfig
+    from hangnet.train.trainer import train as run
+    from hangnet.train.trainer import train_sweep
+
+    if (sweep or all_steps) and task != "regression":
+        raise HangnetError("--sweep and --all-steps apply to --task regression only")
+    if (sweep or all_steps) and time_step is not None:
+        raise HangnetError("give --time-step or --sweep/--all-steps, not both")
+    cfg = TrainConfig.for_task(task, epochs=epochs, batch_size=batch_size, lr=lr, seed=seed,
+                               time_step=time_step, l2=l2, channels_last=channels_last,
+                               bf16=bf16)  # fmt: skip
+    from hangnet.data.dataset import Dataset
+
+    cam = Dataset(dataset).attrs["camera"]
+    typer.echo(parameter_report(ARCHITECTURE_FOR_TASK[task], (cam["height"], cam["width"])))
+    if sweep or all_steps:
+        steps = list(range(51)) if all_steps else [0, 10, 20, 30, 40, 50]
+        dirs = train_sweep(dataset, out, steps, cfg, device, threads or None)
+        typer.echo(f"wrote {len(dirs)} models under {out}")
+    else:
+        typer.echo(f"wrote {run(dataset, out, cfg, device, threads or None)}")
+
+
+@app.command()
+def evaluate(
+    dataset: Path,
+    models: list[Path] = typer.Argument(..., help="Model directories or sweep folders"),
+    out: Path = typer.Option(Path("report"), "--out", help="Report folder"),
+) -> None:
+    """Table 1, Figs. 4-6, ROC/PR, calibration and baselines on the test split."""
+    from hangnet.eval.report import evaluate as run
+
+    typer.echo(f"wrote {run(dataset, models, out) / 'report.md'}")
+
+
+@app.command()
+def predict(
+    model: Path,
+    files: list[Path] = typer.Argument(..., help="16-bit PNG (mm) or .npy (float m, uint16 mm)"),
+    as_json: bool = typer.Option(False, "--json", help="One JSON object per line"),
+) -> None:
+    """Predict hanged/floor (or the position) for depth images."""
+    import json
+
+    from hangnet.models.depth_input import read_depth_file
+    from hangnet.models.files import load_model
+    from hangnet.models.predict_text import describe
+
+    loaded = load_model(model)
+    for path in files:
+        depth_mm = read_depth_file(path)
+        result = loaded.predict_mm(depth_mm)
+        for i, row in enumerate(describe(result)):
+            name = str(path) if len(result[next(iter(result))]) == 1 else f"{path}[{i}]"
+            typer.echo(json.dumps({"file": name, **row}) if as_json else f"{name}: {row['text']}")
+
+
+@app.command()
+def export(
+    model: Path,
+    onnx: Path = typer.Option(..., "--onnx", help="ONNX file to write"),
+) -> None:
+    """Export a model to ONNX and check its outputs against PyTorch (onnxruntime)."""
+    from hangnet.models.export import export_onnx
+
+    diffs = export_onnx(model, onnx)
+    worst = ", ".join(f"{k} {v:.1e}" for k, v in diffs.items())
+    typer.echo(f"wrote {onnx}; max |onnxruntime - torch|: {worst}")
+
+
 @app.command("config")
 def show_config(
     preset: str = typer.Option("paper", "--preset"),
@@ -112,7 +202,7 @@ def main() -> None:
         typer.echo(f"hangnet: error: {exc}", err=True)
         sys.exit(1)
     except KeyboardInterrupt:
-        typer.echo("hangnet: interrupted; finished samples are kept, rerun to resume", err=True)
+        typer.echo("hangnet: interrupted; rerun the same command to resume", err=True)
         sys.exit(130)
 
 

@@ -1,0 +1,259 @@
+"""`hangnet evaluate`: a report folder a researcher can paste from.
+
+Every model is evaluated on the dataset's test split. Classifiers (HANGnet_classify
+and the multi-head net's P(floor)) give Table 1, Fig. 6, ROC/PR curves and a
+reliability diagram, beside two baselines fitted on the train split: the
+majority class, and logistic regression on the pin location. Regression models
+(one directory, or a sweep folder of t00, t10, ...) and the multi-head net's
+trajectory give Figs. 4 and 5. All numbers also go to `metrics.json`, and each
+model's test metrics into its own `model.json`.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from hangnet.data.dataset import Dataset
+from hangnet.data.split import split_indices
+from hangnet.errors import HangnetError
+from hangnet.eval import plots
+from hangnet.eval.metrics import (
+    CLASS_NAMES,
+    classification_metrics,
+    logistic_baseline,
+    majority_baseline,
+    regression_errors,
+)
+from hangnet.models.files import META, Model, load_model, update_metrics
+from hangnet.train.data import load_splits, require_nonempty
+
+PAPER_TABLE_1 = {  # paper, Table 1: 3000 test items
+    "hanged": {"precision": 0.51, "recall": 0.32, "f1": 0.39, "support": 819},
+    "floor": {"precision": 0.78, "recall": 0.88, "f1": 0.83, "support": 2181},
+}
+
+
+def resolve_models(paths: list[Path]) -> list[tuple[Path, Model]]:
+    """Model directories, with sweep folders (t00/, t10/, ...) expanded in time order."""
+    found = []
+    for path in paths:
+        path = Path(path)
+        if (path / META).is_file():
+            found.append((path, load_model(path)))
+            continue
+        subdirs = sorted(p for p in path.glob("t*") if (p / META).is_file())
+        if not subdirs:
+            raise HangnetError(f"{path}: neither a model directory nor a folder of t*/ models")
+        found += [(p, load_model(p)) for p in subdirs]
+    if not found:
+        raise HangnetError("give at least one model directory to evaluate")
+    return found
+
+
+def evaluate(dataset: str | Path, model_dirs: list[Path], out: str | Path) -> Path:
+    """Evaluate models on the test split and write out/report.md, figures and metrics.json."""
+    out = Path(out)
+    models = resolve_models(model_dirs)
+    data = load_splits(dataset, ("test",))
+    test = require_nonempty(data, "test")
+    ds = Dataset(dataset)
+    train_idx = split_indices(ds, "train")
+    for path, model in models:
+        if model.input_hw != data.input_hw:
+            raise HangnetError(
+                f"{path}: model input {model.input_hw[0]}x{model.input_hw[1]}, dataset images "
+                f"{data.input_hw[0]}x{data.input_hw[1]}"
+            )
+    out.mkdir(parents=True, exist_ok=True)
+
+    classifiers, scores, sweep, multi_rows, notes = {}, {}, [], {}, []
+    for path, model in models:
+        name = model_name(path, model)
+        trained_on = model.meta.get("dataset", {}).get("content_hash")
+        if trained_on != data.content_hash:
+            notes.append(f"`{name}` was trained on another dataset (content hash differs).")
+        pred = model.predict_preprocessed(test.images)
+        test_metrics = {}
+        if "p_floor" in pred:
+            m = classification_metrics(test.floor, pred["p_floor"])
+            classifiers[name], scores[name] = m, (test.floor, pred["p_floor"])
+            test_metrics["classification"] = m
+        if model.task == "regression":
+            errors = regression_errors(pred["com"], test.com[:, model.time_step])
+            sweep.append(sweep_row(model, errors))
+            test_metrics["regression"] = errors
+        if model.task == "multi":
+            rows = [{"t": t, "test": regression_errors(pred["trajectory"][:, t], test.com[:, t])}
+                    for t in range(test.com.shape[1])]  # fmt: skip
+            multi_rows[name] = rows
+            test_metrics["trajectory_mse_per_t"] = [r["test"]["mse"] for r in rows]
+        update_metrics(path, "test", test_metrics)
+    sweep.sort(key=lambda r: r["t"])
+
+    baselines = baseline_metrics(ds, train_idx, test)
+    figures = write_figures(out, classifiers, scores, baselines, sweep, multi_rows)
+    summary = {
+        "dataset": data.describe(),
+        "models": {model_name(p, m): str(p) for p, m in models},
+        "classifiers": classifiers,
+        "baselines": {k: v["metrics"] for k, v in baselines.items()},
+        "time_sweep": sweep,
+        "multi_trajectory": multi_rows,
+        "figures": [f.name for f in figures],
+    }
+    (out / "metrics.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (out / "report.md").write_text(markdown(summary, notes))
+    return out
+
+
+def model_name(path: Path, model: Model) -> str:
+    label = model.meta["architecture"]
+    if model.task == "regression":
+        label += f" t={model.time_step}"
+    return f"{label} ({path.name})"
+
+
+def sweep_row(model: Model, errors: dict) -> dict:
+    """One time step: train and val MSE from training, at the selected epoch; test MSE here."""
+    chosen = model.meta["history"][model.meta["selected_epoch"] - 1]
+    return {"t": model.time_step, "train_mse": chosen["train_mse"], "val_mse": chosen["val_mse"],
+            "test": errors}  # fmt: skip
+
+
+def baseline_metrics(ds: Dataset, train_idx: np.ndarray, test) -> dict:
+    floor, pin = ds["floor"], ds["pin_xyz"]
+    out = {"majority class": majority_baseline(floor[train_idx], len(test))}
+    logistic = logistic_baseline(pin[train_idx], floor[train_idx], test.pin_xyz)
+    if logistic is not None:
+        out["logistic regression on pin_xyz"] = logistic
+    return {name: {"p_floor": p, "metrics": classification_metrics(test.floor, p)}
+            for name, p in out.items()}  # fmt: skip
+
+
+def write_figures(out, classifiers, scores, baselines, sweep, multi_rows) -> list[Path]:
+    figures = []
+    with_baselines = classifiers | {f"baseline: {k}": v["metrics"] for k, v in baselines.items()}
+    if classifiers:
+        figures.append(plots.confusion_matrices(with_baselines, out / "fig6_confusion.png"))
+        curves = scores | {f"baseline: {k}": (next(iter(scores.values()))[0], v["p_floor"])
+                           for k, v in baselines.items() if k != "majority class"}  # fmt: skip
+        figures.append(plots.roc_pr_curves(curves, out / "roc_pr.png"))
+        figures.append(plots.reliability(classifiers, out / "reliability.png"))
+    if sweep or multi_rows:
+        figures.append(plots.time_sweep_mse(sweep, multi_rows, out / "fig4_mse_vs_t.png"))
+        figures.append(plots.time_sweep_axes(sweep, multi_rows, out / "fig5_axis_mse_vs_t.png"))
+    return figures
+
+
+def _f(value, digits: int = 3) -> str:
+    return "n/a" if value is None else f"{value:.{digits}f}"
+
+
+def table_1(m: dict, with_paper: bool) -> list[str]:
+    head = "| class | precision | recall | F1 | support |"
+    rule = "|---|---|---|---|---|"
+    if with_paper:
+        head += " paper precision | paper recall | paper F1 | paper support |"
+        rule += "---|---|---|---|"
+    lines = [head, rule]
+    for name in CLASS_NAMES:
+        c = m["per_class"][name]
+        row = (
+            f"| {name} | {c['precision']:.2f} | {c['recall']:.2f} | {c['f1']:.2f} "
+            f"| {c['support']} |"
+        )
+        if with_paper:
+            p = PAPER_TABLE_1[name]
+            row += f" {p['precision']:.2f} | {p['recall']:.2f} | {p['f1']:.2f} | {p['support']} |"
+        lines.append(row)
+    return lines
+
+
+def markdown(s: dict, notes: list[str]) -> str:
+    d = s["dataset"]
+    n_test = d["sizes"]["test"]
+    lines = [
+        "# hangnet evaluation report",
+        "",
+        f"Dataset `{d['path']}` (content hash `{d['content_hash'][:16]}`), split seed "
+        f"{d['split_seed']}; test split: {n_test} samples, "
+        f"floor rate {_f(d['floor_rate']['test'])}.",
+        "",
+        *[f"- Note: {n}" for n in notes],
+        "",
+    ]
+    lines += classification_section(s)
+    lines += regression_section(s)
+    return "\n".join(lines) + "\n"
+
+
+def classification_section(s: dict) -> list[str]:
+    if not s["classifiers"]:
+        return []
+    lines = ["## Classification (paper, Table 1 and Fig. 6)", ""]
+    for name, m in s["classifiers"].items():
+        lines += [f"### {name}", "", *table_1(m, with_paper=True), ""]
+    lines += ["## Baselines (fitted on the train split)", ""]
+    for name, m in s["baselines"].items():
+        lines += [f"### {name}", "", *table_1(m, with_paper=False), ""]
+    lines += [
+        "## Beyond the paper: ranking and calibration",
+        "",
+        "P(floor) > 0.5 means floor. PR-AUC is the average precision; 'hanged' takes the "
+        "minority class as positive. ECE: 10 equal-width bins of P(floor).",
+        "",
+        "| model | accuracy | balanced acc. | ROC-AUC | PR-AUC floor | PR-AUC hanged | ECE |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    rows = s["classifiers"] | {f"baseline: {k}": v for k, v in s["baselines"].items()}
+    for name, m in rows.items():
+        lines.append(
+            f"| {name} | {_f(m['accuracy'])} | {_f(m['balanced_accuracy'])} | {_f(m['roc_auc'])} "
+            f"| {_f(m['pr_auc_floor'])} | {_f(m['pr_auc_hanged'])} | {_f(m['ece'])} |"
+        )
+    lines += [
+        "",
+        "![Fig. 6: confusion matrices](fig6_confusion.png)",
+        "",
+        "![ROC and precision-recall curves](roc_pr.png)",
+        "",
+        "![Reliability diagram](reliability.png)",
+        "",
+    ]
+    return lines
+
+
+def regression_section(s: dict) -> list[str]:
+    if not (s["time_sweep"] or s["multi_trajectory"]):
+        return []
+    lines = [
+        "## Regression: the time sweep (paper, Figs. 4 and 5)",
+        "",
+        "MSE is the mean over samples and the three axes of the squared error, in m². Train "
+        "and val MSE are from training, at the selected epoch (train: the mean over that "
+        "epoch's batches); test MSE is measured here.",
+        "",
+    ]
+    if s["time_sweep"]:
+        lines += ["| t | train MSE | val MSE | test MSE | test MSE X | test MSE Y | test MSE Z |",
+                  "|---|---|---|---|---|---|---|"]  # fmt: skip
+        for r in s["time_sweep"]:
+            x, y, z = r["test"]["mse_xyz"]
+            lines.append(f"| {r['t']} | {r['train_mse']:.5f} | {r['val_mse']:.5f} | "
+                         f"{r['test']['mse']:.5f} | {x:.5f} | {y:.5f} | {z:.5f} |")  # fmt: skip
+        lines.append("")
+    for name, rows in s["multi_trajectory"].items():
+        steps = sorted({r["t"] for r in s["time_sweep"]}) or list(range(0, len(rows), 10))
+        lines += [f"### {name}: trajectory head", "", "| t | test MSE | X | Y | Z |",
+                  "|---|---|---|---|---|"]  # fmt: skip
+        for t in steps:
+            m = rows[t]["test"]
+            x, y, z = m["mse_xyz"]
+            lines.append(f"| {t} | {m['mse']:.5f} | {x:.5f} | {y:.5f} | {z:.5f} |")
+        lines.append("")
+    lines += ["![Fig. 4: MSE against t](fig4_mse_vs_t.png)", "",
+              "![Fig. 5: per-axis MSE against t](fig5_axis_mse_vs_t.png)", ""]  # fmt: skip
+    return lines

@@ -1,0 +1,71 @@
+"""ONNX export of a model directory, checked against PyTorch with onnxruntime.
+
+The exported graph takes the *preprocessed* image, float32 [N, 1, H, W] in
+[0, 1] (hangnet.data.preprocess.preprocess_depth), with a dynamic batch axis,
+and returns what `Model.predict` returns: p_floor (a probability, not a
+logit), com or trajectory.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from hangnet.errors import HangnetError
+from hangnet.models.files import load_model
+from hangnet.models.nets import probabilities
+
+TOLERANCE = 1e-4  # float32 kernels differ between runtimes in the last bits
+
+
+class Deployed(torch.nn.Module):
+    """The net with the sigmoid applied and outputs in a fixed order."""
+
+    def __init__(self, net: torch.nn.Module):
+        super().__init__()
+        self.net = net
+        self.names: list[str] = []
+
+    def forward(self, x: torch.Tensor):
+        shown = probabilities(self.net(x))
+        self.names = sorted(shown)
+        return tuple(shown[k] for k in self.names)
+
+
+def export_onnx(model_dir: str | Path, out: str | Path, check: bool = True) -> dict:
+    """Write `out` and return the largest absolute difference from PyTorch per output."""
+    model = load_model(model_dir)
+    wrapper = Deployed(model.net).eval()
+    h, w = model.input_hw
+    example = torch.rand(2, 1, h, w, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        reference = wrapper(example)
+    names = wrapper.names
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    torch.onnx.export(
+        wrapper,
+        (example,),
+        str(out),
+        input_names=["depth"],
+        output_names=names,
+        dynamic_axes={"depth": {0: "n"}, **{k: {0: "n"} for k in names}},
+        dynamo=False,
+    )
+    if not check:
+        return {}
+    return compare_with_torch(out, example.numpy(), dict(zip(names, reference)))
+
+
+def compare_with_torch(onnx_path: Path, x: np.ndarray, reference: dict) -> dict:
+    import onnxruntime as ort
+
+    session = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+    got = dict(zip([o.name for o in session.get_outputs()], session.run(None, {"depth": x})))
+    diffs = {k: float(np.abs(got[k] - v.numpy()).max()) for k, v in reference.items()}
+    worst = max(diffs.values())
+    if worst > TOLERANCE:
+        raise HangnetError(f"{onnx_path}: ONNX outputs differ from PyTorch by {worst:.2e}")
+    return diffs

@@ -1,0 +1,1 @@
+"""Training (paper, section 4): losses, in-memory splits, the loop, checkpoints."""

@@ -1,0 +1,311 @@
+"""Training as in the paper's section 4: Adam, the eq. 1 or weighted BCE loss, epochs of batches.
+
+The run is deterministic for a seed on a given machine: the weights start
+from `torch.manual_seed(seed)` and epoch e visits the training samples in the
+order `default_rng([seed, e]).permutation(n)`. After every epoch a checkpoint
+(weights, Adam state, history, best epoch) replaces the previous one, so a
+killed run started again with the same command continues after the last
+finished epoch and ends with the same weights as an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from contextlib import nullcontext
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from hangnet.data.dataset import config_difference
+from hangnet.errors import HangnetError
+from hangnet.models.files import save_model
+from hangnet.models.nets import ARCHITECTURE_FOR_TASK, build
+from hangnet.train.config import TrainConfig
+from hangnet.train.data import LoadedData, Split, load_splits, require_nonempty
+from hangnet.train.losses import (
+    balanced_class_weights,
+    l2_penalty,
+    weighted_bce,
+    weighted_squared_error,
+)
+
+CHECKPOINT = "checkpoint.pt"
+EVAL_BATCH = 256
+
+
+def pick_device(device: str) -> torch.device:
+    if device not in ("cpu", "cuda"):
+        raise HangnetError(f"--device must be cpu or cuda (got {device!r})")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise HangnetError("--device cuda: no CUDA device is available here; use --device cpu")
+    return torch.device(device)
+
+
+def targets(split: Split, cfg: TrainConfig, idx: np.ndarray | slice) -> dict[str, torch.Tensor]:
+    """The tensors a task's loss compares the outputs with."""
+    if cfg.task == "regression":
+        return {"com": torch.from_numpy(split.com[idx, cfg.time_step])}
+    floor = {"floor": torch.from_numpy(split.floor[idx].astype(np.int64))}
+    if cfg.task == "classification":
+        return floor
+    return floor | {"trajectory": torch.from_numpy(split.com[idx])}
+
+
+def data_loss(out: dict, tgt: dict, cfg: TrainConfig, class_weights) -> torch.Tensor:
+    """The task's loss without the L2 term (what validation compares)."""
+    if cfg.task == "regression":
+        return weighted_squared_error(out["com"].float(), tgt["com"], cfg.loss_weights)
+    bce = weighted_bce(out["floor_logit"].float(), tgt["floor"], class_weights)
+    if cfg.task == "classification":
+        return bce
+    traj = weighted_squared_error(out["trajectory"].float(), tgt["trajectory"], cfg.loss_weights)
+    return traj + cfg.floor_loss_weight * bce
+
+
+class Runner:
+    """Moves batches to the device in the configured layout and precision."""
+
+    def __init__(self, net: torch.nn.Module, cfg: TrainConfig, device: torch.device):
+        self.cfg, self.device = cfg, device
+        self.net = net.to(device)
+        if cfg.channels_last:
+            self.net = self.net.to(memory_format=torch.channels_last)
+
+    def __call__(self, images: np.ndarray) -> dict[str, torch.Tensor]:
+        x = torch.from_numpy(np.ascontiguousarray(images))[:, None].to(self.device)
+        if self.cfg.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        bf16 = torch.autocast(self.device.type, dtype=torch.bfloat16)
+        with bf16 if self.cfg.bf16 else nullcontext():
+            return self.net(x)
+
+    @torch.no_grad()
+    def outputs(self, images: np.ndarray) -> dict[str, torch.Tensor]:
+        """Raw outputs for a whole split, in eval batches, on the CPU in float32."""
+        self.net.eval()
+        parts: dict[str, list] = {}
+        for start in range(0, len(images), EVAL_BATCH):
+            for key, value in self(images[start : start + EVAL_BATCH]).items():
+                parts.setdefault(key, []).append(value.float().cpu())
+        self.net.train()
+        return {key: torch.cat(values) for key, values in parts.items()}
+
+
+def validation_metrics(run: Runner, split: Split, cfg: TrainConfig, class_weights) -> dict:
+    out = run.outputs(split.images)
+    tgt = targets(split, cfg, slice(None))
+    metrics = {"val_loss": float(data_loss(out, tgt, cfg, class_weights))}
+    if "com" in out:
+        sq = ((out["com"] - tgt["com"]) ** 2).mean(0)
+        metrics |= {"val_mse": float(sq.mean()), "val_mse_xyz": sq.tolist()}
+    if "trajectory" in out:
+        sq = ((out["trajectory"] - tgt["trajectory"]) ** 2).mean((0, 2))
+        metrics |= {"val_mse_per_t": sq.tolist(), "val_mse": float(sq.mean())}
+    if "floor_logit" in out:
+        pred = (out["floor_logit"] > 0).long()
+        truth = tgt["floor"]
+        recalls = [
+            float((pred[truth == c] == c).float().mean()) for c in (0, 1) if (truth == c).any()
+        ]
+        metrics |= {
+            "val_accuracy": float((pred == truth).float().mean()),
+            "val_balanced_accuracy": float(np.mean(recalls)) if recalls else float("nan"),
+        }
+    return metrics
+
+
+def train_epoch(run, opt, split, cfg, class_weights, epoch, progress) -> dict:
+    n = len(split)
+    order = np.random.default_rng([cfg.seed, epoch]).permutation(n)
+    total = {"loss": 0.0, "sq": 0.0}
+    t0 = time.perf_counter()
+    bar = tqdm(total=n, unit="img", desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress,
+               leave=False, dynamic_ncols=True)  # fmt: skip
+    for start in range(0, n, cfg.batch_size):
+        idx = np.sort(order[start : start + cfg.batch_size])
+        out = run(split.images[idx])
+        tgt = targets(split, cfg, idx)
+        loss = data_loss(out, tgt, cfg, class_weights)
+        if cfg.l2:
+            loss = loss + l2_penalty(run.net, cfg.l2)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        total["loss"] += loss.item() * len(idx)
+        if "com" in out:
+            sq_err = (out["com"].detach().float() - tgt["com"]) ** 2
+            total["sq"] += sq_err.mean().item() * len(idx)
+        bar.update(len(idx))
+        bar.set_postfix(loss=f"{loss.item():.4f}",
+                        img_s=f"{(start + len(idx)) / (time.perf_counter() - t0):.0f}")  # fmt: skip
+    bar.close()
+    seconds = time.perf_counter() - t0
+    record = {"epoch": epoch + 1, "train_loss": total["loss"] / n, "seconds": seconds,
+              "images_per_s": n / seconds}  # fmt: skip
+    if cfg.task == "regression":
+        record["train_mse"] = total["sq"] / n
+    return record
+
+
+def identity(cfg: TrainConfig, data: LoadedData) -> dict:
+    """What a checkpoint must match to be resumed."""
+    return {"train": cfg.to_dict(), "dataset_content_hash": data.content_hash}
+
+
+def load_checkpoint(path: Path, expected: dict) -> dict | None:
+    if not path.exists():
+        return None
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # noqa: BLE001 - a torn or foreign file
+        message = f"{path}: unreadable checkpoint ({exc}); delete it to start over"
+        raise HangnetError(message) from None
+    diff = config_difference(ckpt["identity"], expected)
+    if diff:
+        raise HangnetError(
+            f"{path} was written by a different training run ({diff}); "
+            "use another --out, or delete the checkpoint to start over"
+        )
+    return ckpt
+
+
+def save_checkpoint(path: Path, state: dict) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)  # atomic: a kill leaves the old checkpoint or the new one
+
+
+def fit(
+    data: LoadedData,
+    out: str | Path,
+    cfg: TrainConfig,
+    device: str = "cpu",
+    progress: bool = True,
+    on_epoch_end: Callable[[dict], None] | None = None,
+) -> Path:
+    """Train one model on loaded splits, writing checkpoints and the model directory `out`."""
+    cfg.check(data.n_frames)
+    train_split, val_split = require_nonempty(data, "train"), require_nonempty(data, "val")
+    dev = pick_device(device)
+    if dev.type == "cuda":
+        torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark = True, False
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt_path = out / CHECKPOINT
+    expected = identity(cfg, data)
+    ckpt = load_checkpoint(ckpt_path, expected)
+
+    torch.manual_seed(cfg.seed)
+    architecture = ARCHITECTURE_FOR_TASK[cfg.task]
+    run = Runner(build(architecture, data.input_hw), cfg, dev)
+    opt = torch.optim.Adam(run.net.parameters(), lr=cfg.lr)
+    history, best = [], None
+    if ckpt:
+        run.net.load_state_dict(ckpt["net"])
+        opt.load_state_dict(ckpt["opt"])
+        history, best = ckpt["history"], ckpt["best"]
+    class_weights = balanced_class_weights(train_split.floor)
+
+    for epoch in range(len(history), cfg.epochs):
+        record = train_epoch(run, opt, train_split, cfg, class_weights, epoch, progress)
+        record |= validation_metrics(run, val_split, cfg, class_weights)
+        history.append(record)
+        if best is None or record["val_loss"] < best["val_loss"]:
+            state = {k: v.detach().cpu().clone() for k, v in run.net.state_dict().items()}
+            best = {"epoch": record["epoch"], "val_loss": record["val_loss"], "state": state}
+        progress_state = {"identity": expected, "net": run.net.state_dict(),
+                          "opt": opt.state_dict(), "history": history, "best": best}  # fmt: skip
+        save_checkpoint(ckpt_path, progress_state)
+        if progress:
+            tqdm.write(epoch_line(record))
+        if on_epoch_end:
+            on_epoch_end(record)
+
+    chosen = best["epoch"] if cfg.select == "best_val" else history[-1]["epoch"]
+    final = build(architecture, data.input_hw)
+    if cfg.select == "best_val":
+        final.load_state_dict(best["state"])
+    else:
+        final.load_state_dict({k: v.cpu() for k, v in run.net.state_dict().items()})
+    meta = {
+        "architecture": architecture,
+        "input_hw": data.input_hw,
+        "task": cfg.task,
+        "time_step": cfg.time_step,
+        "frame_dt_s": data.frame_dt_s,
+        "training": cfg.to_dict()
+        | {
+            "device": device,
+            "threads": torch.get_num_threads(),
+            "class_weights": list(class_weights),
+        },  # fmt: skip
+        "dataset": data.describe(),
+        "history": history,
+        "selected_epoch": chosen,
+        "metrics": {"val": {k: v for k, v in history[chosen - 1].items() if k.startswith("val")}},
+    }
+    save_model(out, final, meta)
+    return out
+
+
+def epoch_line(record: dict) -> str:
+    parts = [f"epoch {record['epoch']}", f"loss {record['train_loss']:.4f}",
+             f"val_loss {record['val_loss']:.4f}"]  # fmt: skip
+    for key in ("val_mse", "val_accuracy", "val_balanced_accuracy"):
+        if key in record:
+            parts.append(f"{key} {record[key]:.4f}")
+    parts.append(f"{record['images_per_s']:.0f} img/s")
+    return "  ".join(parts)
+
+
+def set_threads(threads: int | None) -> None:
+    """All cores by default."""
+    torch.set_num_threads(threads if threads else os.cpu_count() or 1)
+
+
+def train(
+    dataset: str | Path,
+    out: str | Path,
+    cfg: TrainConfig,
+    device: str = "cpu",
+    threads: int | None = None,
+    progress: bool = True,
+    on_epoch_end: Callable[[dict], None] | None = None,
+) -> Path:
+    """Load a split dataset's train and val splits and train one model into `out`."""
+    set_threads(threads)
+    data = load_splits(dataset, ("train", "val"))
+    return fit(data, out, cfg, device, progress, on_epoch_end)
+
+
+def sweep_dir(out: Path, t: int) -> Path:
+    return out / f"t{t:02d}"
+
+
+def train_sweep(
+    dataset: str | Path,
+    out: str | Path,
+    steps: list[int],
+    cfg: TrainConfig,
+    device: str = "cpu",
+    threads: int | None = None,
+    progress: bool = True,
+) -> list[Path]:
+    """Regression models for each time step (Figs. 4 and 5), into out/t00, out/t10, ...
+
+    The data are loaded once for all of them; each model resumes on its own.
+    """
+    set_threads(threads)
+    data = load_splits(dataset, ("train", "val"))
+    dirs = []
+    for t in steps:
+        step_cfg = replace(cfg, time_step=t)
+        if progress:
+            tqdm.write(f"time step {t}")
+        dirs.append(fit(data, sweep_dir(Path(out), t), step_cfg, device, progress))
+    return dirs
