@@ -5,7 +5,8 @@ training and evaluation read it exactly as they read a generated dataset.
 The simulator is too slow for the model tests on 2 cores and hangs almost
 no garments yet; here the garment hangs iff its pin is within 0.15 m of the
 bar's centre (|y| < 0.15, about 30 %), and the depth image shows a patch whose
-column follows y and whose row follows z, so a CNN can learn the label.
+column follows y, whose row follows z and whose depth follows |y|, so a CNN
+can learn the label.
 """
 
 from __future__ import annotations
@@ -27,12 +28,18 @@ def toy_batch(n: int, hw: tuple[int, int], seed: int, n_failed: int = 0) -> Tria
     rng = np.random.default_rng(seed)
     h, w = hw
     pin = rng.normal((0.0, 0.0, 1.5), (0.01, 0.4, 0.2), size=(n, 3)).astype(np.float32)
+    # A margin around the decision boundary, so that 32 samples can be fitted exactly.
+    y = np.abs(pin[:, 1])
+    pin[:, 1] = np.sign(pin[:, 1]) * np.where(
+        (y > 0.1) & (y < 0.2), np.where(y < 0.15, 0.1, 0.2), y
+    )
     hanged = np.abs(pin[:, 1]) < 0.15
     depth = np.zeros((n, h, w), dtype=np.uint16)  # 0 = no return (background)
     for i, (_, y, z) in enumerate(pin):
         col = int(np.clip((0.5 + y / 2.0) * w, 0, w - 1))
         row = int(np.clip((0.5 - (z - 1.5) / 1.0) * h, 0, h - 1))
-        depth[i, max(0, row - h // 8) : row + h // 8, max(0, col - w // 8) : col + w // 8] = 1500
+        near = min(1900, 600 + 1000 * abs(y))  # the patch's depth also tells |y|
+        depth[i, max(0, row - h // 8) : row + h // 8, max(0, col - w // 8) : col + w // 8] = near
     start = pin - np.float32([0, 0, 0.15])
     end = np.where(hanged[:, None], np.c_[pin[:, 0], np.zeros(n), np.full(n, 0.95)],
                    np.c_[pin[:, 0], pin[:, 1], np.full(n, 0.1)]).astype(np.float32)  # fmt: skip

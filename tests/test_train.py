@@ -1,0 +1,120 @@
+"""Training: it learns, it resumes to the same weights, it refuses what it should."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+import zarr
+from safetensors.torch import load_file
+from toy_dataset import write_toy_dataset
+
+from hangnet.errors import HangnetError
+from hangnet.models.files import load_model
+from hangnet.train.config import TrainConfig
+from hangnet.train.data import load_splits
+from hangnet.train.trainer import CHECKPOINT, fit, train
+
+FAST = {"epochs": 3, "batch_size": 16, "lr": 1e-3}
+
+
+@pytest.fixture(scope="module")
+def toy(tmp_path_factory):
+    return write_toy_dataset(tmp_path_factory.mktemp("toy") / "toy.zarr", n=64, hw=(32, 32))
+
+
+def test_overfits_32_samples_to_near_zero_loss(toy, tmp_path):
+    data = load_splits(toy, ("train",))
+    few = data.splits["train"]
+    idx = np.arange(32)
+    few = type(few)(few.index[idx], few.images[idx], few.floor[idx], few.com[idx], few.pin_xyz[idx])
+    assert 0 < few.floor.sum() < 32  # both classes among the 32
+    data.splits = {"train": few, "val": few}
+    cfg = TrainConfig.for_task("classification", epochs=15, batch_size=4, lr=1e-3, l2=0.0)
+    fit(data, tmp_path / "m", cfg, progress=False)
+    history = load_model(tmp_path / "m").meta["history"]
+    assert history[0]["train_loss"] > 0.3
+    assert history[-1]["val_loss"] < 0.01  # the same 32 samples, in eval mode
+    assert history[-1]["val_accuracy"] == 1.0
+
+
+def test_model_directory_records_what_made_it(toy, tmp_path):
+    cfg = TrainConfig.for_task("classification", **FAST)
+    train(toy, tmp_path / "m", cfg, threads=1, progress=False)
+    meta = json.loads((tmp_path / "m" / "model.json").read_text())
+    assert meta["architecture"] == "HANGnet_classify" and meta["task"] == "classification"
+    assert meta["input_hw"] == [32, 32] and meta["parameters"] == 18704 + (128 + 1) * 300 + 301
+    assert meta["training"]["l2"] == 0.01 and meta["training"]["lr"] == 1e-3
+    assert meta["dataset"]["content_hash"] == load_splits(toy, ("val",)).content_hash
+    assert meta["preprocessing"]["function"] == "hangnet.data.preprocess.preprocess_depth"
+    assert len(meta["history"]) == 3 and 1 <= meta["selected_epoch"] <= 3
+    best = min(meta["history"], key=lambda r: r["val_loss"])
+    assert meta["selected_epoch"] == best["epoch"]  # best epoch on validation
+    assert meta["metrics"]["val"]["val_loss"] == best["val_loss"]
+
+
+def weights(path):
+    return load_file(str(path / "model.safetensors"))
+
+
+class Interrupt(Exception):
+    pass
+
+
+def test_a_killed_run_resumes_to_the_uninterrupted_weights(toy, tmp_path):
+    cfg = TrainConfig.for_task("regression", time_step=30, **FAST)
+    train(toy, tmp_path / "straight", cfg, threads=1, progress=False)
+
+    def stop_after_first_epoch(record):
+        if record["epoch"] == 1:
+            raise Interrupt
+
+    with pytest.raises(Interrupt):
+        train(toy, tmp_path / "killed", cfg, threads=1, progress=False,
+              on_epoch_end=stop_after_first_epoch)  # fmt: skip
+    assert (tmp_path / "killed" / CHECKPOINT).exists()
+    assert not (tmp_path / "killed" / "model.json").exists()
+    seen = []
+    train(toy, tmp_path / "killed", cfg, threads=1, progress=False, on_epoch_end=seen.append)
+    assert [r["epoch"] for r in seen] == [2, 3]  # epoch 1 was not trained again
+    a, b = weights(tmp_path / "straight"), weights(tmp_path / "killed")
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
+
+    other = replace(cfg, seed=1)
+    train(toy, tmp_path / "seed1", other, threads=1, progress=False)
+    assert not torch.equal(weights(tmp_path / "seed1")["head.0.weight"], a["head.0.weight"])
+
+    with pytest.raises(HangnetError, match=r"train\.lr: 0\.001 on disk vs 0\.0005 requested"):
+        train(toy, tmp_path / "killed", replace(cfg, lr=5e-4), threads=1, progress=False)
+
+
+def test_multi_head_trains_both_heads(toy, tmp_path):
+    cfg = TrainConfig.for_task("multi", **FAST)
+    train(toy, tmp_path / "m", cfg, threads=1, progress=False)
+    model = load_model(tmp_path / "m")
+    out = model.predict_mm(np.full((2, 32, 32), 1500, np.uint16))
+    assert out["trajectory"].shape == (2, 51, 3) and out["p_floor"].shape == (2,)
+    assert len(model.meta["history"][-1]["val_mse_per_t"]) == 51
+
+
+def test_refuses_datasets_without_split_or_of_another_format(tmp_path):
+    plain = write_toy_dataset(tmp_path / "plain.zarr", n=16, split=False)
+    cfg = TrainConfig.for_task("classification", **FAST)
+    with pytest.raises(HangnetError, match="has no split: run `hangnet split"):
+        train(plain, tmp_path / "m", cfg, progress=False)
+    zarr.open_group(str(plain), mode="r+").attrs["hangnet_format"] = 99
+    with pytest.raises(HangnetError, match="hangnet format 99"):
+        train(plain, tmp_path / "m", cfg, progress=False)
+
+
+def test_refuses_bad_settings(toy, tmp_path):
+    with pytest.raises(HangnetError, match="--time-step must lie in 0..50"):
+        TrainConfig.for_task("regression", time_step=51)
+    with pytest.raises(HangnetError, match="unknown task"):
+        TrainConfig.for_task("segmentation")
+    if not torch.cuda.is_available():
+        with pytest.raises(HangnetError, match="no CUDA device"):
+            train(toy, tmp_path / "m", TrainConfig.for_task("classification"), device="cuda",
+                  progress=False)  # fmt: skip
