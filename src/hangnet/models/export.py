@@ -45,14 +45,16 @@ def export_onnx(model_dir: str | Path, out: str | Path, check: bool = True) -> d
     names = wrapper.names
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    # The torch.export-based exporter (onnxscript); the TorchScript one is deprecated.
     torch.onnx.export(
         wrapper,
         (example,),
         str(out),
         input_names=["depth"],
         output_names=names,
-        dynamic_axes={"depth": {0: "n"}, **{k: {0: "n"} for k in names}},
-        dynamo=False,
+        dynamic_shapes=({0: torch.export.Dim("n")},),
+        dynamo=True,
+        verbose=False,
     )
     if not check:
         return {}
