@@ -13,12 +13,16 @@ $(VENV_STAMP): requirements.txt requirements-dev.txt pyproject.toml
 	$(PY) -m pip install --quiet --no-deps -e .
 	touch $(VENV_STAMP)
 
-# Generate a small dataset with the paper preset and draw a picture of it.
+# Generate a small dataset with the paper preset, draw it, split it, train a
+# classifier for two epochs and write its evaluation report.
 demo: $(VENV_STAMP)
 	.venv/bin/hangnet generate --preset paper --n 256 --seed 0 --out demo/paper-256.zarr --workers 2 --batch 128 --compile
 	.venv/bin/hangnet info demo/paper-256.zarr
 	.venv/bin/hangnet show demo/paper-256.zarr --n 16 --out demo/paper-256.png
-	@echo "demo: wrote demo/paper-256.zarr and demo/paper-256.png"
+	.venv/bin/hangnet split demo/paper-256.zarr --seed 0
+	.venv/bin/hangnet train demo/paper-256.zarr --task classification --epochs 2 --out demo/classify
+	.venv/bin/hangnet evaluate demo/paper-256.zarr demo/classify --out demo/report
+	@echo "demo: wrote demo/paper-256.zarr, demo/paper-256.png, demo/classify and demo/report/report.md"
 
 test: $(VENV_STAMP)
 	.venv/bin/ruff check src tests benchmarks
@@ -27,6 +31,7 @@ test: $(VENV_STAMP)
 
 bench: $(VENV_STAMP)
 	$(PY) benchmarks/generate_throughput.py
+	$(PY) benchmarks/train_throughput.py
 
 clean:
 	rm -rf .venv demo .pytest_cache

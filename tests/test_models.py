@@ -95,17 +95,19 @@ def test_l2_penalty_is_keras_l2_and_equals_adam_weight_decay_on_kernels():
     assert l2_penalty(net, 0.01).item() == pytest.approx(by_hand, rel=1e-5)
     assert len(kernels(net)) == 8  # six convolutions, the dense layer and the output
 
+    # Adam's weight_decay=wd adds wd * w to each gradient before its update, so the
+    # gradient with the explicit 0.01 penalty must equal the plain one + 0.02 w.
     x, y = torch.rand(4, 1, 16, 16), torch.tensor([0, 1, 1, 0])
-    explicit, decayed = HANGnetClassify((16, 16)), HANGnetClassify((16, 16))
-    decayed.load_state_dict(explicit.state_dict())
-    opt_a = torch.optim.Adam(explicit.parameters(), lr=1e-2)
-    biases = [p for n, p in decayed.named_parameters() if n.endswith("bias")]
-    opt_b = torch.optim.Adam([{"params": kernels(decayed), "weight_decay": 0.02},
-                              {"params": biases}], lr=1e-2)  # fmt: skip
-    for net_, opt, l2 in ((explicit, opt_a, 0.01), (decayed, opt_b, 0.0)):
-        loss = weighted_bce(net_(x)["floor_logit"], y, (1.0, 1.0)) + l2_penalty(net_, l2)
-        opt.zero_grad()
+
+    def gradients(l2):
+        net.zero_grad()
+        loss = weighted_bce(net(x)["floor_logit"], y, (1.0, 1.0)) + l2_penalty(net, l2)
         loss.backward()
-        opt.step()
-    for a, b in zip(explicit.parameters(), decayed.parameters()):
-        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+        return {n: p.grad.clone() for n, p in net.named_parameters()}
+
+    explicit, plain = gradients(0.01), gradients(0.0)
+    is_kernel = {n: any(p is k for k in kernels(net)) for n, p in net.named_parameters()}
+    for name, p in net.named_parameters():
+        decay = 0.02 * p.detach() if is_kernel[name] else 0.0
+        torch.testing.assert_close(explicit[name], plain[name] + decay, rtol=1e-5, atol=1e-7)
+    assert sum(is_kernel.values()) == 8 and not is_kernel["head.bias"]

@@ -7,11 +7,11 @@ import sys
 
 import numpy as np
 import pytest
+from cli_helper import run_cli as cli
 from PIL import Image
 from toy_dataset import write_toy_dataset
 
 import hangnet
-from hangnet.cli import main
 from hangnet.data.dataset import Dataset
 from hangnet.data.preprocess import preprocess_depth
 from hangnet.data.split import split_indices
@@ -31,18 +31,6 @@ def models(tmp_path_factory):
     for task in ("classification", "regression", "multi"):
         train(toy, root / task, TrainConfig.for_task(task, **FAST), threads=1, progress=False)
     return toy, root
-
-
-def cli(args, capsys):
-    """Run `hangnet ARGS` in-process; returns (exit code, stdout, stderr)."""
-    sys.argv = ["hangnet", *map(str, args)]
-    try:
-        main()
-        code = 0
-    except SystemExit as exc:
-        code = exc.code
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
 
 
 def test_load_model_api(models):

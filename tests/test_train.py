@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 import zarr
+from cli_helper import run_cli
 from safetensors.torch import load_file
 from toy_dataset import write_toy_dataset
 
@@ -118,3 +119,20 @@ def test_refuses_bad_settings(toy, tmp_path):
         with pytest.raises(HangnetError, match="no CUDA device"):
             train(toy, tmp_path / "m", TrainConfig.for_task("classification"), device="cuda",
                   progress=False)  # fmt: skip
+
+
+def test_cli_train_errors_are_one_line(tmp_path, capsys):
+    plain = write_toy_dataset(tmp_path / "plain.zarr", n=16, split=False)
+    args = ["train", plain, "--task", "classification", "--epochs", "1", "--out", tmp_path / "m"]
+    code, _, err = run_cli(args, capsys)
+    assert (
+        code == 1
+        and err == f"hangnet: error: {plain} has no split: run `hangnet split {plain}` first\n"
+    )
+    code, out, _ = run_cli(["split", plain], capsys)
+    assert code == 0 and "train" in out
+    code, out, err = run_cli(args + ["--threads", "1"], capsys)
+    assert code == 0, err
+    assert "HANGnet_classify at 32x32: 57,705 parameters" in out
+    code, _, err = run_cli(args + ["--seed", "3"], capsys)
+    assert code == 1 and "train.seed: 0 on disk vs 3 requested" in err and err.count("\n") == 1

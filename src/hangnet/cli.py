@@ -100,7 +100,11 @@ def train(
     sweep: bool = typer.Option(False, "--sweep", help="Regression: one model per t=0,10,..,50"),
     all_steps: bool = typer.Option(False, "--all-steps", help="Regression: sweep all 51 steps"),
     l2: float = typer.Option(None, "--l2", help="L2 strength (classification default 0.01)"),
-    channels_last: bool = typer.Option(False, "--channels-last", help="NHWC memory layout"),
+    channels_last: bool = typer.Option(
+        True,
+        "--channels-last/--no-channels-last",
+        help="NHWC memory layout (faster, same arithmetic)",
+    ),
     bf16: bool = typer.Option(False, "--bf16", help="bfloat16 autocast for the forward pass"),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda"),
     threads: int = typer.Option(0, "--threads", help="CPU threads (0: all cores)"),

@@ -27,8 +27,9 @@ class TrainConfig:
     l2: float = 0.0  # classification: 0.01 (paper, 4.2.1)
     floor_loss_weight: float = 1.0  # multi: BCE weight beside the trajectory loss
     select: str = "last"  # "best_val": keep the epoch with the lowest validation loss
-    channels_last: bool = False
-    bf16: bool = False  # bfloat16 autocast for the forward pass
+    # NHWC: the same float32 arithmetic, 2-2.5x faster on the CPU (docs/models.md).
+    channels_last: bool = True
+    bf16: bool = False  # bfloat16 autocast for the forward pass: opt-in (docs/models.md)
 
     @staticmethod
     def for_task(task: str, **overrides) -> TrainConfig:
