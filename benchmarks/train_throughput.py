@@ -1,6 +1,7 @@
 """Training throughput and inference latency of HANGnet_classify at 240 x 240.
 
-    .venv/bin/python benchmarks/train_throughput.py [--steps 10] [--threads 0] [--device cpu]
+    .venv/bin/python benchmarks/train_throughput.py [--steps 10] [--threads 0]
+        [--device auto|cpu|cuda] [--variants ...] [--compile]
 
 Times the real training step (forward, weighted BCE + the L2 term, backward,
 Adam) at batch 32 on random images (speed does not depend on the pixels), in
@@ -110,27 +111,36 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--steps", type=int, default=10, help="timed training steps (batch 32)")
     parser.add_argument("--threads", type=int, default=0, help="CPU threads (0: all cores)")
-    parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    parser.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"],
+                        help="auto: the CPU, and the GPU too when there is one")  # fmt: skip
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     parser.add_argument("--compile", action="store_true", help="also torch.compile the net")
     args = parser.parse_args()
     torch.set_num_threads(args.threads or os.cpu_count() or 1)
-    print(f"device {args.device}, {torch.get_num_threads()} threads, torch {torch.__version__}"
-          + (", training step torch.compile'd" if args.compile else ""))  # fmt: skip
-    if args.device == "cuda":
+    devices = [args.device] if args.device != "auto" else ["cpu"]
+    if args.device == "auto" and torch.cuda.is_available():
+        devices.append("cuda")
+    for device in devices:
+        report(device, args.variants, args.steps, args.compile)
+
+
+def report(device: str, variants: list[str], steps: int, compile: bool) -> None:
+    print(f"device {device}, {torch.get_num_threads()} threads, torch {torch.__version__}"
+          + (", training step torch.compile'd" if compile else ""))  # fmt: skip
+    if device == "cuda":
         print(f"gpu {torch.cuda.get_device_name()}")
     print(f"{'variant':<20}{'train img/s':>12}{'10 ep (min)':>13}{'goal ratio':>11}"
           f"{'b1 ms':>8}{'ratio':>7}{'b64 ms':>9}{'ms/img':>8}")  # fmt: skip
-    for variant in args.variants:
-        rate = train_images_per_s(variant, args.device, args.steps, compile=args.compile)
+    for variant in variants:
+        rate = train_images_per_s(variant, device, steps, compile=compile)
         projected = GOAL_IMAGES / rate
-        b1 = latency_s(variant, args.device, 1, repeats=20)
-        b64 = latency_s(variant, args.device, 64, repeats=3)
+        b1 = latency_s(variant, device, 1, repeats=20)
+        b64 = latency_s(variant, device, 64, repeats=3)
         print(f"{variant:<20}{rate:>12.1f}{projected / 60:>13.1f}{GOAL_TRAIN_S / projected:>11.2f}"
               f"{b1 * 1e3:>8.2f}{GOAL_LATENCY_S / b1:>7.2f}{b64 * 1e3:>9.1f}"
               f"{b64 * 1e3 / 64:>8.2f}")  # fmt: skip
-    if any(VARIANTS[v][1] for v in args.variants):
-        print(f"bf16: max |P(floor) - fp32| on 64 random images: {bf16_deviation(args.device):.1e}")
+    if any(VARIANTS[v][1] for v in variants):
+        print(f"bf16: max |P(floor) - fp32| on 64 random images: {bf16_deviation(device):.1e}")
 
 
 if __name__ == "__main__":

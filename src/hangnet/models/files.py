@@ -22,7 +22,13 @@ import torch
 from hangnet.data.preprocess import MAX_RANGE_M, preprocess_depth
 from hangnet.errors import HangnetError
 from hangnet.models.depth_input import as_batch, check_mm, metres_to_mm
-from hangnet.models.nets import ARCHITECTURES, build, count_parameters, probabilities
+from hangnet.models.nets import (
+    ARCHITECTURES,
+    PAPER_PARAMETERS,
+    build,
+    count_parameters,
+    probabilities,
+)
 
 MODEL_FORMAT = 1
 WEIGHTS, META = "model.safetensors", "model.json"
@@ -57,6 +63,7 @@ def save_model(directory: str | Path, net: torch.nn.Module, meta: dict) -> Path:
         **meta,
         "input_hw": list(meta["input_hw"]),
         "parameters": count_parameters(net),
+        "paper_parameters": PAPER_PARAMETERS.get(meta["architecture"]),
         "preprocessing": PREPROCESSING,
         "weights_sha256": file_sha256(directory / WEIGHTS),
     }

@@ -129,7 +129,7 @@ def train_epoch(run, opt, split, cfg, class_weights, epoch, progress) -> dict:
     for start in range(0, n, cfg.batch_size):
         idx = np.sort(order[start : start + cfg.batch_size])
         out = run(split.images[idx])
-        tgt = targets(split, cfg, idx)
+        tgt = {k: v.to(run.device) for k, v in targets(split, cfg, idx).items()}
         loss = data_loss(out, tgt, cfg, class_weights)
         if cfg.l2:
             loss = loss + l2_penalty(run.net, cfg.l2)
