@@ -15,6 +15,14 @@ from hangnet.eval.metrics import CLASS_NAMES  # noqa: E402
 AXES = ("X", "Y", "Z")
 
 
+def _log_if_wide(ax) -> None:
+    """MSE grows from mm² to tens of cm² along the trajectory: log scale when it spans 20x."""
+    values = np.concatenate([line.get_ydata() for line in ax.get_lines()] or [np.ones(1)])
+    values = values[np.isfinite(values)]
+    if len(values) and values.min() > 0 and values.max() / values.min() > 20:
+        ax.set_yscale("log")
+
+
 def _save(fig, path: Path) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=130)
@@ -45,16 +53,17 @@ def confusion_matrices(results: dict[str, dict], path: Path) -> Path:
 
 def roc_pr_curves(scores: dict[str, tuple[np.ndarray, np.ndarray]], path: Path) -> Path:
     """ROC (floor positive) and precision-recall for the minority class, hanged."""
-    from sklearn.metrics import precision_recall_curve, roc_curve
+    from sklearn.metrics import auc, average_precision_score, precision_recall_curve, roc_curve
 
     fig, (roc, pr) = plt.subplots(1, 2, figsize=(9, 4))
     for name, (floor, p) in scores.items():
         if len(np.unique(floor)) < 2:
             continue
         fpr, tpr, _ = roc_curve(floor, p)
-        roc.plot(fpr, tpr, label=name)
+        roc.plot(fpr, tpr, label=f"{name} (AUC {auc(fpr, tpr):.2f})")
         precision, recall, _ = precision_recall_curve(1 - floor, 1 - p)
-        pr.step(recall, precision, where="post", label=name)
+        ap = average_precision_score(1 - floor, 1 - p)
+        pr.step(recall, precision, where="post", label=f"{name} (AP {ap:.2f})")
     roc.plot([0, 1], [0, 1], color="grey", lw=0.8, ls=":")
     roc.set(xlabel="false positive rate (floor)", ylabel="true positive rate (floor)",
             title="ROC", xlim=(0, 1), ylim=(0, 1.01))  # fmt: skip
@@ -102,6 +111,7 @@ def time_sweep_mse(sweep: list[dict], multi: dict[str, list[dict]], path: Path) 
         ax.plot([r["t"] for r in rows], [r["test"]["mse"] for r in rows], ls=":",
                 label=f"{name}: test MSE")  # fmt: skip
     ax.set(xlabel="time step t (1/24 s)", ylabel="MSE (m²)", title="MSE against time step")
+    _log_if_wide(ax)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     return _save(fig, path)
@@ -123,6 +133,7 @@ def time_sweep_axes(sweep: list[dict], multi: dict[str, list[dict]], path: Path)
             ax.plot([r["t"] for r in rows], [r["test"]["mse_xyz"][a] for r in rows], ls=":",
                     label=f"{name}")  # fmt: skip
         ax.set(title=f"{AXES[a]}", xlabel="time step t", ylabel="MSE (m²)")
+        _log_if_wide(ax)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
     fig.suptitle("Per-axis test MSE against time step")
