@@ -79,6 +79,7 @@ def evaluate(dataset: str | Path, model_dirs: list[Path], out: str | Path) -> Pa
         test_metrics = {}
         if "p_floor" in pred:
             m = classification_metrics(test.floor, pred["p_floor"])
+            notes += small_support_notes(name, m)
             classifiers[name], scores[name] = m, (test.floor, pred["p_floor"])
             test_metrics["classification"] = m
         if model.task == "regression":
@@ -97,7 +98,7 @@ def evaluate(dataset: str | Path, model_dirs: list[Path], out: str | Path) -> Pa
     figures = write_figures(out, classifiers, scores, baselines, sweep, multi_rows)
     summary = {
         "dataset": data.describe(),
-        "models": {model_name(p, m): str(p) for p, m in models},
+        "models": {model_name(p, m): model_summary(p, m) for p, m in models},
         "classifiers": classifiers,
         "baselines": {k: v["metrics"] for k, v in baselines.items()},
         "time_sweep": sweep,
@@ -107,6 +108,30 @@ def evaluate(dataset: str | Path, model_dirs: list[Path], out: str | Path) -> Pa
     (out / "metrics.json").write_text(json.dumps(summary, indent=2) + "\n")
     (out / "report.md").write_text(markdown(summary, notes))
     return out
+
+
+def small_support_notes(name: str, m: dict, minimum: int = 30) -> list[str]:
+    """Say so when a class is too rare in the test split for its row to mean much."""
+    return [
+        f"`{name}`: only {c['support']} {label} sample(s) in the test split; its precision, "
+        "recall and F1 are noise at this size."
+        for label, c in m["per_class"].items()
+        if c["support"] < minimum
+    ]
+
+
+def model_summary(path: Path, model: Model) -> dict:
+    meta, training = model.meta, model.meta.get("training", {})
+    return {
+        "path": str(path),
+        "parameters": meta.get("parameters"),
+        "epochs": training.get("epochs"),
+        "selected_epoch": meta.get("selected_epoch"),
+        "lr": training.get("lr"),
+        "l2": training.get("l2"),
+        "bf16": training.get("bf16"),
+        "val_loss": meta.get("metrics", {}).get("val", {}).get("val_loss"),
+    }
 
 
 def model_name(path: Path, model: Model) -> str:
@@ -183,6 +208,14 @@ def markdown(s: dict, notes: list[str]) -> str:
         f"floor rate {_f(d['floor_rate']['test'])}.",
         "",
         *[f"- Note: {n}" for n in notes],
+        "",
+        "| model | parameters | epochs | kept epoch | lr | L2 | val loss |",
+        "|---|---|---|---|---|---|---|",
+        *[
+            f"| {name} | {m['parameters']:,} | {m['epochs']} | {m['selected_epoch']} | {m['lr']} "
+            f"| {m['l2']} | {_f(m['val_loss'], 4)} |"
+            for name, m in s["models"].items()
+        ],
         "",
     ]
     lines += classification_section(s)

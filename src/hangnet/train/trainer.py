@@ -238,12 +238,7 @@ def fit(
         "task": cfg.task,
         "time_step": cfg.time_step,
         "frame_dt_s": data.frame_dt_s,
-        "training": cfg.to_dict()
-        | {
-            "device": device,
-            "threads": torch.get_num_threads(),
-            "class_weights": list(class_weights),
-        },  # fmt: skip
+        "training": cfg.to_dict() | runtime(device, class_weights),
         "dataset": data.describe(),
         "history": history,
         "selected_epoch": chosen,
@@ -251,6 +246,12 @@ def fit(
     }
     save_model(out, final, meta)
     return out
+
+
+def runtime(device: str, class_weights) -> dict:
+    """How the run ran (not part of its identity), recorded beside the config."""
+    return {"device": device, "threads": torch.get_num_threads(),
+            "class_weights": list(class_weights)}  # fmt: skip
 
 
 def epoch_line(record: dict) -> str:
