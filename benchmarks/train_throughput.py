@@ -84,13 +84,14 @@ def latency_s(variant: str, device: str, batch: int, repeats: int) -> float:
     net, x = prepare(torch.rand(batch, 1, *HW), HANGnetClassify(HW).eval(), channels_last, device)
     autocast = torch.autocast(device, dtype=torch.bfloat16) if bf16 else nullcontext()
     times = []
-    for i in range(repeats + 2):
+    warmup = 5  # oneDNN builds its kernels for a new shape on the first calls
+    for i in range(repeats + warmup):
         sync(device)
         t0 = time.perf_counter()
         with autocast:
             net(x)
         sync(device)
-        if i >= 2:  # two warm-up calls
+        if i >= warmup:
             times.append(time.perf_counter() - t0)
     return statistics.median(times)
 

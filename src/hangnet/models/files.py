@@ -39,7 +39,7 @@ PREPROCESSING = {
     "output": "float32 [1, H, W] = min(depth_m, 2 m) / 2 m, missing -> 1",
     "metres_to_mm": "round to the nearest mm; NaN, inf and <= 0 -> 0",
 }
-PREDICT_BATCH = 256
+PREDICT_BATCH = 64  # 64 x 16 x 240 x 240 float32 activations: 240 MB per layer
 
 
 def file_sha256(path: Path) -> str:

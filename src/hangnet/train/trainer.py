@@ -35,7 +35,7 @@ from hangnet.train.losses import (
 )
 
 CHECKPOINT = "checkpoint.pt"
-EVAL_BATCH = 256
+EVAL_BATCH = 64  # bounds the activations held at once (about 240 MB a layer at 240 x 240)
 
 
 def pick_device(device: str) -> torch.device:
