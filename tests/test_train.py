@@ -136,3 +136,13 @@ def test_cli_train_errors_are_one_line(tmp_path, capsys):
     assert "HANGnet_classify at 32x32: 57,705 parameters" in out
     code, _, err = run_cli(args + ["--seed", "3"], capsys)
     assert code == 1 and "train.seed: 0 on disk vs 3 requested" in err and err.count("\n") == 1
+
+
+def test_bf16_and_nchw_variants_train_to_float32_weights(toy, tmp_path):
+    for name, update in (("bf16", {"bf16": True}), ("nchw", {"channels_last": False})):
+        cfg = TrainConfig.for_task("classification", **{**FAST, "epochs": 1}, **update)
+        train(toy, tmp_path / name, cfg, threads=1, progress=False)
+        model = load_model(tmp_path / name)
+        assert model.meta["training"] | update == model.meta["training"]
+        assert np.isfinite(model.meta["history"][0]["train_loss"])
+        assert all(w.dtype == torch.float32 for w in weights(tmp_path / name).values())
