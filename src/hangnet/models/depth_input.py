@@ -30,10 +30,11 @@ def metres_to_mm(depth_m: np.ndarray, source: str = "depth") -> np.ndarray:
     finite = np.isfinite(depth_m)
     if not finite.any():
         raise HangnetError(f"{source}: every depth value is NaN or infinite")
-    if np.nanmax(np.where(finite, depth_m, np.nan)) > IMPLAUSIBLE_METRES:
+    deepest = float(depth_m[finite].max())
+    if deepest > IMPLAUSIBLE_METRES:
         raise HangnetError(
-            f"{source}: depth up to {np.nanmax(np.where(finite, depth_m, np.nan)):.0f} m; "
-            "this looks like millimetres stored as float: divide by 1000 or save as uint16"
+            f"{source}: depth up to {deepest:.0f} m; this looks like millimetres stored as "
+            "float: divide by 1000 or save as uint16"
         )
     valid = finite & (depth_m > 0)
     mm = np.where(valid, np.rint(np.where(valid, depth_m, 0) * 1000.0), 0)
