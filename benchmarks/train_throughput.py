@@ -16,6 +16,7 @@ bf16 also reports how far its P(floor) strays from float32 for the same weights.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import statistics
 import time
@@ -116,13 +117,14 @@ def main() -> None:
                         help="auto: the CPU, and the GPU too when there is one")  # fmt: skip
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     parser.add_argument("--compile", action="store_true", help="also torch.compile the net")
+    parser.add_argument("--latency-only", action="store_true", help="skip the training timing")
     args = parser.parse_args()
     torch.set_num_threads(args.threads or os.cpu_count() or 1)
     devices = [args.device] if args.device != "auto" else ["cpu"]
     if args.device == "auto" and torch.cuda.is_available():
         devices.append("cuda")
     for device in devices:
-        report(device, args.variants, args.steps, args.compile)
+        report(device, args.variants, 0 if args.latency_only else args.steps, args.compile)
 
 
 def report(device: str, variants: list[str], steps: int, compile: bool) -> None:
@@ -133,7 +135,7 @@ def report(device: str, variants: list[str], steps: int, compile: bool) -> None:
     print(f"{'variant':<20}{'train img/s':>12}{'10 ep (min)':>13}{'goal ratio':>11}"
           f"{'b1 ms':>8}{'ratio':>7}{'b64 ms':>9}{'ms/img':>8}")  # fmt: skip
     for variant in variants:
-        rate = train_images_per_s(variant, device, steps, compile=compile)
+        rate = train_images_per_s(variant, device, steps, compile=compile) if steps else math.nan
         projected = GOAL_IMAGES / rate
         b1 = latency_s(variant, device, 1, repeats=20)
         b64 = latency_s(variant, device, 64, repeats=3)

@@ -138,8 +138,9 @@ def test_cli_train_errors_are_one_line(tmp_path, capsys):
     assert code == 1 and "train.seed: 0 on disk vs 3 requested" in err and err.count("\n") == 1
 
 
-def test_bf16_and_nchw_variants_train_to_float32_weights(toy, tmp_path):
-    for name, update in (("bf16", {"bf16": True}), ("nchw", {"channels_last": False})):
+def test_fp32_and_nchw_variants_train_to_float32_weights(toy, tmp_path):
+    assert TrainConfig.for_task("classification").bf16  # the default: bf16 autocast
+    for name, update in (("fp32", {"bf16": False}), ("nchw", {"channels_last": False})):
         cfg = TrainConfig.for_task("classification", **{**FAST, "epochs": 1}, **update)
         train(toy, tmp_path / name, cfg, threads=1, progress=False)
         model = load_model(tmp_path / name)

@@ -105,7 +105,9 @@ def train(
         "--channels-last/--no-channels-last",
         help="NHWC memory layout (faster, same arithmetic)",
     ),
-    bf16: bool = typer.Option(False, "--bf16", help="bfloat16 autocast for the forward pass"),
+    bf16: bool = typer.Option(
+        True, "--bf16/--no-bf16", help="bfloat16 autocast for the forward pass (faster)"
+    ),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda"),
     threads: int = typer.Option(0, "--threads", help="CPU threads (0: all cores)"),
 ) -> None:

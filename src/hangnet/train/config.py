@@ -29,7 +29,9 @@ class TrainConfig:
     select: str = "last"  # "best_val": keep the epoch with the lowest validation loss
     # NHWC: the same float32 arithmetic, 2-2.5x faster on the CPU (docs/models.md).
     channels_last: bool = True
-    bf16: bool = False  # bfloat16 autocast for the forward pass: opt-in (docs/models.md)
+    # bfloat16 autocast for the forward pass (weights, loss and Adam stay float32):
+    # 1.6-2.2x faster on this CPU at the same validation accuracy (docs/models.md).
+    bf16: bool = True
 
     @staticmethod
     def for_task(task: str, **overrides) -> TrainConfig:
