@@ -13,9 +13,10 @@ from toy_dataset import write_toy_dataset
 
 from hangnet.errors import HangnetError
 from hangnet.models.files import load_model
+from hangnet.models.nets import HANGnetMulti
 from hangnet.train.config import TrainConfig
 from hangnet.train.data import load_splits
-from hangnet.train.trainer import CHECKPOINT, fit, train
+from hangnet.train.trainer import CHECKPOINT, fit, start_at_mean_trajectory, train
 
 FAST = {"epochs": 3, "batch_size": 16, "lr": 1e-3}
 
@@ -98,6 +99,12 @@ def test_multi_head_trains_both_heads(toy, tmp_path):
     out = model.predict_mm(np.full((2, 32, 32), 1500, np.uint16))
     assert out["trajectory"].shape == (2, 51, 3) and out["p_floor"].shape == (2,)
     assert len(model.meta["history"][-1]["val_mse_per_t"]) == 51
+
+    data = load_splits(toy, ("train",))
+    net = HANGnetMulti((32, 32))
+    start_at_mean_trajectory(net, data.splits["train"])
+    mean = data.splits["train"].com.mean(0)
+    torch.testing.assert_close(net.trajectory_head.bias.view(51, 3), torch.from_numpy(mean))
 
 
 def test_refuses_datasets_without_split_or_of_another_format(tmp_path):

@@ -152,6 +152,16 @@ def train_epoch(run, opt, split, cfg, class_weights, epoch, progress) -> dict:
     return record
 
 
+@torch.no_grad()
+def start_at_mean_trajectory(net: torch.nn.Module, split: Split) -> None:
+    """The multi-head's linear trajectory head starts at the mean training trajectory.
+
+    From a zero bias it would spend its first epochs learning that the
+    garment starts 1.3 m up; from the mean it learns the deviations at once.
+    """
+    net.trajectory_head.bias.copy_(torch.from_numpy(split.com.mean(0).reshape(-1)))
+
+
 def identity(cfg: TrainConfig, data: LoadedData) -> dict:
     """What a checkpoint must match to be resumed."""
     return {"train": cfg.to_dict(), "dataset_content_hash": data.content_hash}
@@ -202,7 +212,10 @@ def fit(
 
     torch.manual_seed(cfg.seed)
     architecture = ARCHITECTURE_FOR_TASK[cfg.task]
-    run = Runner(build(architecture, data.input_hw), cfg, dev)
+    net = build(architecture, data.input_hw)
+    if cfg.task == "multi":
+        start_at_mean_trajectory(net, train_split)
+    run = Runner(net, cfg, dev)
     opt = torch.optim.Adam(run.net.parameters(), lr=cfg.lr)
     history, best = [], None
     if ckpt:
