@@ -1,6 +1,11 @@
 """Training: it learns, it resumes to the same weights, it refuses what it should."""
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -162,3 +167,26 @@ def test_fp32_and_nchw_variants_train_to_float32_weights(toy, tmp_path):
         assert model.meta["training"] | update == model.meta["training"]
         assert np.isfinite(model.meta["history"][0]["train_loss"])
         assert all(w.dtype == torch.float32 for w in weights(tmp_path / name).values())
+
+
+def test_a_sigkilled_cli_run_resumes_to_the_uninterrupted_weights(toy, tmp_path):
+    cfg = TrainConfig.for_task("classification", **{**FAST, "epochs": 12})
+    train(toy, tmp_path / "straight", cfg, threads=1, progress=False)
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "hangnet.cli", "train", str(toy), "--task", "classification",
+           "--epochs", "12", "--batch-size", "16", "--lr", "0.001", "--threads", "1",
+           "--out", str(out)]  # fmt: skip
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)  # fmt: skip
+    deadline = time.time() + 120
+    while time.time() < deadline and not (out / CHECKPOINT).exists() and proc.poll() is None:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)  # as hard as a kill gets, wherever it lands
+    proc.wait()
+    assert not (out / "model.json").exists(), "the run finished before the kill"
+    done = torch.load(out / CHECKPOINT, weights_only=False)["history"]
+    assert 1 <= len(done) < 12
+    train(toy, out, cfg, threads=1, progress=False)
+    a, b = weights(tmp_path / "straight"), weights(out)
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
