@@ -20,29 +20,32 @@ from hangnet.models.nets import probabilities
 TOLERANCE = 1e-4  # float32 kernels differ between runtimes in the last bits
 
 
-class Deployed(torch.nn.Module):
-    """The net with the sigmoid applied and outputs in a fixed order."""
+OUTPUT_NAMES = {"classification": ("p_floor",), "regression": ("com",),
+                "multi": ("p_floor", "trajectory")}  # fmt: skip
 
-    def __init__(self, net: torch.nn.Module):
+
+class Deployed(torch.nn.Module):
+    """The net with the sigmoid applied and its outputs as a tuple in `names` order."""
+
+    def __init__(self, net: torch.nn.Module, names: tuple[str, ...]):
         super().__init__()
         self.net = net
-        self.names: list[str] = []
+        self.names = names
 
     def forward(self, x: torch.Tensor):
         shown = probabilities(self.net(x))
-        self.names = sorted(shown)
         return tuple(shown[k] for k in self.names)
 
 
 def export_onnx(model_dir: str | Path, out: str | Path, check: bool = True) -> dict:
     """Write `out` and return the largest absolute difference from PyTorch per output."""
     model = load_model(model_dir)
-    wrapper = Deployed(model.net).eval()
+    names = OUTPUT_NAMES[model.task]
+    wrapper = Deployed(model.net, names).eval()
     h, w = model.input_hw
     example = torch.rand(2, 1, h, w, generator=torch.Generator().manual_seed(0))
     with torch.no_grad():
         reference = wrapper(example)
-    names = wrapper.names
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     # The torch.export-based exporter (onnxscript); the TorchScript one is deprecated.
