@@ -1,0 +1,76 @@
+"""ONNX export of a model directory, checked against PyTorch with onnxruntime.
+
+The exported graph takes the *preprocessed* image, float32 [N, 1, H, W] in
+[0, 1] (hangnet.data.preprocess.preprocess_depth), with a dynamic batch axis,
+and returns what `Model.predict` returns: p_floor (a probability, not a
+logit), com or trajectory.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from hangnet.errors import HangnetError
+from hangnet.models.files import load_model
+from hangnet.models.nets import probabilities
+
+TOLERANCE = 1e-4  # float32 kernels differ between runtimes in the last bits
+
+
+OUTPUT_NAMES = {"classification": ("p_floor",), "regression": ("com",),
+                "multi": ("p_floor", "trajectory")}  # fmt: skip
+
+
+class Deployed(torch.nn.Module):
+    """The net with the sigmoid applied and its outputs as a tuple in `names` order."""
+
+    def __init__(self, net: torch.nn.Module, names: tuple[str, ...]):
+        super().__init__()
+        self.net = net
+        self.names = names
+
+    def forward(self, x: torch.Tensor):
+        shown = probabilities(self.net(x))
+        return tuple(shown[k] for k in self.names)
+
+
+def export_onnx(model_dir: str | Path, out: str | Path, check: bool = True) -> dict:
+    """Write `out` and return the largest absolute difference from PyTorch per output."""
+    model = load_model(model_dir)
+    names = OUTPUT_NAMES[model.task]
+    wrapper = Deployed(model.net, names).eval()
+    h, w = model.input_hw
+    example = torch.rand(2, 1, h, w, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        reference = wrapper(example)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    # The torch.export-based exporter (onnxscript); the TorchScript one is deprecated.
+    torch.onnx.export(
+        wrapper,
+        (example,),
+        str(out),
+        input_names=["depth"],
+        output_names=names,
+        dynamic_shapes=({0: torch.export.Dim("n")},),
+        dynamo=True,
+        verbose=False,
+    )
+    if not check:
+        return {}
+    return compare_with_torch(out, example.numpy(), dict(zip(names, reference)))
+
+
+def compare_with_torch(onnx_path: Path, x: np.ndarray, reference: dict) -> dict:
+    import onnxruntime as ort
+
+    session = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+    got = dict(zip([o.name for o in session.get_outputs()], session.run(None, {"depth": x})))
+    diffs = {k: float(np.abs(got[k] - v.numpy()).max()) for k, v in reference.items()}
+    worst = max(diffs.values())
+    if worst > TOLERANCE:
+        raise HangnetError(f"{onnx_path}: ONNX outputs differ from PyTorch by {worst:.2e}")
+    return diffs

@@ -1,0 +1,192 @@
+"""Training: it learns, it resumes to the same weights, it refuses what it should."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+import zarr
+from cli_helper import run_cli
+from safetensors.torch import load_file
+from toy_dataset import write_toy_dataset
+
+from hangnet.errors import HangnetError
+from hangnet.models.files import load_model
+from hangnet.models.nets import HANGnetMulti
+from hangnet.train.config import TrainConfig
+from hangnet.train.data import load_splits
+from hangnet.train.trainer import CHECKPOINT, fit, start_at_mean_trajectory, train
+
+FAST = {"epochs": 3, "batch_size": 16, "lr": 1e-3}
+
+
+@pytest.fixture(autouse=True)
+def _restore_threads():
+    """Training sets torch's thread count (all cores by default); the suite runs on one."""
+    before = torch.get_num_threads()
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def toy(tmp_path_factory):
+    return write_toy_dataset(tmp_path_factory.mktemp("toy") / "toy.zarr", n=64, hw=(32, 32))
+
+
+def test_overfits_32_samples_to_near_zero_loss(toy, tmp_path):
+    data = load_splits(toy, ("train",))
+    few = data.splits["train"]
+    idx = np.arange(32)
+    few = type(few)(few.index[idx], few.images[idx], few.floor[idx], few.com[idx], few.pin_xyz[idx])
+    assert 0 < few.floor.sum() < 32  # both classes among the 32
+    data.splits = {"train": few, "val": few}
+    cfg = TrainConfig.for_task("classification", epochs=15, batch_size=4, lr=1e-3, l2=0.0)
+    fit(data, tmp_path / "m", cfg, progress=False)
+    history = load_model(tmp_path / "m").meta["history"]
+    assert history[0]["train_loss"] > 0.3
+    assert history[-1]["val_loss"] < 0.01  # the same 32 samples, in eval mode
+    assert history[-1]["val_accuracy"] == 1.0
+
+
+def test_model_directory_records_what_made_it(toy, tmp_path):
+    cfg = TrainConfig.for_task("classification", **FAST)
+    train(toy, tmp_path / "m", cfg, threads=1, progress=False)
+    meta = json.loads((tmp_path / "m" / "model.json").read_text())
+    assert meta["architecture"] == "HANGnet_classify" and meta["task"] == "classification"
+    assert meta["input_hw"] == [32, 32] and meta["parameters"] == 18704 + (128 + 1) * 300 + 301
+    assert meta["training"]["l2"] == 0.01 and meta["training"]["lr"] == 1e-3
+    assert meta["dataset"]["content_hash"] == load_splits(toy, ("val",)).content_hash
+    assert meta["preprocessing"]["function"] == "hangnet.data.preprocess.preprocess_depth"
+    assert len(meta["history"]) == 3 and 1 <= meta["selected_epoch"] <= 3
+    best = min(meta["history"], key=lambda r: r["val_loss"])
+    assert meta["selected_epoch"] == best["epoch"]  # best epoch on validation
+    assert meta["metrics"]["val"]["val_loss"] == best["val_loss"]
+
+
+def weights(path):
+    return load_file(str(path / "model.safetensors"))
+
+
+class Interrupt(Exception):
+    pass
+
+
+def test_a_killed_run_resumes_to_the_uninterrupted_weights(toy, tmp_path):
+    cfg = TrainConfig.for_task("regression", time_step=30, **FAST)
+    train(toy, tmp_path / "straight", cfg, threads=1, progress=False)
+
+    def stop_after_first_epoch(record):
+        if record["epoch"] == 1:
+            raise Interrupt
+
+    with pytest.raises(Interrupt):
+        train(toy, tmp_path / "killed", cfg, threads=1, progress=False,
+              on_epoch_end=stop_after_first_epoch)  # fmt: skip
+    assert (tmp_path / "killed" / CHECKPOINT).exists()
+    assert not (tmp_path / "killed" / "model.json").exists()
+    seen = []
+    train(toy, tmp_path / "killed", cfg, threads=1, progress=False, on_epoch_end=seen.append)
+    assert [r["epoch"] for r in seen] == [2, 3]  # epoch 1 was not trained again
+    a, b = weights(tmp_path / "straight"), weights(tmp_path / "killed")
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
+
+    other = replace(cfg, seed=1)
+    train(toy, tmp_path / "seed1", other, threads=1, progress=False)
+    assert not torch.equal(weights(tmp_path / "seed1")["head.0.weight"], a["head.0.weight"])
+
+    with pytest.raises(HangnetError, match=r"train\.lr: 0\.001 on disk vs 0\.0005 requested"):
+        train(toy, tmp_path / "killed", replace(cfg, lr=5e-4), threads=1, progress=False)
+
+
+def test_multi_head_trains_both_heads(toy, tmp_path):
+    cfg = TrainConfig.for_task("multi", **FAST)
+    train(toy, tmp_path / "m", cfg, threads=1, progress=False)
+    model = load_model(tmp_path / "m")
+    out = model.predict_mm(np.full((2, 32, 32), 1500, np.uint16))
+    assert out["trajectory"].shape == (2, 51, 3) and out["p_floor"].shape == (2,)
+    assert len(model.meta["history"][-1]["val_mse_per_t"]) == 51
+
+    data = load_splits(toy, ("train",))
+    net = HANGnetMulti((32, 32))
+    start_at_mean_trajectory(net, data.splits["train"])
+    mean = data.splits["train"].com.mean(0)
+    torch.testing.assert_close(net.trajectory_head.bias.view(51, 3), torch.from_numpy(mean))
+
+
+def test_refuses_datasets_without_split_or_of_another_format(tmp_path):
+    plain = write_toy_dataset(tmp_path / "plain.zarr", n=16, split=False)
+    cfg = TrainConfig.for_task("classification", **FAST)
+    with pytest.raises(HangnetError, match="has no split: run `hangnet split"):
+        train(plain, tmp_path / "m", cfg, progress=False)
+    zarr.open_group(str(plain), mode="r+").attrs["hangnet_format"] = 99
+    with pytest.raises(HangnetError, match="hangnet format 99"):
+        train(plain, tmp_path / "m", cfg, progress=False)
+
+
+def test_refuses_bad_settings(toy, tmp_path):
+    with pytest.raises(HangnetError, match="--time-step must lie in 0..50"):
+        TrainConfig.for_task("regression", time_step=51)
+    with pytest.raises(HangnetError, match="unknown task"):
+        TrainConfig.for_task("segmentation")
+    if not torch.cuda.is_available():
+        with pytest.raises(HangnetError, match="no CUDA device"):
+            train(toy, tmp_path / "m", TrainConfig.for_task("classification"), device="cuda",
+                  progress=False)  # fmt: skip
+
+
+def test_cli_train_errors_are_one_line(tmp_path, capsys):
+    plain = write_toy_dataset(tmp_path / "plain.zarr", n=16, split=False)
+    args = ["train", plain, "--task", "classification", "--epochs", "1", "--out", tmp_path / "m"]
+    code, _, err = run_cli(args, capsys)
+    assert (
+        code == 1
+        and err == f"hangnet: error: {plain} has no split: run `hangnet split {plain}` first\n"
+    )
+    code, out, _ = run_cli(["split", plain], capsys)
+    assert code == 0 and "train" in out
+    code, out, err = run_cli(args + ["--threads", "1"], capsys)
+    assert code == 0, err
+    assert "HANGnet_classify at 32x32: 57,705 parameters" in out
+    code, _, err = run_cli(args + ["--seed", "3"], capsys)
+    assert code == 1 and "train.seed: 0 on disk vs 3 requested" in err and err.count("\n") == 1
+
+
+def test_fp32_and_nchw_variants_train_to_float32_weights(toy, tmp_path):
+    assert TrainConfig.for_task("classification").bf16  # the default: bf16 autocast
+    for name, update in (("fp32", {"bf16": False}), ("nchw", {"channels_last": False})):
+        cfg = TrainConfig.for_task("classification", **{**FAST, "epochs": 1}, **update)
+        train(toy, tmp_path / name, cfg, threads=1, progress=False)
+        model = load_model(tmp_path / name)
+        assert model.meta["training"] | update == model.meta["training"]
+        assert np.isfinite(model.meta["history"][0]["train_loss"])
+        assert all(w.dtype == torch.float32 for w in weights(tmp_path / name).values())
+
+
+def test_a_sigkilled_cli_run_resumes_to_the_uninterrupted_weights(toy, tmp_path):
+    cfg = TrainConfig.for_task("classification", **{**FAST, "epochs": 12})
+    train(toy, tmp_path / "straight", cfg, threads=1, progress=False)
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "hangnet.cli", "train", str(toy), "--task", "classification",
+           "--epochs", "12", "--batch-size", "16", "--lr", "0.001", "--threads", "1",
+           "--out", str(out)]  # fmt: skip
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)  # fmt: skip
+    deadline = time.time() + 120
+    while time.time() < deadline and not (out / CHECKPOINT).exists() and proc.poll() is None:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)  # as hard as a kill gets, wherever it lands
+    proc.wait()
+    assert not (out / "model.json").exists(), "the run finished before the kill"
+    done = torch.load(out / CHECKPOINT, weights_only=False)["history"]
+    assert 1 <= len(done) < 12
+    train(toy, out, cfg, threads=1, progress=False)
+    a, b = weights(tmp_path / "straight"), weights(out)
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
