@@ -65,7 +65,7 @@ def test_flat_cloth_dropped_centred_over_the_bar_drapes_and_stays():
 
 def test_flat_cloth_dropped_beside_the_bar_lands_on_the_floor():
     garment, solver = solver_for()
-    state = drop_for(solver, flat_cloth_at(garment, (0.0, 0.7, 1.1)), 2.0)
+    state = drop_for(solver, flat_cloth_at(garment, (0.7, 0.0, 1.1)), 2.0)
     assert state.com()[0, 2].item() < 0.05
 
 
@@ -84,10 +84,10 @@ def strip_over_bar(ratios, friction, length=0.6, rows=25):
         b = (length - arc) / (1 + ratio)
         a = length - arc - b
         angle = (s - a) / radius
-        y = np.where(s < a, -radius, np.where(s < a + arc, -radius * np.cos(angle), radius))
+        across = np.where(s < a, -radius, np.where(s < a + arc, -radius * np.cos(angle), radius))
         over = 1.0 + radius * np.sin(np.clip(angle, 0, np.pi))
         z = np.where(s < a, 1.0 - (a - s), np.where(s < a + arc, over, 1.0 - (s - a - arc)))
-        states.append(np.stack([flat[:, 0], y, z], 1))
+        states.append(np.stack([across, flat[:, 0], z], 1))  # the bar runs along y
     return solver, ClothState.from_positions(torch.tensor(np.array(states), dtype=torch.float32))
 
 
@@ -115,25 +115,25 @@ def surface_samples(positions, triangles, n=6):
 
 
 def bar_distance(points):
-    """Distance of points [..., 3] to the paper bar's axis (x in [-0.5, 0.5], y=0, z=1)."""
-    dy, dz = points[..., 1], points[..., 2] - 1.0
-    return torch.sqrt(dy * dy + dz * dz)
+    """Distance of points [..., 3] to the paper bar's axis (x=0, y in [-0.5, 0.5], z=1)."""
+    dx, dz = points[..., 0], points[..., 2] - 1.0
+    return torch.sqrt(dx * dx + dz * dz)
 
 
 def test_the_bar_cannot_slip_between_vertices():
     """Half an edge off a vertex row, the bar meets the cloth between vertices only."""
     garment, solver = solver_for()
     half_edge = 0.0125
-    state = drop_for(solver, flat_cloth_at(garment, (0.0, half_edge, 1.05)), 0.6)
+    state = drop_for(solver, flat_cloth_at(garment, (half_edge, 0.0, 1.05)), 0.6)
     samples = surface_samples(state.positions(), garment.triangles)
-    inside = (bar_distance(samples) < 0.01 - 0.003) & (samples[..., 0].abs() < 0.5)
+    inside = (bar_distance(samples) < 0.01 - 0.003) & (samples[..., 1].abs() < 0.5)
     assert not inside.any(), "the cloth surface passed through the bar"
     assert state.com()[0, 2].item() > 0.8  # it hangs on the bar, not through it
 
 
 def test_a_cloth_resting_on_the_floor_does_not_gain_energy():
     garment, solver = solver_for()
-    state = drop_for(solver, flat_cloth_at(garment, (0.0, 0.8, 0.01)), 1.0)
+    state = drop_for(solver, flat_cloth_at(garment, (0.8, 0.0, 0.01)), 1.0)
     energy = [solver.energy(state)]
     for _ in range(48):
         solver.step_frame(state)
@@ -172,7 +172,7 @@ def test_paper_trials_never_penetrate_the_floor_or_bar_by_more_than_3_mm(paper_t
     sim, batch = paper_trials
     frames = torch.as_tensor(batch.frames)  # [T, B, V, 3]
     floor_depth = (-frames[..., 2]).max().item()
-    along_bar = frames[..., 0].abs() <= 0.5
+    along_bar = frames[..., 1].abs() <= 0.5
     bar_depth = torch.where(along_bar, 0.01 - bar_distance(frames), -1.0).max().item()
     assert floor_depth < 0.003, f"{floor_depth * 1000:.1f} mm into the floor"
     assert bar_depth < 0.003, f"{bar_depth * 1000:.1f} mm into the bar"
@@ -209,10 +209,6 @@ def test_failed_trials_are_never_labelled(paper_trials):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="known gap: the lowering protocol hangs about 2-5 % of paper trials, not 20-35 %",
-)
 def test_paper_hang_rate_is_near_the_papers_27_percent():
     """Over 1,000 paper trials the hang rate lies between 20 % and 35 % (paper: ~27 %)."""
     from hangnet.sim.trial import Simulator, sample_seeds

@@ -73,12 +73,20 @@ Primitive = Annotated[Capsule | Box | Plane, Field(discriminator="kind")]
 
 
 def paper_hanger() -> list[Primitive]:
-    """Floor at z=0 and a 1 m x 1 m hanger: a 1 cm bar at z=1 m on two posts."""
+    """Floor at z=0 and a 1 m x 1 m hanger: a 1 cm bar at z=1 m along Y, on two posts.
+
+    The bar runs along Y so that the paper's pin spread (sigma 0.01 m in X,
+    0.4 m in Y) lies along the bar, "centered around the hanger, and close to
+    it" (paper, section 2): garments are held within centimetres of the bar's
+    vertical plane, anywhere along its length and beyond its ends. With the
+    wide spread across the bar instead, only about 4 % of garments hang (see
+    docs/simulator.md). The default camera at (1.5, 0, 1.2) faces the hanger.
+    """
     return [
         Plane(point=(0.0, 0.0, 0.0), normal=(0.0, 0.0, 1.0)),
-        Capsule(start=(-0.5, 0.0, 1.0), end=(0.5, 0.0, 1.0), radius=0.01),
-        Capsule(start=(-0.5, 0.0, 0.0), end=(-0.5, 0.0, 1.0), radius=0.015),
-        Capsule(start=(0.5, 0.0, 0.0), end=(0.5, 0.0, 1.0), radius=0.015),
+        Capsule(start=(0.0, -0.5, 1.0), end=(0.0, 0.5, 1.0), radius=0.01),
+        Capsule(start=(0.0, -0.5, 0.0), end=(0.0, -0.5, 1.0), radius=0.015),
+        Capsule(start=(0.0, 0.5, 0.0), end=(0.0, 0.5, 1.0), radius=0.015),
     ]
 
 
@@ -121,7 +129,10 @@ class MaterialConfig(_Strict):
     shear_compliance: NonNeg = 1e-3
     bend_compliance: NonNeg = 2e-1
     thickness_m: PositiveFloat = 0.004
-    friction: NonNeg = 0.5
+    # Coulomb coefficient against the bar and floor: cotton on a smooth metal
+    # tube (about 0.2-0.4). With it the paper preset hangs about 26 % of
+    # garments (the paper: 27 %); 0.5 gave 47 % and 1.0 59 % (docs/simulator.md).
+    friction: NonNeg = 0.3
     # Internal damping (1/s): decays deformation velocities, never rigid motion,
     # so free fall and free rotation are untouched.
     damping_per_s: NonNeg = 1.0
@@ -143,7 +154,7 @@ class SamplingConfig(_Strict):
 
 
 class CameraConfig(_Strict):
-    """A pinhole depth camera looking along the bar (OpenCV axes: x right, y down)."""
+    """A pinhole depth camera facing the hanger (OpenCV axes: x right, y down)."""
 
     width: PositiveInt = 240
     height: PositiveInt = 240
