@@ -2,9 +2,9 @@
 
 Written through the project's DatasetWriter and split with write_split, so
 training and evaluation read it exactly as they read a generated dataset.
-The simulator is too slow for the model tests on 2 cores and hangs almost
-no garments yet; here the garment hangs iff its pin is within 0.15 m of the
-bar's centre (|y| < 0.15, about 30 %), and the depth image shows a patch whose
+The simulator is too slow for the model tests on 2 cores; here the garment
+"hangs" iff its pin is within 0.15 m of the origin in y (|y| < 0.15, about
+30 %), and the depth image shows a patch whose
 column follows y, whose row follows z and whose depth follows |y|, so a CNN
 can learn the label.
 """
