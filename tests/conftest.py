@@ -16,6 +16,14 @@ def _private_cache(tmp_path_factory):
     os.environ["HANGNET_CACHE"] = str(tmp_path_factory.mktemp("hangnet-cache"))
 
 
+@pytest.fixture(autouse=True)
+def _restore_threads():
+    """Training sets torch's thread count (all cores by default); the suite runs on one."""
+    before = torch.get_num_threads()
+    yield
+    torch.set_num_threads(before)
+
+
 def tiny_config(**update) -> Config:
     """A 7 x 7 towel in the paper's scene: seconds per dataset instead of minutes.
 

@@ -4,7 +4,6 @@ import json
 
 import numpy as np
 import pytest
-import torch
 from toy_dataset import write_toy_dataset
 
 from hangnet.data.dataset import Dataset
@@ -18,14 +17,6 @@ from hangnet.train.config import TrainConfig
 from hangnet.train.trainer import train, train_sweep
 
 FAST = {"epochs": 2, "batch_size": 16, "lr": 1e-3}
-
-
-@pytest.fixture(autouse=True)
-def _restore_threads():
-    """Training sets torch's thread count (all cores by default); the suite runs on one."""
-    before = torch.get_num_threads()
-    yield
-    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")

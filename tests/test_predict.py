@@ -7,7 +7,6 @@ import sys
 
 import numpy as np
 import pytest
-import torch
 from cli_helper import run_cli as cli
 from PIL import Image
 from toy_dataset import write_toy_dataset
@@ -23,14 +22,6 @@ from hangnet.train.config import TrainConfig
 from hangnet.train.trainer import train
 
 FAST = {"epochs": 1, "batch_size": 16, "lr": 1e-3}
-
-
-@pytest.fixture(autouse=True)
-def _restore_threads():
-    """Training sets torch's thread count (all cores by default); the suite runs on one."""
-    before = torch.get_num_threads()
-    yield
-    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")

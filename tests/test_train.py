@@ -26,14 +26,6 @@ from hangnet.train.trainer import CHECKPOINT, fit, start_at_mean_trajectory, tra
 FAST = {"epochs": 3, "batch_size": 16, "lr": 1e-3}
 
 
-@pytest.fixture(autouse=True)
-def _restore_threads():
-    """Training sets torch's thread count (all cores by default); the suite runs on one."""
-    before = torch.get_num_threads()
-    yield
-    torch.set_num_threads(before)
-
-
 @pytest.fixture(scope="module")
 def toy(tmp_path_factory):
     return write_toy_dataset(tmp_path_factory.mktemp("toy") / "toy.zarr", n=64, hw=(32, 32))
