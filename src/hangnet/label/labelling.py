@@ -74,7 +74,7 @@ def run_labelling(
     dataset, labels, n: int, split: str, seed: int, labeller: str, port: int, browser: bool, echo
 ) -> None:
     """Serve the labelling page until Ctrl-C; every answer is already on disk by then."""
-    from hangnet.label.server import Server, open_browser
+    from hangnet.label.server import Server
 
     server = Server(None, port)  # a busy port fails before the labels file is touched
     ds, session = open_session(dataset, labels, n, split, seed, labeller)
@@ -82,13 +82,8 @@ def run_labelling(
     if session.notice:
         echo(f"{labels}: {session.notice}")
     echo(f"{labels}: {session.position} of {n} answered; labelling as {session.labeller}")
-    echo(f"open {server.url}")
-    if browser:
-        open_browser(server.url)
     try:
-        server.serve_forever()
-    except KeyboardInterrupt:
-        echo(f"stopped: {session.position} of {n} answers saved in {labels}; rerun to resume")
+        if server.run(echo, browser):
+            echo(f"stopped: {session.position} of {n} answers saved in {labels}; rerun to resume")
     finally:
-        server.httpd.server_close()
         session.close()

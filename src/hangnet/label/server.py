@@ -184,6 +184,22 @@ class Server:
     def serve_forever(self) -> None:
         self.httpd.serve_forever(poll_interval=0.2)
 
+    def run(self, echo, browser: bool) -> bool:
+        """Print the URL, open a browser if asked, serve until Ctrl-C.
+
+        Returns True when stopped by Ctrl-C; the socket is closed either way.
+        """
+        echo(f"open {self.url}")
+        if browser:
+            open_browser(self.url)
+        try:
+            self.serve_forever()
+        except KeyboardInterrupt:
+            return True
+        finally:
+            self.httpd.server_close()
+        return False
+
     def start_in_thread(self) -> threading.Thread:
         thread = threading.Thread(target=self.serve_forever, daemon=True)
         thread.start()

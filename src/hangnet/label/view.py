@@ -125,7 +125,7 @@ class ViewApp(App):
 
 def run_viewer(dataset, model_dir, port: int, browser: bool, echo) -> None:
     """Serve the viewer until Ctrl-C."""
-    from hangnet.label.server import Server, open_browser
+    from hangnet.label.server import Server
 
     ds = Dataset(dataset)
     predict = None
@@ -134,12 +134,6 @@ def run_viewer(dataset, model_dir, port: int, browser: bool, echo) -> None:
 
         predict = floor_probability(ds, model_dir)
     server = Server(ViewApp(ds, predict), port)
-    echo(f"{dataset}: {len(ds)} samples; open {server.url}")
-    if browser:
-        open_browser(server.url)
-    try:
-        server.serve_forever()
-    except KeyboardInterrupt:
+    echo(f"{dataset}: {len(ds)} samples")
+    if server.run(echo, browser):
         echo("stopped")
-    finally:
-        server.httpd.server_close()
