@@ -54,11 +54,17 @@ function card(sample) {
   return div;
 }
 
+// Filters and paging can fire requests faster than the server answers them;
+// only the newest request's answer is drawn, so a late stale one never wins.
+let latest = 0;
+
 async function load() {
+  const request = ++latest;
   try {
     const query = new URLSearchParams({split: view.split, label: view.label, page: view.page,
                                        per_page: perPage});
     const data = await get(`/api/samples?${query}`);
+    if (request !== latest) return;
     view.page = data.page;
     view.pages = data.pages;
     el("grid").replaceChildren(...data.samples.map(card));
@@ -69,6 +75,7 @@ async function load() {
     el("next").disabled = data.page >= data.pages;
     el("message").hidden = true;
   } catch (error) {
+    if (request !== latest) return;
     el("message").textContent = `Cannot load samples: ${error.message}`;
     el("message").hidden = false;
   }
