@@ -18,6 +18,7 @@ from typing import NamedTuple
 import torch
 
 from hangnet.config import MaterialConfig
+from hangnet.sim.compiling import compile_dynamic
 from hangnet.sim.garment import Garment
 from hangnet.sim.world import World, capsule_distance
 
@@ -46,6 +47,19 @@ class Contacts:
         self.cap_radius = torch.tensor([c.radius for c in caps], device=dev)
         self.gravity = sum(g * g for g in world.gravity) ** 0.5
         self.dense = len(world.planes) + len(world.boxes) > 0
+        self.eager_kernels = self.kernels = (
+            self._edges,
+            self._capsule_vertices,
+            self._planes_and_boxes,
+        )
+
+    def compile(self) -> None:
+        """torch.compile the narrow-phase kernels, for any candidate count."""
+        self.kernels = (
+            compile_dynamic(self._edges, lambda *a: a[-1].edge_a.numel()),
+            compile_dynamic(self._capsule_vertices, lambda *a: a[-1].vertex.numel()),
+            compile_dynamic(self._planes_and_boxes, lambda x, *_: x.shape[-1]),
+        )
 
     # --- broad phase -----------------------------------------------------------
 
@@ -81,11 +95,15 @@ class Contacts:
     def collide(self, x, x_prev, w, near: Near):
         """Resolve contacts of positions x [3, V, B]; x_prev is the substep's start."""
         shape = x.shape
+        # A batch of one trial would be a new specialisation of the compiled kernels.
+        edges, capsule_vertices, planes_and_boxes = (
+            self.kernels if shape[-1] >= 2 else self.eager_kernels
+        )
         free = (w > 0).to(x.dtype)  # a held vertex is kinematic
-        x = self._edges(x.reshape(3, -1), x_prev.reshape(3, -1), w.reshape(-1), near)
-        x = self._capsule_vertices(x, x_prev.reshape(3, -1), free.reshape(-1), near)
+        x = edges(x.reshape(3, -1), x_prev.reshape(3, -1), w.reshape(-1), near)
+        x = capsule_vertices(x, x_prev.reshape(3, -1), free.reshape(-1), near)
         x = x.reshape(shape)
-        return self._planes_and_boxes(x, x_prev, free)
+        return planes_and_boxes(x, x_prev, free)
 
     def _friction(self, tangential, depth):
         """Fraction of the slide to cancel: all within mu * depth (static), else mu * depth."""

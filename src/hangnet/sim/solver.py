@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import torch
 
 from hangnet.config import MaterialConfig
+from hangnet.sim.compiling import compile_dynamic
 from hangnet.sim.contact import Contacts
 from hangnet.sim.garment import Garment
 from hangnet.sim.world import World
@@ -47,6 +48,10 @@ class ClothState:
         """Centre of mass as the paper defines it, the mean vertex position [B, 3]."""
         return self.x.mean(dim=1).T
 
+    def select(self, rows: torch.Tensor) -> ClothState:
+        """The trials `rows` [K] of the batch, as a new state."""
+        return ClothState(self.x.index_select(2, rows), self.v.index_select(2, rows))
+
     @staticmethod
     def from_positions(positions: torch.Tensor, velocities=None) -> ClothState:
         x = positions.permute(2, 1, 0).contiguous()
@@ -65,6 +70,15 @@ class Pin:
     # pin than its geodesic rest distance. Stops a hanging sheet from sagging
     # under the whole garment's weight concentrated on the pin's few edges.
     max_distance: torch.Tensor  # [V, B]
+
+    def select(self, rows: torch.Tensor) -> Pin:
+        """The pins of trials `rows` [K] of the batch."""
+        return Pin(
+            self.vertex[rows],
+            self.target[:, rows],
+            self.velocity[:, rows],
+            self.max_distance[:, rows],
+        )
 
 
 class Solver:
@@ -97,13 +111,15 @@ class Solver:
         # Contact candidates are found every `refresh` substeps, with a margin
         # for how far a vertex can move in that time.
         self.refresh = max(1, substeps // 4)
-        # Only the constraint pass is compiled: it is the dense, fusable part
-        # (3x faster compiled); the sparse contact code is faster eager.
-        # dynamic=True gives one kernel for every batch size, so a trial's
-        # numerics never depend on which shapes came first.
+        # torch.compile fuses the dense part of a substep (integration, the
+        # constraint pass, the tethers) and each contact kernel into a few
+        # loops: 2-3x faster than eager, which is memory-bound at one pass over
+        # the arrays per operation. dynamic=True gives one kernel for every
+        # batch and candidate count, so shrinking batches do not recompile.
+        self._predict = self._predict_eager
         if compile:
-            self._project_distances = torch.compile(self._project_distances, dynamic=True)
-        self._substep_fn = self._substep
+            self._predict = compile_dynamic(self._predict_eager, lambda x, *_: x.shape[-1])
+            self.contacts.compile()
 
     # --- public API ----------------------------------------------------------
 
@@ -134,10 +150,18 @@ class Solver:
             if k % self.refresh == 0:
                 near = self.contacts.find(x, v, w, self.refresh * self.dt)
             if pin is None:
-                x, v = self._substep_fn(x, v, w, near)
+                x, v = self._substep(x, v, w, near)
             else:
-                x, v, pin.target = self._substep_fn(
-                    x, v, w, near, pin.vertex, pin.target, pin.velocity, pin.max_distance, keep
+                x, v, pin.target = self._substep(
+                    x,
+                    v,
+                    w,
+                    near,
+                    pin.vertex,
+                    pin.target.contiguous(),
+                    pin.velocity,
+                    pin.max_distance,
+                    keep,
                 )
         state.x, state.v = x, v
         if self.damping_per_s > 0:
@@ -171,6 +195,15 @@ class Solver:
         tether=None,
         keep=1.0,
     ):
+        x_prev = x
+        x, target = self._predict(x, v, w, pin_vertex, target, pin_velocity, tether, keep)
+        if self.collides:
+            x = self.contacts.collide(x, x_prev, w, near)
+        v = (x - x_prev) / self.dt
+        return (x, v) if pin_vertex is None else (x, v, target)
+
+    def _predict_eager(self, x, v, w, pin_vertex, target, pin_velocity, tether, keep):
+        """Positions after gravity, the pin, one constraint pass and the tethers."""
         dt = self.dt
         x_prev = x
         v = v + torch.tensor(self.gravity, dtype=x.dtype, device=x.device).reshape(3, 1, 1) * dt
@@ -186,10 +219,7 @@ class Solver:
         x = self._project_distances(x, w)
         if pin_vertex is not None:
             x = _project_tethers(x, target, tether)
-        if self.collides:
-            x = self.contacts.collide(x, x_prev, w, near)
-        v = (x - x_prev) / dt
-        return (x, v) if pin_vertex is None else (x, v, target)
+        return x, target
 
     def _project_distances(self, x, w):
         """One Gauss-Seidel pass of XPBD distance constraints, a colour at a time.

@@ -186,27 +186,34 @@ class Simulator:
         )
         lowering = torch.as_tensor(n_lower, device=self.device)
         result = state.positions().clone()
-        done = np.zeros(len(vertex), dtype=bool)
         secs = np.full(len(vertex), math.inf)
+        # Trials still moving, as rows of the original batch. A trial that gets
+        # static leaves the batch, so the rest run on smaller tensors.
+        active = np.arange(len(vertex))
         max_frames = int(math.ceil(p.settle_max_s / p.frame_dt_s))
         for frame in range(max_frames):
             arrived = lowering <= frame
             pin.velocity = torch.where(arrived[None], 0.0, pin.velocity)
             pin.target = torch.where(arrived[None], pins.T, pin.target)
-            speed = self.held_solver.step_frame(state, pin, p.pinned_damping_per_s)
-            now_static = (speed < p.settle_speed_m_s).cpu().numpy() & (
-                lowering <= frame + 1
-            ).cpu().numpy()
-            now_static &= np.isfinite(speed.cpu().numpy())
-            new = now_static & ~done
-            if new.any():
-                rows = torch.as_tensor(np.flatnonzero(new), device=self.device)
-                result[rows] = state.positions()[rows]
-                secs[new] = (frame + 1) * p.frame_dt_s
-                done |= new
-            if done.all():
+            speed = self.held_solver.step_frame(state, pin, p.pinned_damping_per_s).cpu().numpy()
+            now_static = (speed < p.settle_speed_m_s) & (lowering <= frame + 1).cpu().numpy()
+            # A diverged trial leaves too, unsettled (failed): it would only get worse.
+            diverged = ~np.isfinite(speed) | (speed > self.cfg.solver.max_speed_m_s)
+            leaving = now_static | diverged
+            if not leaving.any():
+                continue
+            rows = torch.as_tensor(active[leaving], device=self.device)
+            result[rows] = state.positions()[torch.as_tensor(leaving, device=self.device)]
+            secs[active[now_static]] = (frame + 1) * p.frame_dt_s
+            moving = torch.as_tensor(np.flatnonzero(~leaving), device=self.device)
+            active = active[~leaving]
+            if len(active) == 0:
                 break
-        return result, secs, done
+            state, pin = state.select(moving), pin.select(moving)
+            pins, lowering = pins[moving], lowering[moving]
+        if len(active):  # never static: keep the last state, for inspection
+            result[torch.as_tensor(active, device=self.device)] = state.positions()
+        return result, secs, np.isfinite(secs)
 
     def drop(self, released: torch.Tensor, record_frames: bool = False):
         """Release and track the centre of mass; frame 0 is the release instant."""
