@@ -30,8 +30,10 @@ test: $(VENV_STAMP)
 	.venv/bin/pytest -q
 
 bench: $(VENV_STAMP)
+	$(PY) -m pip install --quiet "warp-lang==1.19.0"  # the [warp] extra of pyproject.toml
 	$(PY) benchmarks/generate_throughput.py
 	$(PY) benchmarks/train_throughput.py
+	$(PY) benchmarks/warp_vs_torch.py --substep
 
 clean:
 	rm -rf .venv demo .pytest_cache
