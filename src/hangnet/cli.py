@@ -28,6 +28,9 @@ def generate(
     executor: str = typer.Option("local", "--executor", help="local or ray"),
     address: str = typer.Option(None, "--address", help="Ray cluster address"),
     compile: bool = typer.Option(False, "--compile/--no-compile", help="torch.compile the solver"),
+    engine: str = typer.Option(
+        None, "--engine", help="hangnet (default) or blender (needs `make install-blender`)"
+    ),
 ) -> None:
     """Simulate trials and write (or finish) a dataset."""
     from hangnet.config import GenerationConfig, load_config
@@ -37,17 +40,31 @@ def generate(
     if preset and config:
         raise HangnetError("give --preset or --config, not both")
     cfg = load_config(config) if config else named(preset or "paper")
+    if engine is not None:
+        cfg = with_engine(cfg, engine)
+        if batch is None and engine == "blender":
+            batch = 64  # Blender runs trial by trial: small shards finish (and resume) sooner
     if batch is not None:
-        if batch <= 0 or batch % cfg.generation.chunk_size:
-            raise HangnetError(
-                f"--batch must be a positive multiple of the chunk size {cfg.generation.chunk_size}"
-            )
-        gen = GenerationConfig(batch_size=batch, chunk_size=cfg.generation.chunk_size)
+        # A batch smaller than a chunk becomes the chunk: each shard still owns its chunks.
+        chunk = min(cfg.generation.chunk_size, batch) if batch > 0 else cfg.generation.chunk_size
+        if batch <= 0 or batch % chunk:
+            raise HangnetError(f"--batch must be a positive multiple of the chunk size {chunk}")
+        gen = GenerationConfig(batch_size=batch, chunk_size=chunk)
         cfg = cfg.model_copy(update={"generation": gen})
     if seed < 0:
         raise HangnetError(f"--seed must be non-negative (got {seed})")
     summary = run(cfg.with_seed(seed), n, out, workers, device, executor, address, compile)
     typer.echo(f"{out}: {summary}")
+
+
+def with_engine(cfg, name: str):
+    """The config with `engine.name` set; an unknown name is a one-line error."""
+    from hangnet.config import EngineConfig
+
+    if name not in ("hangnet", "blender"):
+        raise HangnetError(f"unknown --engine {name!r}: use hangnet or blender")
+    engine = EngineConfig(name=name, version=cfg.engine.version, blender=cfg.engine.blender)
+    return cfg.model_copy(update={"engine": engine})
 
 
 @app.command()

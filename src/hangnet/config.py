@@ -206,7 +206,49 @@ class GenerationConfig(_Strict):
         return self
 
 
+class BlenderConfig(_Strict):
+    """Blender cloth settings for `engine.name: blender` (docs/blender.md has the mapping).
+
+    Blender's cloth is a mass-spring model whose parameters are not SI units,
+    so they are set here rather than derived from `material`. Measured facts
+    (bpy 5.0.1) behind the defaults:
+    - Its cloth runs on a slower internal clock: at 24 fps and time_scale 1 a
+      free fall has 0.576 g. time_scale = sqrt(1000) / fps restores g.
+    - Air drag decays velocities at about air_damping * 0.3 kg / vertex_mass
+      per second, so the physical 0.34 g per vertex freezes the cloth in air.
+      The default 0.3 kg per vertex keeps drag at air_damping per second.
+    """
+
+    quality: PositiveInt = 5  # solver steps per frame
+    vertex_mass_kg: PositiveFloat = 0.3
+    tension_stiffness: PositiveFloat = 15.0
+    compression_stiffness: PositiveFloat = 15.0
+    shear_stiffness: PositiveFloat = 15.0
+    bending_stiffness: NonNeg = 0.5
+    # Spring damping, Blender's "cotton" preset.
+    tension_damping: NonNeg = 5.0
+    shear_damping: NonNeg = 5.0
+    bending_damping: NonNeg = 0.5
+    # Air drag while the pin is held (like protocol.pinned_damping_per_s) and after release.
+    held_air_damping: NonNeg = 4.0
+    air_damping: NonNeg = 0.0
+    # The hanger's collision friction (Blender's 0-80 scale, not a Coulomb coefficient).
+    obstacle_friction: NonNeg = 5.0
+    collision_quality: PositiveInt = 2
+    time_scale: PositiveFloat | None = None  # None: sqrt(1000) / fps
+
+
+class EngineConfig(_Strict):
+    """Which simulator runs the trials: hangnet's batched XPBD or Blender's cloth."""
+
+    name: Literal["hangnet", "blender"] = "hangnet"
+    # The engine's version, filled in by the generator (Blender's version for blender).
+    version: str | None = None
+    blender: BlenderConfig = BlenderConfig()
+
+
 class Config(_Strict):
+    engine: EngineConfig = EngineConfig()
     scene: SceneConfig = SceneConfig()
     garment: GarmentConfig = GarmentConfig()
     material: MaterialConfig = MaterialConfig()

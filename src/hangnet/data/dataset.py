@@ -178,6 +178,7 @@ class Dataset:
         fps = 1 / self.attrs["frame_dt_s"]
         lines = [
             f"dataset   {self.path}  (hangnet format {FORMAT}, written by {version})",
+            f"engine    {cfg.engine.name} {cfg.engine.version or version}",
             f"samples   {s['n']}  written {s['written']}  ok {s['ok']}  failed {s['failed']}",
             f"hang rate {s['hang_rate']:.1%} of ok samples "
             f"(floor threshold {self.attrs['floor_threshold_m']} m)",

@@ -68,14 +68,20 @@ class ShardWorker:
 
     def run_shard(self, out: str, start: int, stop: int, rest) -> tuple[int, int]:
         """Simulate samples [start, stop) and write them; returns (ok, failed) counts."""
-        if self.sim is None:
-            shapes, secs = _load_rest(rest) if isinstance(rest, str) else rest
-            rest_shapes = RestShapes.from_arrays(shapes, secs, self.device)
-            self.sim = Simulator(self.cfg, self.device, self.compile, rest_shapes=rest_shapes)
         seeds = sample_seeds(self.cfg.seed, np.arange(start, stop))
-        # Always simulate a full batch, so every shard runs the same kernels.
-        padded = np.resize(seeds, self.cfg.generation.batch_size)
-        batch = _take(self.sim.run(padded), stop - start)
+        if self.cfg.engine.name == "blender":
+            from hangnet.sim.blender import BlenderSimulator
+
+            self.sim = self.sim or BlenderSimulator(self.cfg)
+            batch = self.sim.run(seeds)  # trial by trial: no batch to fill
+        else:
+            if self.sim is None:
+                shapes, secs = _load_rest(rest) if isinstance(rest, str) else rest
+                rest_shapes = RestShapes.from_arrays(shapes, secs, self.device)
+                self.sim = Simulator(self.cfg, self.device, self.compile, rest_shapes=rest_shapes)
+            # Always simulate a full batch, so every shard runs the same kernels.
+            padded = np.resize(seeds, self.cfg.generation.batch_size)
+            batch = _take(self.sim.run(padded), stop - start)
         writer = DatasetWriter(_open_group(out), self.cfg)
         writer.write(start, batch)
         return int((batch.status == 1).sum()), int((batch.status == 2).sum())
@@ -226,6 +232,7 @@ def generate(
         raise HangnetError("--device cuda: no CUDA device is available here; use --device cpu")
     out = str(out)
     t0 = time.perf_counter()
+    cfg = with_engine_version(cfg)
     camera = Camera.from_config(cfg.camera)
     n_vertices = build_garment(cfg.garment, cfg.material).n_vertices
     try:
@@ -238,8 +245,10 @@ def generate(
         if shards:
             run = _make_executor(cfg, min(workers, len(shards)), device, compile, executor, address)
             try:
-                rest = ensure_rest_shapes(cfg, run, progress)
-                rest_arg = str(rest) if executor == "local" else _load_rest(str(rest))
+                rest_arg = None
+                if cfg.engine.name == "hangnet":
+                    rest = ensure_rest_shapes(cfg, run, progress)
+                    rest_arg = str(rest) if executor == "local" else _load_rest(str(rest))
                 bar = tqdm(total=todo, desc="trials", unit="trial", disable=not progress)
                 for ok, failed in run.map("run_shard", [(out, a, b, rest_arg) for a, b in shards]):
                     bar.update(ok + failed)
@@ -256,6 +265,22 @@ def generate(
         raise
     s = Dataset(out).summary()
     return Summary(s["n"], s["ok"], s["failed"], s["hang_rate"], time.perf_counter() - t0, todo)
+
+
+def with_engine_version(cfg: Config) -> Config:
+    """The config with its engine's version filled in, so a resume checks it too."""
+    if cfg.engine.name != "blender":
+        return cfg  # hangnet's own version is in the dataset's hangnet_version
+    from hangnet.sim.blender import blender_version
+
+    version = blender_version()
+    if cfg.engine.version not in (None, version):
+        raise HangnetError(
+            f"the config asks for engine {cfg.engine.name} {cfg.engine.version}, "
+            f"but {version} is installed: install that version or drop engine.version"
+        )
+    engine = cfg.engine.model_copy(update={"version": version})
+    return cfg.model_copy(update={"engine": engine})
 
 
 def _make_executor(cfg, workers, device, compile, kind, address):
