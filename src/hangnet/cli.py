@@ -57,6 +57,39 @@ def generate(
     typer.echo(f"{out}: {summary}")
 
 
+@app.command()
+def crosscheck(
+    out: Path = typer.Option(..., "--out", help="Report directory"),
+    n: int = typer.Option(200, "--n", help="Number of trials"),
+    seed: int = typer.Option(0, "--seed", help="Seed of the trials' pins"),
+    preset: str = typer.Option(None, "--preset", help="Named config (default: paper)"),
+    config: Path = typer.Option(None, "--config", help="YAML or TOML config file"),
+    workers: int = typer.Option(1, "--workers", help="Processes per engine"),
+    compile: bool = typer.Option(False, "--compile/--no-compile", help="torch.compile hangnet"),
+) -> None:
+    """Run the same trials in hangnet and in Blender, and compare (needs install-blender)."""
+    from hangnet.config import load_config
+    from hangnet.config import preset as named
+    from hangnet.eval.crosscheck import crosscheck as run
+
+    if preset and config:
+        raise HangnetError("give --preset or --config, not both")
+    if seed < 0:
+        raise HangnetError(f"--seed must be non-negative (got {seed})")
+    cfg = load_config(config) if config else named(preset or "paper")
+    summary = run(cfg.with_seed(seed), n, out, workers, compile)
+    agreement = summary["agreement"]
+    rates = "  ".join(
+        f"{name} hang rate {s['hang_rate']:.1%}" if s["hang_rate"] is not None else f"{name} -"
+        for name, s in summary["engines"].items()
+    )
+    typer.echo(
+        f"{out}/report.md: label agreement "
+        f"{'-' if agreement is None else f'{agreement:.1%}'} over {summary['both_ok']} trials; "
+        + rates
+    )
+
+
 def with_engine(cfg, name: str):
     """The config with `engine.name` set; an unknown name is a one-line error."""
     from hangnet.config import EngineConfig

@@ -70,7 +70,9 @@ def blender_version(python: str | None = None) -> str:
             [python, str(WORKER), "--version"], capture_output=True, text=True, timeout=120
         )
     except OSError as exc:
-        raise HangnetError(f"--engine blender: cannot run {python} ({exc}); {INSTALL_HINT}") from None
+        raise HangnetError(
+            f"--engine blender: cannot run {python} ({exc}); {INSTALL_HINT}"
+        ) from None
     reply = _last_json(proc.stdout)
     if proc.returncode != 0 or "version" not in reply:
         why = reply.get("error", proc.stderr.strip().splitlines()[-1:] or "no output")
@@ -185,11 +187,17 @@ class BlenderSimulator:
             "trials": trials,
         }
 
-    def run(self, seeds: np.ndarray, record_frames: bool = False, timings=None) -> TrialBatch:
-        """One trial per seed, from the same sampled pins as the default engine."""
+    def run(
+        self, seeds: np.ndarray, record_frames: bool = False, timings=None, workers=1, on_done=None
+    ) -> TrialBatch:
+        """One trial per seed, from the same sampled pins as the default engine.
+
+        `workers` Blender processes share the trials; `on_done(k)` is called
+        as each group of k trials finishes (for a progress bar).
+        """
         t0 = time.perf_counter()
         vertex, xyz, yaw = sample_pins(self.cfg, seeds, self.garment.n_vertices)
-        results = self.simulate(self.trials(vertex, xyz, yaw))
+        results = self.simulate(self.trials(vertex, xyz, yaw), workers, on_done)
         batch = self._batch(results, seeds, vertex, xyz, yaw)
         if record_frames:
             batch.frames = np.stack([r["frames"] for r in results], 1)  # [T, B, V, 3]
@@ -206,10 +214,30 @@ class BlenderSimulator:
         ]
         results = self.simulate(trials)
         return np.stack(
-            [r["frames"] if int(r["status"]) == STATUS_OK else r["frames"] * np.nan for r in results]
+            [
+                r["frames"] if int(r["status"]) == STATUS_OK else r["frames"] * np.nan
+                for r in results
+            ]
         )
 
-    def simulate(self, trials: list[dict]) -> list[dict]:
+    def simulate(self, trials: list[dict], workers: int = 1, on_done=None) -> list[dict]:
+        """Results of `trials`, in order, from `workers` Blender processes in parallel."""
+        if workers <= 1 and on_done is None:
+            return self._simulate_group(trials)
+        from concurrent.futures import ThreadPoolExecutor
+
+        # Small groups keep both processes busy to the end and the progress bar moving.
+        size = max(1, min(8, math.ceil(len(trials) / max(workers, 1))))
+        groups = [trials[k : k + size] for k in range(0, len(trials), size)]
+        results = []
+        with ThreadPoolExecutor(max(workers, 1)) as pool:
+            for group in pool.map(self._simulate_group, groups):
+                results += group
+                if on_done is not None:
+                    on_done(len(group))
+        return results
+
+    def _simulate_group(self, trials: list[dict]) -> list[dict]:
         """Run the worker until every trial has a result; a crash fails one trial."""
         job = self.job(trials)
         results: dict[int, dict] = {}
