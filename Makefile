@@ -1,8 +1,11 @@
 # Two entry points for a fresh machine: `make demo` and `make test`.
 PY := .venv/bin/python
 VENV_STAMP := .venv/.installed
+# Blender's bpy needs numpy<2, so it has its own environment; hangnet runs
+# its Python as a worker process (src/hangnet/sim/blender.py).
+BLENDER_STAMP := .venv-blender/.installed
 
-.PHONY: install demo test bench clean
+.PHONY: install install-blender demo test bench clean
 
 install: $(VENV_STAMP)
 
@@ -12,6 +15,13 @@ $(VENV_STAMP): requirements.txt requirements-dev.txt pyproject.toml
 	$(PY) -m pip install --quiet -r requirements-dev.txt
 	$(PY) -m pip install --quiet --no-deps -e .
 	touch $(VENV_STAMP)
+
+install-blender: $(BLENDER_STAMP)
+
+$(BLENDER_STAMP): requirements-blender.txt
+	python3 -m venv .venv-blender
+	.venv-blender/bin/python -m pip install --quiet -r requirements-blender.txt
+	touch $(BLENDER_STAMP)
 
 # Generate a small dataset with the paper preset, draw it, split it, train a
 # classifier for two epochs and write its evaluation report.
@@ -24,16 +34,17 @@ demo: $(VENV_STAMP)
 	.venv/bin/hangnet evaluate demo/paper-256.zarr demo/classify --out demo/report
 	@echo "demo: wrote demo/paper-256.zarr, demo/paper-256.png, demo/classify and demo/report/report.md"
 
-test: $(VENV_STAMP)
+# The Blender engine's tests run for real: a missing Blender fails them here.
+test: $(VENV_STAMP) $(BLENDER_STAMP)
 	.venv/bin/ruff check src tests benchmarks
 	.venv/bin/ruff format --check src tests benchmarks
-	.venv/bin/pytest -q
+	HANGNET_REQUIRE_BLENDER=1 .venv/bin/pytest -q
 
-bench: $(VENV_STAMP)
+bench: $(VENV_STAMP) $(BLENDER_STAMP)
 	$(PY) -m pip install --quiet "warp-lang==1.19.0"  # the [warp] extra of pyproject.toml
 	$(PY) benchmarks/generate_throughput.py
 	$(PY) benchmarks/train_throughput.py
 	$(PY) benchmarks/warp_vs_torch.py --substep
 
 clean:
-	rm -rf .venv demo .pytest_cache
+	rm -rf .venv .venv-blender demo .pytest_cache

@@ -7,6 +7,10 @@ such worker per core), split into the phases of a trial: settle (lowering and
 holding the garments that meet the hanger), depth rendering, the 51-frame drop,
 and writing to Zarr. Rest shapes are computed first and reported separately:
 they are cached on disk per garment and material, so a dataset pays once.
+
+In the same run it times Blender's cloth (`--blender-trials`, needs
+`make install-blender`) on the same trials, one process, and the "x Blender"
+column divides by that measured rate instead of the issue's 1.43 s/trial.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from hangnet.config import Config, GenerationConfig
 from hangnet.data.dataset import DatasetWriter, dataset_attrs
 from hangnet.sim.trial import RestShapes, Simulator, sample_seeds
 
-BLENDER_PER_CORE = 1 / 1.43  # trials/s, measured in the issue (Blender 5.0.1, quality 5)
+BLENDER_PER_CORE = 1 / 1.43  # trials/s, the issue's figure (Blender 5.0.1, quality 5)
 GOAL_PER_CORE = 50 / 2  # the issue's goal: 50 trials/s on this 2-core machine
 
 
@@ -42,14 +46,40 @@ def bench(batch: int, trials: int, device: str, compile: bool, rest: RestShapes)
     return dict(batch=batch, trials=trials, **times, rate=trials / sum(times.values()))
 
 
+def bench_blender(trials: int) -> float | None:
+    """Blender's trials/s on one process, or None when Blender is not installed."""
+    from hangnet.errors import HangnetError
+    from hangnet.sim.blender import BlenderSimulator, blender_version
+
+    try:
+        version = blender_version()
+    except HangnetError as exc:
+        print(f"blender: skipped ({exc})")
+        return None
+    sim = BlenderSimulator(Config())
+    t = time.perf_counter()
+    batch = sim.run(sample_seeds(0, np.arange(trials)))
+    wall = time.perf_counter() - t
+    ok = batch.status == 1
+    print(
+        f"blender {version}: {trials} trials in {wall:.1f} s on one process, "
+        f"{trials / wall:.2f} trials/s/core ({wall / trials:.2f} s/trial), "
+        f"hang rate {1 - batch.floor[ok].mean():.0%}"
+    )
+    return trials / wall
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--batches", type=int, nargs="+", default=[64, 128, 256])
     p.add_argument("--trials", type=int, default=256, help="per batch size; rounded up")
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--no-compile", action="store_true")
+    p.add_argument("--blender-trials", type=int, default=16, help="0 skips Blender")
     args = p.parse_args()
     torch.set_num_threads(1)
+    blender = bench_blender(args.blender_trials) if args.blender_trials > 0 else None
+    per_core = blender or BLENDER_PER_CORE
     compile = not args.no_compile
     t = time.perf_counter()
     rest = RestShapes.compute(Config(), args.device, compile)
@@ -61,7 +91,7 @@ def main() -> None:
         r = bench(b, trials, args.device, compile, rest)
         print(
             f"{b:5d}  {trials:6d}  {r['settle']:8.1f}  {r['depth']:7.2f}  {r['drop']:6.1f}  "
-            f"{r['write']:7.2f}  {r['rate']:13.2f}  {r['rate'] / BLENDER_PER_CORE:9.2f}  "
+            f"{r['write']:7.2f}  {r['rate']:13.2f}  {r['rate'] / per_core:9.2f}  "
             f"{r['rate'] / GOAL_PER_CORE:6.2f}"
         )
 

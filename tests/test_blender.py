@@ -193,5 +193,51 @@ def test_a_small_crosscheck_reports_consistent_numbers(blender, tmp_path):
         (trials["hangnet_status"] == 1) & (trials["blender_status"] == 1)
     ]
     assert summary["agreement"] == pytest.approx(same.mean())
+    c = np.asarray(summary["confusion"]) / summary["both_ok"]
+    chance = c.sum(1) @ c.sum(0)
+    assert summary["chance_agreement"] == pytest.approx(chance)
+    if chance < 1:
+        assert summary["kappa"] == pytest.approx((same.mean() - chance) / (1 - chance))
     assert json.loads((tmp_path / "cc" / "crosscheck.json").read_text())["n"] == 6
     assert "Label agreement" in (tmp_path / "cc" / "report.md").read_text()
+
+
+def test_a_setting_this_blender_lacks_stops_the_run_naming_version_and_feature(
+    blender, tmp_path, capsys
+):
+    cfg = small_blender_config()
+    blender_cfg = cfg.engine.blender.model_copy(update={"cloth_settings": {"warp_drive": 1.0}})
+    cfg = cfg.model_copy(update={"engine": cfg.engine.model_copy(update={"blender": blender_cfg})})
+    cfg.save(tmp_path / "c.yaml")
+    code, _, err = run_cli(
+        ["generate", "--config", tmp_path / "c.yaml", "--n", 2, "--out", tmp_path / "x.zarr"],
+        capsys,
+    )
+    assert code != 0 and "Traceback" not in err
+    assert f"Blender {blender[1]}" in err and "warp_drive" in err and "cloth" in err
+
+
+def test_a_blender_run_resumes_only_the_missing_samples_to_the_same_result(
+    blender, blender_dataset, tmp_path
+):
+    import shutil
+
+    import zarr
+
+    root, out = blender_dataset
+    partial = tmp_path / "partial.zarr"
+    shutil.copytree(out, partial)
+    group = zarr.open_group(str(partial), mode="r+")
+    status = group["status"][:]
+    status[4:] = 0  # the second shard never finished
+    group["status"][:] = status
+    group["com"][4:] = 0
+    code, stdout, err = _cli(
+        ["generate", "--config", root / "tiny.yaml", "--n", 8, "--seed", 3, "--out", partial,
+         "--workers", 1, "--batch", 4]
+    )  # fmt: skip
+    assert code == 0, err
+    assert "(4 trials run" in stdout
+    a, b = Dataset(out), Dataset(partial)
+    for name in ("depth_mm", "com", "floor", "status"):
+        assert np.array_equal(a[name][:], b[name][:]), name

@@ -235,6 +235,20 @@ class BlenderConfig(_Strict):
     # The hanger's collision friction (Blender's 0-80 scale, not a Coulomb coefficient).
     obstacle_friction: NonNeg = 5.0
     collision_quality: PositiveInt = 2
+    # Contact distance (m) of the cloth (None: material.thickness_m; Blender's
+    # default is 0.015) and the hanger's and floor's outer thickness. Below
+    # Blender's default 0.02 for the latter, cloth sank up to 28 cm into the
+    # floor, and a sheet falling flat from 1 m went through it.
+    collision_distance_m: PositiveFloat | None = None
+    obstacle_thickness_m: PositiveFloat = 0.02
+    # Self collision from the release on. Without it, Blender's cloth dropped
+    # over the bar winds itself around it (CoM at the bar's height) instead of
+    # hanging down both sides; with it on while held, the sheet hanging in
+    # free space jitters and never becomes static. hangnet's solver needs none.
+    self_collision: bool = True
+    # Any other ClothSettings attribute of bpy, by name (e.g. {"vel_damping": 0.9}),
+    # set after the ones above. A name this Blender lacks stops the run, naming it.
+    cloth_settings: dict[str, float] = Field(default_factory=dict)
     time_scale: PositiveFloat | None = None  # None: sqrt(1000) / fps
 
 

@@ -127,12 +127,18 @@ def compare(cfg: Config, runs: dict[str, TrialBatch]) -> dict:
             "penetration_floor_m": _quantiles(sink["floor"]),
             "penetration_hanger_m": _quantiles(sink["hanger"]),
             "hang_by_offset": _hang_by_offset(run, ok),
+            "failure_reasons": _reasons(run),
         }
+    agreement, chance = _agreement(confusion)
     return {
         "n": int(len(h.status)),
         "seed": cfg.seed,
         "both_ok": int(both.sum()),
-        "agreement": float((h.floor[both] == b.floor[both]).mean()) if both.any() else None,
+        "agreement": agreement,
+        # What two independent labellers with these hang rates would agree on,
+        # and Cohen's kappa: 0 is no better than that, 1 is full agreement.
+        "chance_agreement": chance,
+        "kappa": (agreement - chance) / (1 - chance) if chance is not None and chance < 1 else None,
         "confusion": confusion.tolist(),
         "com_gap_m": {
             "t": list(range(gap.shape[1])),
@@ -142,6 +148,25 @@ def compare(cfg: Config, runs: dict[str, TrialBatch]) -> dict:
         "engines": engines,
         "blender_version": cfg.engine.version,
     }
+
+
+def _agreement(confusion: np.ndarray):
+    total = confusion.sum()
+    if total == 0:
+        return None, None
+    observed = np.trace(confusion) / total
+    rows, cols = confusion.sum(1) / total, confusion.sum(0) / total
+    return float(observed), float(rows @ cols)
+
+
+def _reasons(run: TrialBatch) -> dict:
+    """How many failed trials gave each reason (Blender names them; hangnet does not)."""
+    counts: dict[str, int] = {}
+    for status, reason in zip(run.status, getattr(run, "reasons", [""] * len(run.status))):
+        if status != STATUS_OK:
+            key = reason or "diverged or not static"
+            counts[key] = counts.get(key, 0) + 1
+    return counts
 
 
 def _hang_by_offset(run: TrialBatch, ok: np.ndarray) -> dict:
@@ -196,6 +221,10 @@ def plot_com_gap(summary: dict, dt: float, path: Path) -> None:
     plt.close(fig)
 
 
+def _pct(x) -> str:
+    return "–" if x is None else f"{x:.1%}"
+
+
 def _cm(q: dict) -> str:
     if q["median"] is None:
         return "–"
@@ -207,14 +236,16 @@ def report_markdown(summary: dict, wall: dict) -> str:
     e = summary["engines"]
     gap = summary["com_gap_m"]
     agreement = summary["agreement"]
+    kappa = "–" if summary["kappa"] is None else f"{summary['kappa']:.2f}"
     lines = [
         f"# Cross-engine check: hangnet against Blender {summary['blender_version']}",
         "",
         f"{summary['n']} trials (seed {summary['seed']}), the same pins in both engines; "
         f"{summary['both_ok']} finished in both.",
         "",
-        f"**Label agreement: {'–' if agreement is None else f'{agreement:.1%}'}** "
-        f"({hh + ff} of {summary['both_ok']}).",
+        f"**Label agreement: {_pct(agreement)}** ({hh + ff} of {summary['both_ok']}). "
+        f"Two independent labellers with these hang rates would agree on "
+        f"{_pct(summary['chance_agreement'])}, so Cohen's kappa is {kappa}.",
         "",
         "| hangnet \\ Blender | hanged | floor |",
         "|---|---|---|",
@@ -243,6 +274,9 @@ def report_markdown(summary: dict, wall: dict) -> str:
             "| median | " + " | ".join(f"{gap['median'][k]:.3f}" for k in picks) + " |",
             "| p90 | " + " | ".join(f"{gap['p90'][k]:.3f}" for k in picks) + " |",
         ]
+    for name in ENGINES:
+        for reason, count in e[name]["failure_reasons"].items():
+            lines.append(f"\n{name}: {count} failed: {reason}")
     lines += [
         "",
         "![hang probability against offset](offset.png)",
@@ -289,10 +323,9 @@ def crosscheck(
     plot_offset(summary, out / "offset.png")
     plot_com_gap(summary, cfg.protocol.frame_dt_s, out / "com_gap.png")
     (out / "report.md").write_text(report_markdown(summary, wall))
-    np.savez_compressed(
-        out / "trials.npz",
-        **{f"{name}_{k}": getattr(runs[name], k) for name in ENGINES for k in ("com", "floor", "status", "pin_xyz", "pin_vertex")},
-    )  # fmt: skip
+    kept = ("com", "floor", "status", "pin_xyz", "pin_vertex")
+    arrays = {f"{name}_{k}": getattr(runs[name], k) for name in ENGINES for k in kept}
+    np.savez_compressed(out / "trials.npz", **arrays)
     return summary
 
 

@@ -135,7 +135,7 @@ def add_obstacle(bpy, name, verts, faces, job):
     bpy.context.scene.collection.objects.link(obj)
     obj.modifiers.new("collision", "COLLISION")
     settings = obj.collision
-    settings.thickness_outer = job["material"]["thickness_m"]
+    settings.thickness_outer = job["blender"]["obstacle_thickness_m"]
     settings.cloth_friction = job["blender"]["obstacle_friction"]
     settings.use_culling = False  # collide from both sides, as hangnet's solids do
     return obj
@@ -192,11 +192,16 @@ def configure_cloth(cloth, job):
     s.bending_damping = b["bending_damping"]
     s.time_scale = b["time_scale"] if b["time_scale"] else math.sqrt(1000.0) / fps
     s.vertex_group_mass = "pin"
+    for name, value in b["cloth_settings"].items():
+        if not hasattr(s, name):
+            raise AttributeError(f"ClothSettings has no setting {name!r}")
+        setattr(s, name, value)
     s.pin_stiffness = 1.0
     c = cloth.collision_settings
     c.use_collision = True
-    c.use_self_collision = False  # hangnet's solver has no self collision either
-    c.distance_min = job["material"]["thickness_m"]
+    c.use_self_collision = False  # switched on at release (Run.release)
+    c.self_distance_min = job["material"]["thickness_m"]
+    c.distance_min = b["collision_distance_m"] or job["material"]["thickness_m"]
     c.collision_quality = b["collision_quality"]
 
 
@@ -281,8 +286,8 @@ class Run:
         self.dt = job["protocol"]["frame_dt_s"]
         self.obj = add_garment(bpy, scene, local, job["faces"], pin_vertex, job, n_frames + 2)
         self.obj.location = tuple(origin)
-        if pin_vertex is None:  # a free drop: no pin, no held drag
-            self.obj.modifiers["cloth"].settings.air_damping = job["blender"]["air_damping"]
+        if pin_vertex is None:  # a free drop: released from the start
+            self.release()
         self.buf = np.empty(len(local) * 3, dtype=np.float64)
         self.frame = 1
         scene["lift"], scene["release"] = lift, 0.0 if pin_vertex is not None else 1.0
@@ -306,7 +311,9 @@ class Run:
         self.scene["release"] = 1.0
         # Set directly: a driver on cloth settings is never applied (bpy 5.0.1),
         # and assigning this one setting mid-run keeps the cache going.
-        self.obj.modifiers["cloth"].settings.air_damping = self.job["blender"]["air_damping"]
+        cloth = self.obj.modifiers["cloth"]
+        cloth.settings.air_damping = self.job["blender"]["air_damping"]
+        cloth.collision_settings.use_self_collision = bool(self.job["blender"]["self_collision"])
 
     def track(self, n_frames):
         """The positions of this frame and the next n_frames - 1, [n_frames, V, 3]."""
