@@ -241,3 +241,22 @@ def test_a_blender_run_resumes_only_the_missing_samples_to_the_same_result(
     a, b = Dataset(out), Dataset(partial)
     for name in ("depth_mm", "com", "floor", "status"):
         assert np.array_equal(a[name][:], b[name][:]), name
+
+
+def test_a_blender_trial_does_not_depend_on_the_trials_before_it(blender):
+    from hangnet.sim.blender import BlenderSimulator
+
+    sim = BlenderSimulator(small_blender_config())
+    seeds = sample_seeds(8, np.arange(3))
+    together = sim.run(seeds)  # one Blender process runs all three in turn
+    alone = sim.run(seeds[2:])
+    assert np.array_equal(together.com[2], alone.com[0])
+    assert np.array_equal(together.depth_mm[2], alone.depth_mm[0])
+
+
+def test_cloth_settings_cannot_override_what_the_trial_drives():
+    from hangnet.config import BlenderConfig, config_from_dict
+
+    with pytest.raises(HangnetError, match="air_damping"):
+        config_from_dict({"engine": {"blender": {"cloth_settings": {"air_damping": 1.0}}}})
+    assert BlenderConfig(cloth_settings={"bending_model": "LINEAR"}).cloth_settings

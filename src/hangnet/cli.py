@@ -42,8 +42,8 @@ def generate(
     cfg = load_config(config) if config else named(preset or "paper")
     if engine is not None:
         cfg = with_engine(cfg, engine)
-        if batch is None and engine == "blender":
-            batch = 64  # Blender runs trial by trial: small shards finish (and resume) sooner
+    if batch is None and cfg.engine.name == "blender":
+        batch = 64  # Blender runs trial by trial: small shards finish (and resume) sooner
     if batch is not None:
         # A batch smaller than a chunk becomes the chunk: each shard still owns its chunks.
         chunk = min(cfg.generation.chunk_size, batch) if batch > 0 else cfg.generation.chunk_size

@@ -248,7 +248,19 @@ class BlenderConfig(_Strict):
     self_collision: bool = True
     # Any other ClothSettings attribute of bpy, by name (e.g. {"vel_damping": 0.9}),
     # set after the ones above. A name this Blender lacks stops the run, naming it.
-    cloth_settings: dict[str, float] = Field(default_factory=dict)
+    cloth_settings: dict[str, float | bool | str] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _not_driven(self) -> BlenderConfig:
+        owned = {"air_damping", "pin_stiffness", "vertex_group_mass", "mass", "time_scale"}
+        taken = sorted(owned & set(self.cloth_settings))
+        if taken:
+            raise ValueError(
+                f"cloth_settings cannot set {', '.join(taken)}: the trial sets it "
+                "(use held_air_damping, air_damping, vertex_mass_kg or time_scale)"
+            )
+        return self
+
     time_scale: PositiveFloat | None = None  # None: sqrt(1000) / fps
 
 

@@ -28,7 +28,7 @@ from hangnet.sim.trial import STATUS_OK, TrialBatch, sample_seeds  # noqa: E402
 from hangnet.sim.world import World  # noqa: E402
 
 ENGINES = ("hangnet", "blender")
-OFFSET_BINS = np.arange(0.0, 1.3, 0.1)  # |y| of the pin, m; the bar ends at 0.5
+OFFSET_BINS = np.arange(0.0, 1.3, 0.1)  # |y| of the pin, m: the paper's spread is 0.4
 
 
 # --- running both engines --------------------------------------------------------
@@ -147,7 +147,17 @@ def compare(cfg: Config, runs: dict[str, TrialBatch]) -> dict:
         },
         "engines": engines,
         "blender_version": cfg.engine.version,
+        "bar_end_m": _bar_end(world),
     }
+
+
+def _bar_end(world: World):
+    """Where the highest horizontal capsule (the bar) ends along y, for the offset plot."""
+    bars = [c for c in world.capsules if abs(c.start[2] - c.end[2]) < 1e-9]
+    if not bars:
+        return None
+    bar = max(bars, key=lambda c: c.start[2])
+    return float(max(abs(bar.start[1]), abs(bar.end[1])))
 
 
 def _agreement(confusion: np.ndarray):
@@ -194,8 +204,11 @@ def plot_offset(summary: dict, path: Path) -> None:
         count = np.maximum(np.asarray(by["count"]), 1)
         err = np.sqrt(np.nan_to_num(rate) * (1 - np.nan_to_num(rate)) / count)
         ax.errorbar(centres, rate, yerr=err, marker="o", capsize=3, color=colour, label=name)
-    ax.axvline(0.5, color="grey", ls="--", lw=1)
-    ax.text(0.51, 0.95, "bar end", color="grey", transform=ax.get_xaxis_transform(), va="top")
+    bar_end = summary.get("bar_end_m")
+    if bar_end is not None:
+        ax.axvline(bar_end, color="grey", ls="--", lw=1)
+        ax.text(bar_end + 0.01, 0.95, "bar end", color="grey", va="top",
+                transform=ax.get_xaxis_transform())  # fmt: skip
     ax.set_xlabel("pin offset along the bar |y| (m)")
     ax.set_ylabel("hang probability")
     ax.set_ylim(-0.05, 1.05)
@@ -264,7 +277,8 @@ def report_markdown(summary: dict, wall: dict) -> str:
             f"| {_cm(s['penetration_hanger_m'])} | {wall[name]:.0f} |"
         )
     if gap["median"]:
-        picks = sorted({0, 12, 24, 36, len(gap["t"]) - 1})
+        last = len(gap["t"]) - 1
+        picks = sorted({k for k in (0, 12, 24, 36) if k < last} | {last})
         lines += [
             "",
             "Centre-of-mass gap between the engines (m), over trials that finished in both:",

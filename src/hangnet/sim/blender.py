@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -40,6 +41,8 @@ from hangnet.sim.world import World
 
 WORKER = Path(__file__).with_name("blender_worker.py")
 EXIT_API = 3  # the worker's exit code when Blender's API lacks a feature
+# A trial takes a few seconds; one that runs this long has hung Blender.
+TRIAL_TIMEOUT_S = 300
 INSTALL_HINT = (
     "run `make install-blender` (it creates .venv-blender with bpy==5.0.1), or set "
     "HANGNET_BLENDER_PYTHON to a Python 3.11 that has `pip install bpy==5.0.1`; bpy needs "
@@ -69,15 +72,19 @@ def blender_version(python: str | None = None) -> str:
         proc = subprocess.run(
             [python, str(WORKER), "--version"], capture_output=True, text=True, timeout=120
         )
-    except OSError as exc:
+    except (OSError, subprocess.TimeoutExpired) as exc:
         raise HangnetError(
             f"--engine blender: cannot run {python} ({exc}); {INSTALL_HINT}"
         ) from None
     reply = _last_json(proc.stdout)
     if proc.returncode != 0 or "version" not in reply:
-        why = reply.get("error", proc.stderr.strip().splitlines()[-1:] or "no output")
+        why = reply.get("error", (proc.stderr.strip().splitlines() or ["no output"])[-1])
         raise HangnetError(f"--engine blender: {python} has no working bpy ({why}); {INSTALL_HINT}")
     return reply["version"]
+
+
+def _text(out) -> str:
+    return out.decode(errors="replace") if isinstance(out, bytes) else (out or "")
 
 
 def _last_json(text: str) -> dict:
@@ -109,7 +116,8 @@ def hanging_sheet(rest: np.ndarray, pin_vertex: int) -> np.ndarray:
     axis = np.cross(d, down)
     s, c = np.linalg.norm(axis), float(d @ down)
     if s < 1e-9:
-        return x if c > 0 else x * np.array([1.0, 1.0, -1.0])
+        # Already below, or straight above: then half a turn about x.
+        return x if c > 0 else x * np.array([1.0, -1.0, -1.0])
     k = axis / s
     cross = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
     rot = np.eye(3) + s * cross + (1 - c) * cross @ cross  # Rodrigues: d onto down
@@ -246,41 +254,56 @@ class BlenderSimulator:
             tmp = Path(tmp)
             while pending:
                 (tmp / "job.json").write_text(json.dumps({**job, "trials": pending}))
-                proc = subprocess.run(
-                    [self.python, str(WORKER), str(tmp / "job.json"), str(tmp)],
-                    capture_output=True,
-                    text=True,
-                )
+                code, stdout, stderr = self._run_worker(tmp, len(pending))
                 for t in pending:
                     path = tmp / f"trial-{t['index']}.npz"
                     if path.exists():
                         with np.load(path) as f:
                             results[t["index"]] = {k: f[k] for k in f.files}
-                reply = _last_json(proc.stdout)
-                if proc.returncode == EXIT_API:
-                    raise HangnetError(f"--engine blender: {reply.get('error', proc.stderr)}")
                 pending = [t for t in pending if t["index"] not in results]
-                if proc.returncode != 0 and pending:
-                    # The first unfinished trial crashed Blender: it fails, the rest go on.
-                    crashed = pending.pop(0)
-                    results[crashed["index"]] = self._crashed(crashed, proc)
-                elif pending:
-                    raise HangnetError(
-                        f"--engine blender: the worker stopped with {len(pending)} trials left "
-                        f"and no error; its log ends: {proc.stderr.strip()[-300:]}"
-                    )
+                if pending:
+                    crashed = self._crashed_trial(code, stdout, stderr, pending)
+                    results[crashed["index"]] = self._crashed(crashed, code)
+                    pending.remove(crashed)  # the rest go on in a new worker
         return [results[t["index"]] for t in job["trials"]]
 
-    def _crashed(self, trial: dict, proc) -> dict:
-        n, v = self.cfg.protocol.n_frames, self.garment.n_vertices
-        code = proc.returncode
-        why = f"signal {-code}" if code < 0 else f"exit code {code}"
+    def _run_worker(self, tmp: Path, n_trials: int):
+        """(exit code, stdout, stderr) of one worker run; None as the code on a timeout."""
+        cmd = [self.python, str(WORKER), str(tmp / "job.json"), str(tmp)]
+        try:
+            proc = subprocess.run(
+                cmd, capture_output=True, text=True, timeout=60 + TRIAL_TIMEOUT_S * n_trials
+            )
+        except subprocess.TimeoutExpired as exc:  # a hung Blender: the trial running fails
+            return None, _text(exc.stdout), _text(exc.stderr)
+        return proc.returncode, proc.stdout, proc.stderr
+
+    def _crashed_trial(self, code, stdout: str, stderr: str, pending: list[dict]) -> dict:
+        """The pending trial that stopped the worker, or a HangnetError if none did."""
+        reply, last = _last_json(stdout), (stderr.strip().splitlines() or ["no output"])[-1]
+        if code == EXIT_API:
+            raise HangnetError(f"--engine blender: {reply.get('error', last)}")
+        if code == -signal.SIGINT:
+            raise KeyboardInterrupt
+        if code is not None and code >= 0:
+            # A Python error in the worker is a bug to report, not a Blender crash.
+            raise HangnetError(f"--engine blender: the worker stopped (exit code {code}): {last}")
+        running = [_last_json(ln).get("running") for ln in stdout.splitlines()]
+        running = [r for r in running if r is not None]
+        blamed = [t for t in pending if running and t["index"] == running[-1]]
+        if not blamed:
+            raise HangnetError(f"--engine blender: Blender crashed before its first trial: {last}")
+        return blamed[0]
+
+    def _crashed(self, trial: dict, code) -> dict:
+        n = int(trial.get("n_frames", self.cfg.protocol.n_frames))
+        why = "no answer in time" if code is None else f"signal {-code}"
         print(f"hangnet: Blender crashed ({why}) in trial {trial['index']}; marked failed",
               file=sys.stderr)  # fmt: skip
         return {
             "status": np.uint8(STATUS_FAILED),
             "settle_s": np.float64(math.inf),
-            "frames": np.zeros((n, v, 3), np.float32),
+            "frames": np.zeros((n, self.garment.n_vertices, 3), np.float32),
             "reason": f"Blender crashed ({why})",
         }
 

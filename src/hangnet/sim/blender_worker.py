@@ -51,7 +51,7 @@ def feature(name: str):
         def inner(*args, **kwargs):
             try:
                 return fn(*args, **kwargs)
-            except (AttributeError, TypeError, KeyError) as exc:
+            except (AttributeError, TypeError) as exc:
                 raise ApiError(f"{name}: {exc}") from exc
 
         return inner
@@ -161,9 +161,9 @@ def setup_scene(bpy, job):
 
 
 def add_driver(obj_or_settings, path, scene, prop, index=-1):
-    fcurve = obj_or_settings.driver_add(path, index) if index >= 0 else None
-    if fcurve is None:
-        fcurve = obj_or_settings.driver_add(path)
+    fcurve = (
+        obj_or_settings.driver_add(path, index) if index >= 0 else obj_or_settings.driver_add(path)
+    )
     driver = fcurve.driver
     driver.type = "SCRIPTED"
     var = driver.variables.new()
@@ -187,15 +187,11 @@ def configure_cloth(cloth, job):
     s.shear_stiffness = b["shear_stiffness"]
     s.bending_stiffness = b["bending_stiffness"]
     s.tension_damping = b["tension_damping"]
-    s.compression_damping = b["tension_damping"]
+    s.compression_damping = b["tension_damping"]  # one value, as in Blender's cotton preset
     s.shear_damping = b["shear_damping"]
     s.bending_damping = b["bending_damping"]
     s.time_scale = b["time_scale"] if b["time_scale"] else math.sqrt(1000.0) / fps
     s.vertex_group_mass = "pin"
-    for name, value in b["cloth_settings"].items():
-        if not hasattr(s, name):
-            raise AttributeError(f"ClothSettings has no setting {name!r}")
-        setattr(s, name, value)
     s.pin_stiffness = 1.0
     c = cloth.collision_settings
     c.use_collision = True
@@ -203,6 +199,11 @@ def configure_cloth(cloth, job):
     c.self_distance_min = job["material"]["thickness_m"]
     c.distance_min = b["collision_distance_m"] or job["material"]["thickness_m"]
     c.collision_quality = b["collision_quality"]
+    # Last, so they win; the config refuses the names the trial itself drives.
+    for name, value in b["cloth_settings"].items():
+        if not hasattr(s, name):
+            raise AttributeError(f"ClothSettings has no setting {name!r}")
+        setattr(s, name, value)
 
 
 @feature("garment object (mesh, vertex group, VertexWeightMix, cloth, drivers)")
@@ -281,16 +282,17 @@ def depth_mm(garment_xyz, triangles, obstacles, cam):
 class Run:
     """One garment in the scene, advanced frame by frame; world positions out."""
 
-    def __init__(self, bpy, scene, job, local, origin, pin_vertex, lift, n_frames):
+    def __init__(self, bpy, scene, job, local, origin, pin_vertex, lift, n_cache_frames):
         self.bpy, self.scene, self.job = bpy, scene, job
         self.dt = job["protocol"]["frame_dt_s"]
-        self.obj = add_garment(bpy, scene, local, job["faces"], pin_vertex, job, n_frames + 2)
+        self.obj = add_garment(bpy, scene, local, job["faces"], pin_vertex, job, n_cache_frames + 2)
         self.obj.location = tuple(origin)
         if pin_vertex is None:  # a free drop: released from the start
             self.release()
         self.buf = np.empty(len(local) * 3, dtype=np.float64)
         self.frame = 1
-        scene["lift"], scene["release"] = lift, 0.0 if pin_vertex is not None else 1.0
+        scene["lift"] = lift
+        scene["release"] = 1.0 if pin_vertex is None else 0.0
         scene.update_tag()
         scene.frame_set(1)
         self.x = world_positions(bpy, self.obj, self.buf)
@@ -329,22 +331,28 @@ class Run:
         self.bpy.data.meshes.remove(mesh)
 
 
+def run_drop(bpy, scene, job, trial):
+    """A free drop from `start_positions`, no pin, for `n_frames` frames."""
+    n = int(trial["n_frames"])
+    start = np.asarray(trial["start_positions"], float)
+    run = Run(bpy, scene, job, start, (0.0, 0.0, 0.0), None, 0.0, n)
+    try:
+        return {"status": STATUS_OK, "settle_s": 0.0, "frames": run.track(n)}
+    except Diverged as exc:
+        return {"status": STATUS_FAILED, "settle_s": math.inf, "reason": str(exc),
+                "frames": np.repeat(run.x[None], n, 0)}  # fmt: skip
+    finally:
+        run.remove()
+
+
 def run_trial(bpy, scene, obstacles, job, trial):
-    """Simulate one trial (or a free drop, without `pin_vertex`); returns its arrays."""
+    """Simulate one trial of the protocol; returns the arrays of its result file."""
+    if trial.get("pin_vertex") is None:
+        return run_drop(bpy, scene, job, trial)
     p = job["protocol"]
     dt = p["frame_dt_s"]
     cap = int(math.ceil(p["settle_max_s"] / dt))
     start = np.asarray(trial["start_positions"], float)  # world
-    if trial.get("pin_vertex") is None:
-        n = int(trial["n_frames"])
-        run = Run(bpy, scene, job, start, (0.0, 0.0, 0.0), None, 0.0, n)
-        try:
-            return {"status": STATUS_OK, "settle_s": 0.0, "frames": run.track(n)}
-        except Diverged as exc:
-            return {"status": STATUS_FAILED, "settle_s": math.inf, "reason": str(exc),
-                    "frames": np.repeat(run.x[None], n, 0)}  # fmt: skip
-        finally:
-            run.remove()
     n_lower = int(trial["n_lower"])
     lift0 = n_lower * p["lower_speed_m_s"] * dt
     pin_z = float(trial["pin_xyz"][2])
@@ -412,6 +420,8 @@ def main(argv: list[str]) -> int:
     try:
         scene, obstacles = setup_scene(bpy, job)
         for trial in job["trials"]:
+            # The engine blames a crash on the trial announced last.
+            print(json.dumps({"running": trial["index"]}), flush=True)
             if crash_at is not None and int(crash_at) == trial["index"]:
                 os.abort()
             write_result(out_dir, trial["index"], run_trial(bpy, scene, obstacles, job, trial))
