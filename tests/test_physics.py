@@ -187,8 +187,10 @@ def test_paper_trials_have_no_nan_and_are_all_accounted_for(paper_trials):
 
 @pytest.mark.xfail(
     strict=True,
-    reason="known gap: garments held draped over the bar reach 11-12 % on a few edges "
-    "(free-hanging ones stay under 8 %); needs more constraint passes while held",
+    reason="known gap: held garments draped over the bar reach 11-12 % on a few edges, and "
+    "after the drop some quads lock inverted at floor impact with an edge at sqrt(2) of its "
+    "rest length (+41 %); 96 drop substeps remove that but move the hang rate "
+    "(docs/simulator.md, 'Known gaps')",
 )
 def test_no_edge_of_a_resting_garment_stretches_more_than_10_percent(paper_trials):
     sim, batch = paper_trials
