@@ -86,12 +86,18 @@ def blender_dataset(blender, tmp_path_factory):
     cfg = small_blender_config()
     cfg.save(root / "tiny.yaml")
     out = root / "tiny.zarr"
-    code, _, err = _cli(
+    _generate_tiny(root, out, workers=2)
+    return root, out
+
+
+def _generate_tiny(root, out, workers: int) -> str:
+    """`hangnet generate` of the module's 8-sample Blender dataset; returns its stdout."""
+    code, stdout, err = _cli(
         ["generate", "--config", root / "tiny.yaml", "--n", 8, "--seed", 3, "--out", out,
-         "--workers", 2, "--batch", 4]
+         "--workers", workers, "--batch", 4]
     )  # fmt: skip
     assert code == 0, err
-    return root, out
+    return stdout
 
 
 def _cli(args):
@@ -143,11 +149,7 @@ def test_blender_depth_equals_the_default_cameras_depth_for_the_same_geometry(bl
 def test_blender_datasets_do_not_depend_on_the_worker_count(blender, blender_dataset):
     root, out = blender_dataset
     again = root / "again.zarr"
-    code, _, err = _cli(
-        ["generate", "--config", root / "tiny.yaml", "--n", 8, "--seed", 3, "--out", again,
-         "--workers", 1, "--batch", 4]
-    )  # fmt: skip
-    assert code == 0, err
+    _generate_tiny(root, again, workers=1)
     a, b = Dataset(out), Dataset(again)
     for name in ("depth_mm", "com", "floor", "status", "verts_release"):
         assert np.array_equal(a[name][:], b[name][:]), name
@@ -232,12 +234,7 @@ def test_a_blender_run_resumes_only_the_missing_samples_to_the_same_result(
     status[4:] = 0  # the second shard never finished
     group["status"][:] = status
     group["com"][4:] = 0
-    code, stdout, err = _cli(
-        ["generate", "--config", root / "tiny.yaml", "--n", 8, "--seed", 3, "--out", partial,
-         "--workers", 1, "--batch", 4]
-    )  # fmt: skip
-    assert code == 0, err
-    assert "(4 trials run" in stdout
+    assert "(4 trials run" in _generate_tiny(root, partial, workers=1)
     a, b = Dataset(out), Dataset(partial)
     for name in ("depth_mm", "com", "floor", "status"):
         assert np.array_equal(a[name][:], b[name][:]), name

@@ -35,6 +35,7 @@ from hangnet.sim.trial import (
     TrialBatch,
     _turn_about_z,
     first_contact_lift,
+    label_floor,
     sample_pins,
 )
 from hangnet.sim.world import World
@@ -314,8 +315,7 @@ class BlenderSimulator:
         frames = np.stack([r["frames"] for r in results])  # [B, T, V, 3]
         frames = np.nan_to_num(frames, nan=0.0, posinf=0.0, neginf=0.0)
         com = frames.mean(2).astype(np.float32)
-        floor = (com[:, -1, 2] < cfg.protocol.floor_threshold_m).astype(np.uint8)
-        floor[status != STATUS_OK] = 0  # failed trials carry no label
+        floor = label_floor(com, status, cfg.protocol.floor_threshold_m)
         depth = np.stack(
             [r["depth_mm"] if "depth_mm" in r else np.zeros((h, w), np.uint16) for r in results]
         )

@@ -49,6 +49,16 @@ class TrialBatch:
     verts_final: np.ndarray  # float16 [B, V, 3]
 
 
+def label_floor(com: np.ndarray, status: np.ndarray, threshold_m: float) -> np.ndarray:
+    """The paper's label (eq. 2): 1 where the final CoM is below the threshold.
+
+    Failed trials carry no label (0), and are excluded by their status.
+    """
+    floor = (com[:, -1, 2] < threshold_m).astype(np.uint8)
+    floor[status != STATUS_OK] = 0
+    return floor
+
+
 def sample_seeds(seed: int, indices: np.ndarray) -> np.ndarray:
     """Per-sample seeds: sample i's randomness depends only on (seed, i)."""
     return np.array(
@@ -120,8 +130,7 @@ class Simulator:
         with clock("drop"):
             com, final, exploded, frames = self.drop(released, record_frames)
         status[exploded] = STATUS_FAILED
-        floor = (com[:, -1, 2] < self.cfg.protocol.floor_threshold_m).astype(np.uint8)
-        floor[status != STATUS_OK] = 0  # failed trials carry no label
+        floor = label_floor(com, status, self.cfg.protocol.floor_threshold_m)
         batch = TrialBatch(
             depth_mm=depth,
             com=com.astype(np.float32),
