@@ -52,6 +52,28 @@ def test_trunk_layers_follow_section_3():
     assert isinstance(net.head[-1], nn.ELU)  # the paper's ELU output
 
 
+def test_pooling_before_the_last_elu_of_a_set_is_the_paper_order():
+    """max-pool(ELU(x)) = ELU(max-pool(x)): same outputs and gradients as the paper's order."""
+    torch.manual_seed(0)
+    net = HANGnetClassify((64, 64))
+    paper_order, layers = [], list(net.trunk.features)
+    for m in layers:
+        if isinstance(m, nn.ELU) and isinstance(paper_order[-1], nn.MaxPool2d):
+            paper_order.insert(-1, m)  # the ELU back before the pool
+        else:
+            paper_order.append(m)
+    assert [type(m) for m in paper_order] != [type(m) for m in layers]
+    paper = nn.Sequential(*paper_order)
+    x = torch.randn(4, 1, 64, 64)
+    ours = net.trunk.features(x)
+    theirs = paper(x)
+    torch.testing.assert_close(ours, theirs, rtol=0, atol=0)
+    w = net.trunk.features[0].weight
+    g_ours = torch.autograd.grad(ours.square().sum(), w)[0]
+    g_theirs = torch.autograd.grad(theirs.square().sum(), w)[0]
+    torch.testing.assert_close(g_ours, g_theirs, rtol=1e-5, atol=1e-6)
+
+
 def test_heads_and_output_shapes():
     x = torch.rand(3, 1, 48, 64)
     with torch.no_grad():

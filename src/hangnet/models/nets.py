@@ -31,12 +31,20 @@ N_FRAMES = 51
 
 
 def conv_set(c_in: int, widths: tuple[int, ...]) -> list[nn.Module]:
-    """3x3 'same' convolutions with ELU, then 2x2 max-pooling with stride 2."""
+    """3x3 'same' convolutions with ELU, then 2x2 max-pooling with stride 2.
+
+    The set's last ELU runs after the pooling, not before: ELU is increasing,
+    so max(ELU(a), ELU(b)) = ELU(max(a, b)) and the network computes the same
+    function, with the same gradients, while that ELU touches a quarter of the
+    pixels (the element-wise layers, not the convolutions, dominate a CPU
+    training step: docs/models.md). Only parameter-free layers move, so the
+    parameter names are those of the paper's order.
+    """
     layers: list[nn.Module] = []
     for c_out in widths:
         layers += [nn.Conv2d(c_in, c_out, kernel_size=3, padding=1), nn.ELU()]
         c_in = c_out
-    return layers + [nn.MaxPool2d(kernel_size=2, stride=2)]
+    return layers[:-1] + [nn.MaxPool2d(kernel_size=2, stride=2), nn.ELU()]
 
 
 class Trunk(nn.Module):
