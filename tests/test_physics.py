@@ -185,23 +185,32 @@ def test_paper_trials_have_no_nan_and_are_all_accounted_for(paper_trials):
     assert set(np.unique(batch.status)) <= {1, 2}
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known gap: held garments draped over the bar reach 11-12 % on a few edges, and "
-    "after the drop some quads lock inverted at floor impact with an edge at sqrt(2) of its "
-    "rest length (+41 %); 96 drop substeps remove that but move the hang rate "
-    "(docs/simulator.md, 'Known gaps')",
-)
-def test_no_edge_of_a_resting_garment_stretches_more_than_10_percent(paper_trials):
-    sim, batch = paper_trials
+def max_edge_stretch(sim, verts) -> float:
+    """The largest edge length over its rest length, over trials [B, V, 3]."""
     edges = sim.garment.edges
     rest = sim.garment.rest_positions
     rest_len = (rest[edges[:, 0]] - rest[edges[:, 1]]).norm(dim=-1)
-    ok = batch.status == 1
-    for name, verts in (("release", batch.frames[0]), ("final", batch.frames[-1])):
-        v = torch.as_tensor(verts[ok])
-        stretch = ((v[:, edges[:, 0]] - v[:, edges[:, 1]]).norm(dim=-1) / rest_len).max().item()
-        assert stretch < 1.10, f"an edge stretched {stretch - 1:.1%} at {name}"
+    v = torch.as_tensor(verts)
+    return ((v[:, edges[:, 0]] - v[:, edges[:, 1]]).norm(dim=-1) / rest_len).max().item()
+
+
+def test_no_edge_of_a_dropped_garment_stretches_more_than_10_percent(paper_trials):
+    """At rest after the drop. With 24 drop substeps quads locked inverted at floor
+    impact (+41 %); 96 removed that (docs/simulator.md, 'Convergence in the time step')."""
+    sim, batch = paper_trials
+    stretch = max_edge_stretch(sim, batch.frames[-1][batch.status == 1])
+    assert stretch < 1.10, f"an edge stretched {stretch - 1:.1%} at the last frame"
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="known gap: a garment held low over the bar can keep a few edges 11-14 % long, "
+    "held by the bar's friction (1 of these 200 trials; docs/simulator.md, 'Known gaps')",
+)
+def test_no_edge_of_a_held_garment_stretches_more_than_10_percent(paper_trials):
+    sim, batch = paper_trials
+    stretch = max_edge_stretch(sim, batch.frames[0][batch.status == 1])
+    assert stretch < 1.10, f"an edge stretched {stretch - 1:.1%} at release"
 
 
 def test_failed_trials_are_never_labelled(paper_trials):

@@ -130,9 +130,9 @@ class MaterialConfig(_Strict):
     bend_compliance: NonNeg = 2e-1
     thickness_m: PositiveFloat = 0.004
     # Coulomb coefficient against the bar and floor: cotton on a smooth metal
-    # tube (about 0.2-0.4). With it the paper preset hangs about 26 % of
-    # garments (the paper: 27 %); 0.5 gave 47 % and 1.0 59 % (docs/simulator.md).
-    friction: NonNeg = 0.3
+    # tube (about 0.2-0.5). With it the paper preset hangs about 27 % of
+    # garments (the paper: 27 %); 0.3 gave 16 % and 0.5 29 % (docs/simulator.md).
+    friction: NonNeg = 0.4
     # Internal damping (1/s): decays deformation velocities, never rigid motion,
     # so free fall and free rotation are untouched.
     damping_per_s: NonNeg = 1.0
@@ -168,11 +168,14 @@ class CameraConfig(_Strict):
 class SolverConfig(_Strict):
     """Small-steps XPBD: one constraint pass per substep, many substeps.
 
-    A held garment carries its whole weight through the few edges at the pin,
-    so the held phase takes more substeps (stiffer) than the free drop.
+    96 substeps per frame (dt = 0.43 ms) in both phases. A held garment
+    carries its whole weight through the few edges at the pin; a dropped one
+    hits the floor at up to 4 m/s, and with fewer substeps quads that a fast
+    vertex crosses at impact lock inverted (+41 % stretch) and the hang rate
+    is not converged in dt (docs/simulator.md, "Convergence in the time step").
     """
 
-    substeps_per_frame: PositiveInt = 24
+    substeps_per_frame: PositiveInt = 96
     held_substeps_per_frame: PositiveInt = 96
     # A trial whose vertices move faster than this has exploded.
     max_speed_m_s: PositiveFloat = 30.0

@@ -28,8 +28,9 @@ class Near(NamedTuple):
 
     vertex: torch.Tensor  # [Kv] a vertex near a capsule
     vertex_capsule: torch.Tensor  # [Kv] which capsule
-    edge_a: torch.Tensor  # [Ke] first end of an edge near a capsule
-    edge_b: torch.Tensor  # [Ke] second end
+    edge_vertex: torch.Tensor  # [Ku] the distinct ends of the edges near a capsule
+    edge_a: torch.Tensor  # [Ke] first end of an edge near a capsule, an index into edge_vertex
+    edge_b: torch.Tensor  # [Ke] second end, an index into edge_vertex
     edge_capsule: torch.Tensor  # [Ke]
 
 
@@ -87,8 +88,19 @@ class Contacts:
             ecaps.append(torch.full_like(ei, c))
         if not verts:
             empty = torch.zeros(0, dtype=torch.long, device=x.device)
-            return Near(empty, empty, empty, empty, empty)
-        return Near(*(torch.cat(t) for t in (verts, vcaps, ea, eb, ecaps)))
+            return Near(empty, empty, empty, empty, empty, empty)
+        ea, eb = torch.cat(ea), torch.cat(eb)
+        # The narrow phase works on the candidate edges' vertices only, not on
+        # every vertex of the batch: most are far from any capsule.
+        edge_vertex, local = torch.unique(torch.cat([ea, eb]), return_inverse=True)
+        return Near(
+            torch.cat(verts),
+            torch.cat(vcaps),
+            edge_vertex,
+            local[: len(ea)],
+            local[len(ea) :],
+            torch.cat(ecaps),
+        )
 
     # --- narrow phase ----------------------------------------------------------
 
@@ -100,8 +112,11 @@ class Contacts:
             self.kernels if shape[-1] >= 2 else self.eager_kernels
         )
         free = (w > 0).to(x.dtype)  # a held vertex is kinematic
-        x = edges(x.reshape(3, -1), x_prev.reshape(3, -1), w.reshape(-1), near)
-        x = capsule_vertices(x, x_prev.reshape(3, -1), free.reshape(-1), near)
+        x = x.reshape(3, -1)
+        if near.edge_a.numel():
+            x = edges(x, x_prev.reshape(3, -1), w.reshape(-1), near)
+        if near.vertex.numel():
+            x = capsule_vertices(x, x_prev.reshape(3, -1), free.reshape(-1), near)
         x = x.reshape(shape)
         return planes_and_boxes(x, x_prev, free)
 
@@ -146,6 +161,9 @@ class Contacts:
         Friction acts on the vertices, where the mass is: each vertex's slide
         over the substep is limited by mu times its share of the push.
         """
+        # Work on the candidate edges' vertices only; ia and ib index into them.
+        verts, x_all = near.edge_vertex, xf
+        xf, pf, wf = xf.index_select(1, verts), pf.index_select(1, verts), wf.index_select(0, verts)
         ia, ib, c = near.edge_a, near.edge_b, near.edge_capsule
         a, b = xf.index_select(1, ia), xf.index_select(1, ib)
         s, gap = _segment_segment(
@@ -179,7 +197,8 @@ class Contacts:
         radial = acc[3:6] / (acc[3:6] * acc[3:6]).sum(0).sqrt().clamp_min(1e-12)
         dx = xf - pf
         tangential = dx - (dx * radial).sum(0) * radial
-        return xf - self._friction(tangential, (moved * moved).sum(0).sqrt()) * tangential
+        xf = xf - self._friction(tangential, (moved * moved).sum(0).sqrt()) * tangential
+        return x_all.index_copy(1, verts, xf)
 
 
 def _capsule_sd_normal(p, start, end, radius):
