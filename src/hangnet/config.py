@@ -130,8 +130,9 @@ class MaterialConfig(_Strict):
     bend_compliance: NonNeg = 2e-1
     thickness_m: PositiveFloat = 0.004
     # Coulomb coefficient against the bar and floor: cotton on a smooth metal
-    # tube (about 0.2-0.5). With it the paper preset hangs about 27 % of
-    # garments (the paper: 27 %); 0.3 gave 16 % and 0.5 29 % (docs/simulator.md).
+    # tube (about 0.2-0.5). With it the paper preset hangs 23 % of 1,000
+    # garments (the paper: about 27 %); on 256 of them 0.3 hung 16 %, 0.4 27 %
+    # and 0.5 29 % (docs/simulator.md, "Convergence in the time step").
     friction: NonNeg = 0.4
     # Internal damping (1/s): decays deformation velocities, never rigid motion,
     # so free fall and free rotation are untouched.
