@@ -171,7 +171,7 @@ class SolverConfig(_Strict):
 
     96 substeps per frame (dt = 0.43 ms) in both phases. A held garment
     carries its whole weight through the few edges at the pin; a dropped one
-    hits the floor at up to 4 m/s, and with fewer substeps quads that a fast
+    hits the floor at about 4 m/s, and with fewer substeps quads that a fast
     vertex crosses at impact lock inverted (+41 % stretch) and the hang rate
     is not converged in dt (docs/simulator.md, "Convergence in the time step").
     """
