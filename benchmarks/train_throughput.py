@@ -1,16 +1,23 @@
 """Training throughput and inference latency of HANGnet_classify at 240 x 240.
 
     .venv/bin/python benchmarks/train_throughput.py [--steps 10] [--threads 0]
-        [--device auto|cpu|cuda] [--variants ...] [--compile]
+        [--device auto|cpu|cuda] [--variants ...] [--micro-batches 32 8] [--compile]
+        [--fit-epochs 1]
 
-Times the real training step (forward, weighted BCE + the L2 term, backward,
+Times the training step (forward, weighted BCE + the L2 term, backward,
 Adam) at batch 32 on random images (speed does not depend on the pixels), in
-four variants: float32 NCHW, channels-last, bfloat16 autocast, and both. Then
-inference latency at batch 1 and 64. The issue's goals are printed as ratios
-(goal / measured time; above 1 means the goal is met):
+four variants: float32 NCHW, channels-last, bfloat16 autocast, and both, and
+for each micro-batch size: the batch's gradient summed over passes of that
+many images, as `hangnet train --micro-batch` does. Then inference latency at
+batch 1 and 64. The issue's goals are printed as ratios (goal / measured time;
+above 1 means the goal is met):
   - 10 epochs of 9,600 images in under 15 minutes (107 images/s);
   - batch-1 inference under 10 ms.
 bf16 also reports how far its P(floor) strays from float32 for the same weights.
+
+`--fit-epochs N` then runs the real trainer (`hangnet.train.trainer.fit`, its
+defaults, validation and checkpoints included) for N epochs on 9,600 training
+and 2,400 validation images of random pixels, and projects 10 epochs from it.
 """
 
 from __future__ import annotations
@@ -19,13 +26,19 @@ import argparse
 import math
 import os
 import statistics
+import tempfile
 import time
 from contextlib import nullcontext
+from pathlib import Path
 
+import numpy as np
 import torch
 
 from hangnet.models.nets import HANGnetClassify
+from hangnet.train.config import TrainConfig
+from hangnet.train.data import LoadedData, Split
 from hangnet.train.losses import l2_penalty, weighted_bce
+from hangnet.train.trainer import fit
 
 HW = (240, 240)
 GOAL_TRAIN_S = 15 * 60  # for 10 epochs of 9,600 images
@@ -50,22 +63,24 @@ def sync(device: str) -> None:
 
 
 def train_images_per_s(
-    variant: str, device: str, steps: int, batch: int = 32, compile: bool = False
+    variant: str, device: str, steps: int, micro: int, batch: int = 32, compile: bool = False
 ) -> float:
     channels_last, bf16 = VARIANTS[variant]
     torch.manual_seed(0)
     net, x = prepare(torch.rand(batch, 1, *HW), HANGnetClassify(HW), channels_last, device)
     forward = torch.compile(net) if compile else net
     y = torch.randint(0, 2, (batch,), device=device)
-    opt = torch.optim.Adam(net.parameters(), lr=1e-4)
+    opt = torch.optim.Adam(net.parameters(), lr=1e-4, fused=True)  # as the trainer
     autocast = torch.autocast(device, dtype=torch.bfloat16) if bf16 else nullcontext()
 
     def step():
-        with autocast:
-            logit = forward(x)["floor_logit"]
-        loss = weighted_bce(logit.float(), y, (1.0, 1.0)) + l2_penalty(net, 0.01)
         opt.zero_grad(set_to_none=True)
-        loss.backward()
+        for start in range(0, batch, micro):
+            with autocast:
+                logit = forward(x[start : start + micro])["floor_logit"]
+            piece = weighted_bce(logit.float(), y[start : start + micro], (1.0, 1.0))
+            (piece * len(logit) / batch).backward()
+        l2_penalty(net, 0.01).backward()
         opt.step()
 
     step()  # warm-up (and compilation)
@@ -116,7 +131,11 @@ def main() -> None:
     parser.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"],
                         help="auto: the CPU, and the GPU too when there is one")  # fmt: skip
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    parser.add_argument("--micro-batches", nargs="+", type=int, default=[32, 8],
+                        help="images per pass within the batch of 32")  # fmt: skip
     parser.add_argument("--compile", action="store_true", help="also torch.compile the net")
+    parser.add_argument("--fit-epochs", type=int, default=0,
+                        help="then run the real trainer this many epochs (0: skip)")  # fmt: skip
     parser.add_argument("--latency-only", action="store_true", help="skip the training timing")
     args = parser.parse_args()
     torch.set_num_threads(args.threads or os.cpu_count() or 1)
@@ -124,26 +143,60 @@ def main() -> None:
     if args.device == "auto" and torch.cuda.is_available():
         devices.append("cuda")
     for device in devices:
-        report(device, args.variants, 0 if args.latency_only else args.steps, args.compile)
+        steps = 0 if args.latency_only else args.steps
+        report(device, args.variants, args.micro_batches, steps, args.compile)
+        if args.fit_epochs:
+            end_to_end(device, args.fit_epochs)
 
 
-def report(device: str, variants: list[str], steps: int, compile: bool) -> None:
+def report(device: str, variants: list[str], micros: list[int], steps: int, compile: bool) -> None:
     print(f"device {device}, {torch.get_num_threads()} threads, torch {torch.__version__}"
           + (", training step torch.compile'd" if compile else ""))  # fmt: skip
     if device == "cuda":
         print(f"gpu {torch.cuda.get_device_name()}")
-    print(f"{'variant':<20}{'train img/s':>12}{'10 ep (min)':>13}{'goal ratio':>11}"
+    print(f"{'variant':<20}{'micro':>6}{'train img/s':>12}{'10 ep (min)':>13}{'goal ratio':>11}"
           f"{'b1 ms':>8}{'ratio':>7}{'b64 ms':>9}{'ms/img':>8}")  # fmt: skip
     for variant in variants:
-        rate = train_images_per_s(variant, device, steps, compile=compile) if steps else math.nan
-        projected = GOAL_IMAGES / rate
         b1 = latency_s(variant, device, 1, repeats=20)
         b64 = latency_s(variant, device, 64, repeats=3)
-        print(f"{variant:<20}{rate:>12.1f}{projected / 60:>13.1f}{GOAL_TRAIN_S / projected:>11.2f}"
-              f"{b1 * 1e3:>8.2f}{GOAL_LATENCY_S / b1:>7.2f}{b64 * 1e3:>9.1f}"
-              f"{b64 * 1e3 / 64:>8.2f}")  # fmt: skip
+        for micro in micros:
+            rate = (
+                train_images_per_s(variant, device, steps, micro, compile=compile)
+                if steps
+                else math.nan
+            )
+            projected = GOAL_IMAGES / rate
+            print(f"{variant:<20}{micro:>6}{rate:>12.1f}{projected / 60:>13.1f}"
+                  f"{GOAL_TRAIN_S / projected:>11.2f}{b1 * 1e3:>8.2f}{GOAL_LATENCY_S / b1:>7.2f}"
+                  f"{b64 * 1e3:>9.1f}{b64 * 1e3 / 64:>8.2f}")  # fmt: skip
     if any(VARIANTS[v][1] for v in variants):
         print(f"bf16: max |P(floor) - fp32| on 64 random images: {bf16_deviation(device):.1e}")
+
+
+def random_split(n: int, rng: np.random.Generator) -> Split:
+    floor = (rng.random(n) < 0.75).astype(np.uint8)  # the paper's class balance
+    com = rng.random((n, 51, 3), dtype=np.float32)
+    images = rng.random((n, *HW), dtype=np.float32)
+    return Split(np.arange(n), images, floor, com, com[:, 0])
+
+
+def end_to_end(device: str, epochs: int) -> None:
+    """The real trainer on 9,600 + 2,400 random images; 10 epochs projected."""
+    rng = np.random.default_rng(0)
+    splits = {"train": random_split(9600, rng), "val": random_split(2400, rng)}
+    data = LoadedData(Path("random"), "none", HW, 51, 1 / 24, 0, splits)
+    cfg = TrainConfig.for_task("classification", epochs=epochs)
+    records = []
+    with tempfile.TemporaryDirectory() as out:
+        t0 = time.perf_counter()
+        fit(data, out, cfg, device, progress=True, on_epoch_end=records.append)
+        wall = time.perf_counter() - t0
+    train_s = sum(r["seconds"] for r in records)
+    projected = wall * 10 / epochs
+    print(f"fit, {epochs} epoch(s) of 9,600 + validation on 2,400, micro-batch "
+          f"{cfg.micro_batch or 'auto'}: {wall:.0f} s ({train_s:.0f} s training, "
+          f"{9600 * epochs / train_s:.1f} img/s); 10 epochs projected {projected / 60:.1f} min, "
+          f"goal ratio {GOAL_TRAIN_S / projected:.2f}")  # fmt: skip
 
 
 if __name__ == "__main__":

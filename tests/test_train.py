@@ -18,10 +18,18 @@ from toy_dataset import write_toy_dataset
 
 from hangnet.errors import HangnetError
 from hangnet.models.files import load_model
-from hangnet.models.nets import HANGnetMulti
+from hangnet.models.nets import ARCHITECTURE_FOR_TASK, HANGnetMulti, build
 from hangnet.train.config import TrainConfig
 from hangnet.train.data import load_splits
-from hangnet.train.trainer import CHECKPOINT, fit, start_at_mean_trajectory, train
+from hangnet.train.losses import balanced_class_weights
+from hangnet.train.trainer import (
+    CHECKPOINT,
+    Runner,
+    batch_gradient,
+    fit,
+    start_at_mean_trajectory,
+    train,
+)
 
 FAST = {"epochs": 3, "batch_size": 16, "lr": 1e-3}
 
@@ -44,6 +52,27 @@ def test_overfits_32_samples_to_near_zero_loss(toy, tmp_path):
     assert history[0]["train_loss"] > 0.3
     assert history[-1]["val_loss"] < 0.01  # the same 32 samples, in eval mode
     assert history[-1]["val_accuracy"] == 1.0
+
+
+@pytest.mark.parametrize("task", ["classification", "regression", "multi"])
+def test_micro_batches_give_the_whole_batch_loss_and_gradient(toy, task):
+    split = load_splits(toy, ("train",)).splits["train"]
+    idx = np.arange(16)
+    results = {}
+    for piece in (16, 4, 3):  # 3: uneven pieces (5 x 3 + 1)
+        cfg = TrainConfig.for_task(task, batch_size=16, micro_batch=piece, bf16=False)
+        torch.manual_seed(0)
+        run = Runner(build(ARCHITECTURE_FOR_TASK[task], (32, 32)), cfg, torch.device("cpu"))
+        loss, sq = batch_gradient(run, split, cfg, balanced_class_weights(split.floor), idx)
+        results[piece] = loss, sq, [p.grad.clone() for p in run.net.parameters()]
+    whole_loss, whole_sq, whole_grads = results[16]
+    assert whole_loss > 0 and (whole_sq > 0) == (task == "regression")
+    for piece in (4, 3):
+        loss, sq, grads = results[piece]
+        assert loss == pytest.approx(whole_loss, rel=1e-5)
+        assert sq == pytest.approx(whole_sq, rel=1e-5)
+        for g, whole in zip(grads, whole_grads):
+            torch.testing.assert_close(g, whole, rtol=1e-4, atol=1e-7)
 
 
 def test_model_directory_records_what_made_it(toy, tmp_path):

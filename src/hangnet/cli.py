@@ -201,6 +201,9 @@ def train(
     epochs: int = typer.Option(None, "--epochs", help="Epochs (default 10, paper 4.1.1)"),
     batch_size: int = typer.Option(None, "--batch-size", help="Batch size (default 32)"),
     lr: float = typer.Option(None, "--lr", help="Adam learning rate (default 1e-4)"),
+    micro_batch: int = typer.Option(
+        None, "--micro-batch", help="Images per pass, gradients summed (0: 8 on CPU, all on GPU)"
+    ),
     seed: int = typer.Option(0, "--seed", help="Weights and batch order seed"),
     time_step: int = typer.Option(None, "--time-step", help="Regression: frame (default 50)"),
     sweep: bool = typer.Option(False, "--sweep", help="Regression: one model per t=0,10,..,50"),
@@ -229,7 +232,7 @@ def train(
         raise HangnetError("give --time-step or --sweep/--all-steps, not both")
     cfg = TrainConfig.for_task(task, epochs=epochs, batch_size=batch_size, lr=lr, seed=seed,
                                time_step=time_step, l2=l2, channels_last=channels_last,
-                               bf16=bf16)  # fmt: skip
+                               bf16=bf16, micro_batch=micro_batch)  # fmt: skip
     from hangnet.data.dataset import Dataset
 
     cam = Dataset(dataset).attrs["camera"]

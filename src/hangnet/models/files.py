@@ -39,7 +39,9 @@ PREPROCESSING = {
     "output": "float32 [1, H, W] = min(depth_m, 2 m) / 2 m, missing -> 1",
     "metres_to_mm": "round to the nearest mm; NaN, inf and <= 0 -> 0",
 }
-PREDICT_BATCH = 64  # 64 x 16 x 240 x 240 float32 activations: 240 MB per layer
+# 4 x 16 x 240 x 240 float32 is 15 MB a full-resolution layer, which stays in the
+# CPU's cache: 1.5x faster per image than 64 at once (docs/models.md).
+PREDICT_BATCH = 4
 
 
 def file_sha256(path: Path) -> str:

@@ -32,6 +32,12 @@ class TrainConfig:
     # bfloat16 autocast for the forward pass (weights, loss and Adam stay float32):
     # 1.6-2.2x faster on this CPU at the same validation accuracy (docs/models.md).
     bf16: bool = True
+    # Images per forward/backward pass. Each batch's gradient is accumulated over
+    # pieces of this size: the losses are means over the batch, so the update is
+    # the batch's (up to float rounding). 0: 8 on the CPU, where a piece's
+    # full-resolution activations then stay in cache (1.5-1.7x faster than 32 at
+    # once, docs/models.md), and the whole batch on a GPU.
+    micro_batch: int = 0
 
     @staticmethod
     def for_task(task: str, **overrides) -> TrainConfig:
@@ -53,6 +59,8 @@ class TrainConfig:
     def check(self, n_frames: int = 51) -> None:
         if self.epochs <= 0 or self.batch_size <= 0:
             raise HangnetError("--epochs and --batch-size must be positive")
+        if self.micro_batch < 0:
+            raise HangnetError(f"--micro-batch must be 0 (auto) or more (got {self.micro_batch})")
         if self.lr <= 0:
             raise HangnetError(f"--lr must be positive (got {self.lr})")
         if self.select not in ("last", "best_val"):

@@ -35,7 +35,11 @@ from hangnet.train.losses import (
 )
 
 CHECKPOINT = "checkpoint.pt"
-EVAL_BATCH = 64  # bounds the activations held at once (about 240 MB a layer at 240 x 240)
+# Images per pass on the CPU, training (micro_batch 0) and validation alike:
+# 8 x 16 x 240 x 240 bfloat16 is 15 MB a full-resolution layer, which stays in
+# cache; 32 or 64 at once spill to memory and run 1.5-1.8x slower (docs/models.md).
+CPU_PIECE = 8
+GPU_EVAL_BATCH = 64  # bounds the activations held at once (about 240 MB a layer at 240 x 240)
 
 
 def pick_device(device: str) -> torch.device:
@@ -72,6 +76,9 @@ class Runner:
 
     def __init__(self, net: torch.nn.Module, cfg: TrainConfig, device: torch.device):
         self.cfg, self.device = cfg, device
+        on_cpu = device.type == "cpu"
+        self.micro_batch = cfg.micro_batch or (CPU_PIECE if on_cpu else cfg.batch_size)
+        self.eval_batch = CPU_PIECE if on_cpu else GPU_EVAL_BATCH
         self.net = net.to(device)
         if cfg.channels_last:
             self.net = self.net.to(memory_format=torch.channels_last)
@@ -89,8 +96,8 @@ class Runner:
         """Raw outputs for a whole split, in eval batches, on the CPU in float32."""
         self.net.eval()
         parts: dict[str, list] = {}
-        for start in range(0, len(images), EVAL_BATCH):
-            for key, value in self(images[start : start + EVAL_BATCH]).items():
+        for start in range(0, len(images), self.eval_batch):
+            for key, value in self(images[start : start + self.eval_batch]).items():
                 parts.setdefault(key, []).append(value.float().cpu())
         self.net.train()
         return {key: torch.cat(values) for key, values in parts.items()}
@@ -119,6 +126,33 @@ def validation_metrics(run: Runner, split: Split, cfg: TrainConfig, class_weight
     return metrics
 
 
+def batch_gradient(run, split, cfg, class_weights, idx: np.ndarray) -> tuple[float, float]:
+    """Backpropagate one batch's loss in pieces of `run.micro_batch` images.
+
+    Every loss is a mean over the batch, so the pieces' means weighted by
+    their share of the batch sum to the batch's loss, and their gradients to
+    its gradient: the update is the paper's batch of 32, computed in cache-sized
+    pieces. The L2 term belongs to the batch and is added once.
+    Returns the batch's loss and, for regression, its mean squared CoM error.
+    """
+    loss_sum, sq_sum = 0.0, 0.0
+    for start in range(0, len(idx), run.micro_batch):
+        piece = idx[start : start + run.micro_batch]
+        out = run(split.images[piece])
+        tgt = {k: v.to(run.device) for k, v in targets(split, cfg, piece).items()}
+        share = len(piece) / len(idx)
+        loss = data_loss(out, tgt, cfg, class_weights) * share
+        loss.backward()
+        loss_sum += loss.item()
+        if "com" in out:
+            sq_sum += ((out["com"].detach().float() - tgt["com"]) ** 2).mean().item() * share
+    if cfg.l2:
+        penalty = l2_penalty(run.net, cfg.l2)
+        penalty.backward()
+        loss_sum += penalty.item()
+    return loss_sum, sq_sum
+
+
 def train_epoch(run, opt, split, cfg, class_weights, epoch, progress) -> dict:
     n = len(split)
     order = np.random.default_rng([cfg.seed, epoch]).permutation(n)
@@ -128,20 +162,13 @@ def train_epoch(run, opt, split, cfg, class_weights, epoch, progress) -> dict:
                leave=False, dynamic_ncols=True)  # fmt: skip
     for start in range(0, n, cfg.batch_size):
         idx = np.sort(order[start : start + cfg.batch_size])
-        out = run(split.images[idx])
-        tgt = {k: v.to(run.device) for k, v in targets(split, cfg, idx).items()}
-        loss = data_loss(out, tgt, cfg, class_weights)
-        if cfg.l2:
-            loss = loss + l2_penalty(run.net, cfg.l2)
         opt.zero_grad(set_to_none=True)
-        loss.backward()
+        loss, sq_err = batch_gradient(run, split, cfg, class_weights, idx)
         opt.step()
-        total["loss"] += loss.item() * len(idx)
-        if "com" in out:
-            sq_err = (out["com"].detach().float() - tgt["com"]) ** 2
-            total["sq"] += sq_err.mean().item() * len(idx)
+        total["loss"] += loss * len(idx)
+        total["sq"] += sq_err * len(idx)
         bar.update(len(idx))
-        bar.set_postfix(loss=f"{loss.item():.4f}",
+        bar.set_postfix(loss=f"{loss:.4f}",
                         img_s=f"{(start + len(idx)) / (time.perf_counter() - t0):.0f}")  # fmt: skip
     bar.close()
     seconds = time.perf_counter() - t0
@@ -216,7 +243,9 @@ def fit(
     if cfg.task == "multi":
         start_at_mean_trajectory(net, train_split)
     run = Runner(net, cfg, dev)
-    opt = torch.optim.Adam(run.net.parameters(), lr=cfg.lr)
+    # fused: one kernel over all parameters, 9 ms less per step on the CPU than
+    # PyTorch's default per-tensor loop there; the same update rule.
+    opt = torch.optim.Adam(run.net.parameters(), lr=cfg.lr, fused=True)
     history, best = [], None
     if ckpt:
         run.net.load_state_dict(ckpt["net"])
