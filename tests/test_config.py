@@ -62,3 +62,47 @@ def test_cli_refuses_zero_or_negative_sizes(tmp_path, args):
     res = run_cli("generate", "--out", str(tmp_path / "o.zarr"), *args)
     assert res.returncode == 1 and "Traceback" not in res.stderr
     assert "positive" in res.stderr
+
+
+def pins_and_paths(seed: int, n: int, clearance: float):
+    """Pins with a given clearance, and each one's distance from the scene on its way down,
+    sampled every mm from the pin up to 1.2 m (independently of the sampler's own check)."""
+    import numpy as np
+    import torch
+
+    from hangnet.sim.trial import sample_pins, sample_seeds
+    from hangnet.sim.world import World
+
+    base = Config()
+    cfg = base.model_copy(
+        update={"sampling": base.sampling.model_copy(update={"pin_clearance_m": clearance})}
+    )
+    vertex, xyz, yaw = sample_pins(cfg, sample_seeds(seed, np.arange(n)), 441)
+    world = World.from_config(cfg.scene)
+    path = []
+    for z in np.arange(0.0, 1.2, 0.001):
+        above = xyz + [0.0, 0.0, z]
+        path.append(world.signed_distance(torch.as_tensor(above.T))[0].numpy())
+    return vertex, xyz, yaw, np.min(path, axis=0)
+
+
+def test_pins_are_reachable_from_above_and_a_redraw_changes_only_its_own_trial():
+    plain_vertex, plain_xyz, plain_yaw, plain_path = pins_and_paths(0, 5000, 0.0)
+    vertex, xyz, yaw, path = pins_and_paths(0, 5000, 0.02)
+    assert (plain_path < 0.01).sum() >= 5  # the paper's spread does put pins under or in the bar
+    assert path.min() >= 0.02 - 0.0025  # the sampler tests every 5 mm of the way down
+    moved = (xyz != plain_xyz).any(1)
+    assert moved.sum() >= 5
+    assert (plain_path[moved] < 0.0225).all() and (plain_path[~moved] >= 0.0175).all()
+    assert (vertex == plain_vertex).all() and (yaw == plain_yaw).all()
+
+
+def test_a_pin_distribution_inside_the_hanger_is_refused_in_one_line():
+    from hangnet.sim.trial import sample_pins
+
+    cfg = config_from_dict(
+        {"sampling": {"pin_mean": [0.0, 0.0, 1.0], "pin_std": [0, 0, 0], "pin_clearance_m": 0.02}}
+    )
+    with pytest.raises(HangnetError, match="pin_clearance_m") as err:
+        sample_pins(cfg, [1, 2, 3], 441)
+    assert "\n" not in str(err.value)

@@ -202,12 +202,9 @@ def test_no_edge_of_a_dropped_garment_stretches_more_than_10_percent(paper_trial
     assert stretch < 1.10, f"an edge stretched {stretch - 1:.1%} at the last frame"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known gap: a garment held low over the bar can keep a few edges 11-14 % long, "
-    "held by the bar's friction (1 of these 200 trials; docs/simulator.md, 'Known gaps')",
-)
 def test_no_edge_of_a_held_garment_stretches_more_than_10_percent(paper_trials):
+    """At release. A pin inside the bar's contact shell kept 22 edges over 5 % and one
+    at +14 % (seed 123, trial 32); such pins are now drawn again (pin_clearance_m)."""
     sim, batch = paper_trials
     stretch = max_edge_stretch(sim, batch.frames[0][batch.status == 1])
     assert stretch < 1.10, f"an edge stretched {stretch - 1:.1%} at release"

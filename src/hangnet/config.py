@@ -147,6 +147,14 @@ class SamplingConfig(_Strict):
 
     pin_mean: Vec3 = (0.0, 0.0, 1.5)
     pin_std: tuple[NonNeg, NonNeg, NonNeg] = (0.01, 0.4, 0.2)
+    # The garment is brought down vertically in a pinch grip, which cannot pass
+    # through the bar: a pin location whose way down from above comes closer
+    # than this to any primitive is drawn again (from the trial's own
+    # generator, so other trials are unchanged). The paper's spread puts about
+    # 1 % of pins under or in the bar; there the held vertex was dragged
+    # through it, stretching edges by up to 30 % (docs/simulator.md).
+    # 0 keeps the plain normal distribution.
+    pin_clearance_m: NonNeg = 0.02
     pin_vertices: Literal["all"] | list[Annotated[int, Field(ge=0)]] = "all"
     # The garment's turn about the vertical, uniform in [-range/2, range/2].
     # The paper keeps one orientation (0); 360 makes every orientation equally

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from hangnet.config import Config, SceneConfig
+from hangnet.errors import HangnetError
 from hangnet.sim.camera import Camera
 from hangnet.sim.garment import Garment, build_garment
 from hangnet.sim.solver import ClothState, Solver
@@ -71,28 +72,70 @@ def sample_seeds(seed: int, indices: np.ndarray) -> np.ndarray:
 
 
 def sample_pins(cfg: Config, seeds: np.ndarray, n_vertices: int):
-    """Pin vertex, pin location and garment yaw (degrees) for each per-sample seed."""
+    """Pin vertex, pin location and garment yaw (degrees) for each per-sample seed.
+
+    Each sample draws from its own generator, in this order: the vertex, the
+    location (again while it lies within `pin_clearance_m` of a primitive),
+    the yaw. So a redrawn location changes that sample only.
+    """
     allowed = (
         np.arange(n_vertices)
         if cfg.sampling.pin_vertices == "all"
         else np.array(cfg.sampling.pin_vertices)
     )
     if allowed.max() >= n_vertices:
-        from hangnet.errors import HangnetError
-
         raise HangnetError(
             f"sampling.pin_vertices names vertex {allowed.max()}, but the garment has {n_vertices}"
         )
-    vertex = np.empty(len(seeds), dtype=np.int64)
-    xyz = np.empty((len(seeds), 3), dtype=np.float64)
-    yaw = np.empty(len(seeds), dtype=np.float64)
+    rngs = [np.random.default_rng(int(s)) for s in seeds]
+    vertex = np.array([allowed[rng.integers(len(allowed))] for rng in rngs], dtype=np.int64)
+    xyz = pin_locations(cfg, rngs)
     half = cfg.sampling.yaw_range_deg / 2
-    for k, s in enumerate(seeds):
-        rng = np.random.default_rng(int(s))
-        vertex[k] = allowed[rng.integers(len(allowed))]
-        xyz[k] = rng.normal(cfg.sampling.pin_mean, cfg.sampling.pin_std)
-        yaw[k] = rng.uniform(-half, half)
+    yaw = np.array([rng.uniform(-half, half) for rng in rngs], dtype=np.float64)
     return vertex, xyz, yaw
+
+
+MAX_PIN_DRAWS = 100
+PATH_STEP_M = 0.005  # spacing of the points tested along a gripper's way down
+
+
+def pin_locations(cfg: Config, rngs: list[np.random.Generator]) -> np.ndarray:
+    """One location per generator from N(pin_mean, pin_std), reachable from above.
+
+    The garment is brought down vertically in a pinch grip (see the module
+    doc), so the grip's whole way down, not just its end, must keep
+    `pin_clearance_m` from every primitive: a pin just under the bar would
+    drag the held vertex through it. A location that fails is drawn again.
+    """
+    s = cfg.sampling
+    xyz = np.array([rng.normal(s.pin_mean, s.pin_std) for rng in rngs], dtype=np.float64)
+    if s.pin_clearance_m == 0 or not len(rngs):
+        return xyz
+    world = World.from_config(cfg.scene)
+    for _ in range(MAX_PIN_DRAWS):
+        close = np.flatnonzero(path_clearance(world, xyz) < s.pin_clearance_m)
+        if not len(close):
+            return xyz
+        for k in close:
+            xyz[k] = rngs[k].normal(s.pin_mean, s.pin_std)
+    raise HangnetError(
+        f"{len(close)} pin locations stayed within sampling.pin_clearance_m = "
+        f"{s.pin_clearance_m} m of the scene after {MAX_PIN_DRAWS} draws: move "
+        "sampling.pin_mean away from the hanger, or lower pin_clearance_m"
+    )
+
+
+def path_clearance(world: World, xyz: np.ndarray) -> np.ndarray:
+    """Distance [K] from the scene of the vertical path from above down to each pin [K, 3].
+
+    Sampled every PATH_STEP_M from the pin up to the top of the scene, so it
+    is exact to within half a step. Above the top the distance only grows.
+    """
+    rise = max(world.top() - xyz[:, 2].min(), 0.0)
+    heights = np.arange(0.0, rise + 2 * PATH_STEP_M, PATH_STEP_M)
+    points = xyz[:, None, :] + heights[None, :, None] * np.array([0.0, 0.0, 1.0])  # [K, H, 3]
+    sd, _ = world.signed_distance(torch.as_tensor(points.transpose(2, 0, 1)))
+    return sd.numpy().min(1)
 
 
 class Simulator:
@@ -285,11 +328,9 @@ def first_contact_lift(
     for the cloth's edges and triangles on the whole way down. Returns inf for
     garments that touch nothing.
     """
-    tops = [max(c.start[2], c.end[2]) + c.radius for c in world.capsules]
-    tops += [b.center[2] + math.hypot(*b.half_extents) for b in world.boxes]
     lowest = shape[..., 2].amin(-1)
     reach = thickness + edge + step
-    max_lift = (max(tops, default=-math.inf) + reach - lowest).clamp_min(0.0)
+    max_lift = (world.top() + reach - lowest).clamp_min(0.0)
     n = int(max_lift.max().item() / step) + 2
     lifts = torch.arange(n, device=shape.device, dtype=shape.dtype) * step
     best = torch.full((shape.shape[0],), -math.inf, device=shape.device)

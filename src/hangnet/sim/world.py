@@ -48,6 +48,12 @@ class World:
             gravity=tuple(scene.gravity),
         )
 
+    def top(self) -> float:
+        """Height of the highest point of any capsule or box (-inf with none)."""
+        tops = [max(c.start[2], c.end[2]) + c.radius for c in self.capsules]
+        tops += [b.center[2] + math.hypot(*b.half_extents) for b in self.boxes]
+        return max(tops, default=-math.inf)
+
     # --- signed distance ---------------------------------------------------
 
     def signed_distance(
