@@ -75,8 +75,9 @@ def sample_pins(cfg: Config, seeds: np.ndarray, n_vertices: int):
     """Pin vertex, pin location and garment yaw (degrees) for each per-sample seed.
 
     Each sample draws from its own generator, in this order: the vertex, the
-    location (again while it lies within `pin_clearance_m` of a primitive),
-    the yaw. So a redrawn location changes that sample only.
+    location (again while its way down from above passes within
+    `pin_clearance_m` of a primitive), the yaw. So a redrawn location changes
+    that sample only.
     """
     allowed = (
         np.arange(n_vertices)
