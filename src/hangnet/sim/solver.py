@@ -109,8 +109,11 @@ class Solver:
         self.contacts = Contacts(garment, world, material)
         self.collides = not world.empty  # a plain bool: torch.compile cannot test tuples
         # Contact candidates are found every `refresh` substeps, with a margin
-        # for how far a vertex can move in that time.
-        self.refresh = max(1, substeps // 4)
+        # for how far a vertex can move in that time. The margin grows with the
+        # interval, and the narrow phase's cost with the margin: at 96 substeps
+        # a search every 8 (3.5 ms) makes a drop substep 1.5x faster than every
+        # 24, with bit-identical results (every 6: no faster; docs/simulator.md).
+        self.refresh = max(1, substeps // 12)
         # torch.compile fuses the dense part of a substep (integration, the
         # constraint pass, the tethers) and each contact kernel into a few
         # loops: 2-3x faster than eager, which is memory-bound at one pass over
