@@ -4,8 +4,8 @@
         [--device auto|cpu|cuda] [--variants ...] [--micro-batches 32 8] [--compile]
         [--fit-epochs 1]
 
-Times the training step (forward, weighted BCE + the L2 term, backward,
-Adam) at batch 32 on random images (speed does not depend on the pixels), in
+Times the trainer's step (`batch_gradient`: forward, weighted BCE + the L2
+term, backward; then Adam) at batch 32 on random images (speed does not depend on the pixels), in
 four variants: float32 NCHW, channels-last, bfloat16 autocast, and both, and
 for each micro-batch size: the batch's gradient summed over passes of that
 many images, as `hangnet train --micro-batch` does. Then inference latency at
@@ -37,8 +37,7 @@ import torch
 from hangnet.models.nets import HANGnetClassify
 from hangnet.train.config import TrainConfig
 from hangnet.train.data import LoadedData, Split
-from hangnet.train.losses import l2_penalty, weighted_bce
-from hangnet.train.trainer import fit
+from hangnet.train.trainer import Runner, batch_gradient, fit
 
 HW = (240, 240)
 GOAL_TRAIN_S = 15 * 60  # for 10 epochs of 9,600 images
@@ -65,22 +64,21 @@ def sync(device: str) -> None:
 def train_images_per_s(
     variant: str, device: str, steps: int, micro: int, batch: int = 32, compile: bool = False
 ) -> float:
+    """The trainer's own step (`batch_gradient`, then Adam) on one batch of random images."""
     channels_last, bf16 = VARIANTS[variant]
+    cfg = TrainConfig.for_task("classification", batch_size=batch, micro_batch=micro,
+                               channels_last=channels_last, bf16=bf16)  # fmt: skip
     torch.manual_seed(0)
-    net, x = prepare(torch.rand(batch, 1, *HW), HANGnetClassify(HW), channels_last, device)
-    forward = torch.compile(net) if compile else net
-    y = torch.randint(0, 2, (batch,), device=device)
-    opt = torch.optim.Adam(net.parameters(), lr=1e-4, fused=True)  # as the trainer
-    autocast = torch.autocast(device, dtype=torch.bfloat16) if bf16 else nullcontext()
+    run = Runner(HANGnetClassify(HW), cfg, torch.device(device))
+    if compile:
+        run.net = torch.compile(run.net)
+    split = random_split(batch, np.random.default_rng(0))
+    idx = np.arange(batch)
+    opt = torch.optim.Adam(run.net.parameters(), lr=cfg.lr, fused=True)  # as the trainer
 
     def step():
         opt.zero_grad(set_to_none=True)
-        for start in range(0, batch, micro):
-            with autocast:
-                logit = forward(x[start : start + micro])["floor_logit"]
-            piece = weighted_bce(logit.float(), y[start : start + micro], (1.0, 1.0))
-            (piece * len(logit) / batch).backward()
-        l2_penalty(net, 0.01).backward()
+        batch_gradient(run, split, cfg, (1.0, 1.0), idx)
         opt.step()
 
     step()  # warm-up (and compilation)
