@@ -30,9 +30,9 @@ BLENDER_PER_CORE = 1 / 1.43  # trials/s, the issue's figure (Blender 5.0.1, qual
 GOAL_PER_CORE = 50 / 2  # the goal: 50 trials/s on this 2-core machine
 
 
-def bench(batch: int, trials: int, device: str, compile: bool, rest: RestShapes) -> dict:
+def bench(batch: int, trials: int, device: str, compile: bool, rest: RestShapes, backend) -> dict:
     cfg = Config(generation=GenerationConfig(batch_size=batch, chunk_size=min(64, batch)))
-    sim = Simulator(cfg, device, compile, rest_shapes=rest)
+    sim = Simulator(cfg, device, compile, rest_shapes=rest, backend=backend)
     sim.run(sample_seeds(99, np.arange(batch)))  # warm-up: compilation and caches
     times: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -74,7 +74,13 @@ def main() -> None:
     p.add_argument("--batches", type=int, nargs="+", default=[64, 128, 256])
     p.add_argument("--trials", type=int, default=256, help="per batch size; rounded up")
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    p.add_argument("--no-compile", action="store_true")
+    p.add_argument("--no-compile", action="store_true", help="torch backend: no torch.compile")
+    p.add_argument(
+        "--backend",
+        default="auto",
+        choices=["auto", "fused", "torch"],
+        help="the solver: auto is fused (Numba) on the CPU, torch on a GPU",
+    )
     p.add_argument("--blender-trials", type=int, default=16, help="0 skips Blender")
     args = p.parse_args()
     torch.set_num_threads(1)
@@ -82,13 +88,16 @@ def main() -> None:
     per_core = blender or BLENDER_PER_CORE
     compile = not args.no_compile
     t = time.perf_counter()
-    rest = RestShapes.compute(Config(), args.device, compile)
-    print(f"device {args.device}, 1 thread, compile={compile}, torch {torch.__version__}")
+    rest = RestShapes.compute(Config(), args.device, compile, args.backend)
+    print(
+        f"device {args.device}, 1 thread, backend {args.backend}, compile={compile}, "
+        f"torch {torch.__version__}"
+    )
     print(f"rest shapes (once per garment, cached on disk): {time.perf_counter() - t:.1f} s")
     print("batch  trials  settle_s  depth_s  drop_s  write_s  trials/s/core  x Blender  x goal")
     for b in args.batches:
         trials = -(-args.trials // b) * b
-        r = bench(b, trials, args.device, compile, rest)
+        r = bench(b, trials, args.device, compile, rest, args.backend)
         print(
             f"{b:5d}  {trials:6d}  {r['settle']:8.1f}  {r['depth']:7.2f}  {r['drop']:6.1f}  "
             f"{r['write']:7.2f}  {r['rate']:13.2f}  {r['rate'] / per_core:9.2f}  "

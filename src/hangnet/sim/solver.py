@@ -28,6 +28,7 @@ from hangnet.config import MaterialConfig
 from hangnet.sim.compiling import compile_dynamic
 from hangnet.sim.contact import Contacts
 from hangnet.sim.garment import Garment
+from hangnet.sim.kernels import FusedSolver
 from hangnet.sim.world import World
 
 
@@ -91,6 +92,7 @@ class Solver:
         substeps: int,
         compile: bool = False,
         symmetric: bool = False,
+        backend: str = "auto",
     ):
         self.garment = garment
         self.world = world
@@ -119,8 +121,20 @@ class Solver:
         # loops: 2-3x faster than eager, which is memory-bound at one pass over
         # the arrays per operation. dynamic=True gives one kernel for every
         # batch and candidate count, so shrinking batches do not recompile.
+        # "fused": the Numba kernels of sim/kernels.py, a frame per call (the
+        # CPU default, 5-10x faster); "torch": tensor operations, for a GPU.
+        if backend == "auto":
+            backend = "fused" if garment.mass.device.type == "cpu" else "torch"
+        if backend not in ("fused", "torch"):
+            raise ValueError(f"unknown solver backend {backend!r}: use auto, fused or torch")
+        self.backend = backend
+        self.fused = (
+            FusedSolver(garment, world, material, self.color_order, self.dt)
+            if backend == "fused"
+            else None
+        )
         self._predict = self._predict_eager
-        if compile:
+        if compile and backend == "torch":
             self._predict = compile_dynamic(self._predict_eager, lambda x, *_: x.shape[-1])
             self.contacts.compile()
 
@@ -147,8 +161,19 @@ class Solver:
         """
         w = self._inverse_masses(state.batch, pin)
         keep = math.exp(-pinned_damping * self.dt)
-        x_start = x = state.x
-        v = state.v
+        x_start = state.x.clone() if self.backend == "fused" else state.x
+        if self.backend == "fused":
+            self.fused.step_frame(state, w, pin, keep, self.substeps, self.refresh)
+        else:
+            self._step_frame_torch(state, w, pin, keep)
+        x = state.x
+        if self.damping_per_s > 0:
+            damp_deformation(state, self.mass, 1.0 - math.exp(-self.damping_per_s * self.frame_dt))
+        moved = x - x_start
+        return (moved * moved).sum(0).amax(0).sqrt() / self.frame_dt
+
+    def _step_frame_torch(self, state: ClothState, w, pin: Pin | None, keep: float) -> None:
+        x, v = state.x, state.v
         for k in range(self.substeps):
             if k % self.refresh == 0:
                 near = self.contacts.find(x, v, w, self.refresh * self.dt)
@@ -167,10 +192,6 @@ class Solver:
                     keep,
                 )
         state.x, state.v = x, v
-        if self.damping_per_s > 0:
-            damp_deformation(state, self.mass, 1.0 - math.exp(-self.damping_per_s * self.frame_dt))
-        moved = x - x_start
-        return (moved * moved).sum(0).amax(0).sqrt() / self.frame_dt
 
     def energy(self, state: ClothState) -> torch.Tensor:
         """Kinetic plus gravitational energy per trial [B], J."""

@@ -142,17 +142,26 @@ def path_clearance(world: World, xyz: np.ndarray) -> np.ndarray:
 class Simulator:
     """The solver, camera and cached rest shapes for one config."""
 
-    def __init__(self, cfg: Config, device: str = "cpu", compile: bool = False, rest_shapes=None):
+    def __init__(
+        self,
+        cfg: Config,
+        device: str = "cpu",
+        compile: bool = False,
+        rest_shapes=None,
+        backend: str = "auto",
+    ):
         self.cfg = cfg
         self.device = torch.device(device)
         self.garment: Garment = build_garment(cfg.garment, cfg.material).to(self.device)
         self.world = World.from_config(cfg.scene)
-        self.solver = make_solver(cfg, self.garment, self.world, held=False, compile=compile)
-        self.held_solver = make_solver(cfg, self.garment, self.world, held=True, compile=compile)
+        self.solver = make_solver(cfg, self.garment, self.world, False, compile, backend)
+        self.held_solver = make_solver(cfg, self.garment, self.world, True, compile, backend)
         self.camera = Camera.from_config(cfg.camera)
         self.scene_depth = self.camera.scene_depth(self.world).to(self.device)
         self.rest = (
-            rest_shapes if rest_shapes is not None else RestShapes.compute(cfg, device, compile)
+            rest_shapes
+            if rest_shapes is not None
+            else RestShapes.compute(cfg, device, compile, backend)
         )
 
     # --- the trial -------------------------------------------------------------
@@ -308,10 +317,13 @@ class _PhaseClock:
             self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t
 
 
-def make_solver(cfg: Config, garment: Garment, world: World, held: bool, compile: bool) -> Solver:
-    """The solver for the free drop, or the stiffer one for a held garment."""
+def make_solver(
+    cfg: Config, garment: Garment, world: World, held: bool, compile: bool, backend: str = "auto"
+) -> Solver:
+    """The solver for the free drop, or the one for a held garment."""
     substeps = cfg.solver.held_substeps_per_frame if held else cfg.solver.substeps_per_frame
-    return Solver(garment, world, cfg.material, cfg.protocol.frame_dt_s, substeps, compile)
+    frame_dt = cfg.protocol.frame_dt_s
+    return Solver(garment, world, cfg.material, frame_dt, substeps, compile, backend=backend)
 
 
 def _half(x: torch.Tensor) -> np.ndarray:
@@ -414,7 +426,13 @@ class RestShapes:
         return out, secs[idx]
 
     @staticmethod
-    def compute_group(cfg: Config, rows: np.ndarray, device: str = "cpu", compile: bool = False):
+    def compute_group(
+        cfg: Config,
+        rows: np.ndarray,
+        device: str = "cpu",
+        compile: bool = False,
+        backend: str = "auto",
+    ):
         """Hang the flat garment from each vertex in `rows` in empty space until static.
 
         Returns (shapes [R, V, 3] as numpy, settle seconds [R], inf where the
@@ -422,7 +440,7 @@ class RestShapes:
         """
         garment = build_garment(cfg.garment, cfg.material).to(device)
         empty = World.from_config(SceneConfig(primitives=[], gravity=cfg.scene.gravity))
-        solver = make_solver(cfg, garment, empty, held=True, compile=compile)
+        solver = make_solver(cfg, garment, empty, True, compile, backend)
         p = cfg.protocol
         rows_t = torch.as_tensor(rows, device=device)
         state = ClothState.from_positions(
@@ -445,10 +463,12 @@ class RestShapes:
         return shapes.cpu().numpy(), secs
 
     @staticmethod
-    def compute(cfg: Config, device: str = "cpu", compile: bool = False) -> RestShapes:
+    def compute(
+        cfg: Config, device: str = "cpu", compile: bool = False, backend: str = "auto"
+    ) -> RestShapes:
         garment = build_garment(cfg.garment, cfg.material)
         parts = (
-            (rows, *RestShapes.compute_group(cfg, rows, device, compile))
+            (rows, *RestShapes.compute_group(cfg, rows, device, compile, backend))
             for rows in RestShapes.groups(cfg, garment)
         )
         return RestShapes.from_arrays(*RestShapes.assemble(garment, parts), device)

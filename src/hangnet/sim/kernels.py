@@ -1,0 +1,687 @@
+"""The solver's frame loop as fused CPU kernels (Numba): the default on the CPU.
+
+Why: torch runs one pass over memory per operation, so a substep of a few
+dozen small operations on [3, V, B] arrays is memory-bound (docs/simulator.md).
+Here one call advances a whole frame. Trials go a block of LANES at a time: a
+block's state (about 100 kB) is copied into local arrays that stay in cache
+for all of the frame's substeps, and every expression runs across the block's
+trials in SIMD registers.
+
+The arithmetic is the torch solver's, step for step (`Solver._predict_eager`,
+`Contacts`); the two agree to float rounding, which tests check. One
+difference of bookkeeping: contact candidates are found per block, not per
+trial. A candidate that cannot touch moves nothing, so the wider list changes
+no result.
+
+How the code is shaped for LLVM's vectoriser (each rule was measured: a loop
+that breaks one runs 5-10x slower):
+- a block array holds one row per vertex: positions are [V, 4 * LANES] with
+  x, y, z and the inverse mass at offsets X, Y, Z and W. What a lane loop
+  reads then sits in few rows at constant offsets, and LLVM needs few
+  run-time aliasing checks (past 8 it gives up and the loop stays scalar);
+- lane loops are innermost, and their conditionals pick between values
+  (selects), never between stores, and are not nested;
+- no reductions over lanes inside a lane loop: a float min or max reduction
+  vectorises only under "nnan", which would hide a diverged trial's NaN;
+- error_model="numpy": a float division by zero gives inf, as in torch. The
+  default raises a Python exception, and its test on every division stops
+  vectorisation;
+- every float is float32; a Python float literal would promote the
+  arithmetic to float64, at half the SIMD width, so constants are float32
+  module globals.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numba
+import numpy as np
+
+LANES = 16  # trials per block: one AVX-512 register of float32
+X, Y, Z, W = 0, LANES, 2 * LANES, 3 * LANES  # offsets in a vertex's row
+
+F32 = np.float32
+ZERO, ONE, HALF = F32(0.0), F32(1.0), F32(0.5)
+TINY, SMALL = F32(1e-12), F32(1e-9)
+INF = F32(np.inf)
+# Contact search: 1.5x the farthest a vertex can move, plus 0.1 mm (Contacts.find).
+MARGIN, SLACK = F32(1.5), F32(1e-4)
+# Reassociation and contraction let the lane loops vectorise; no "nnan" or
+# "ninf", so a diverged trial's NaN still reaches the caller's check.
+FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
+
+jit = numba.njit(fastmath=FAST, error_model="numpy", cache=True, nogil=True)
+
+
+# --- the solver's entry point ---------------------------------------------------------
+
+
+class FusedSolver:
+    """One solver's constant arrays, packed for the kernels, and its scratch space."""
+
+    def __init__(self, garment, world, material, color_order, dt: float):
+        def flat(k):
+            return np.concatenate([c[k].reshape(-1).cpu().numpy() for c in color_order])
+
+        edges = garment.edges.cpu().numpy()
+        self.constraints = (
+            flat(0).astype(np.int64),
+            flat(1).astype(np.int64),
+            flat(2).astype(F32),
+            flat(3).astype(F32),  # XPBD's alpha / dt^2
+        )
+        self.edges = (
+            np.ascontiguousarray(edges[:, 0], dtype=np.int64),
+            np.ascontiguousarray(edges[:, 1], dtype=np.int64),
+            F32(HALF * garment.max_edge_length),
+        )
+        yaws = [math.radians(b.yaw_deg) for b in world.boxes]
+        boxes = [
+            (*b.center, *b.half_extents, math.cos(y), math.sin(y))
+            for b, y in zip(world.boxes, yaws)
+        ]
+        self.scene = Scene(
+            np.array(world.gravity, F32),
+            np.array([(*c.start, *c.end, c.radius) for c in world.capsules], F32).reshape(-1, 7),
+            np.array([(*p.point, *p.normal) for p in world.planes], F32).reshape(-1, 6),
+            np.array(boxes, F32).reshape(-1, 8),
+            F32(material.thickness_m),
+            F32(material.friction),
+        )
+        self.mass = garment.mass.cpu().numpy().astype(F32)
+        self.dt = F32(dt)
+        self.block = Block.allocate(len(self.mass), len(edges), len(world.capsules))
+
+    def step_frame(self, state, w, pin, keep: float, substeps: int, refresh: int) -> None:
+        """Advance state (float32 CPU tensors [3, V, B]) by one frame, in place."""
+        n_vertices = len(self.mass)
+        x, v = state.x.contiguous(), state.v.contiguous()
+        if pin is None:
+            held = Held(False, np.zeros(0, np.int64), *(np.zeros((3, 0), F32),) * 2,
+                        np.zeros((n_vertices, 0), F32), ONE)  # fmt: skip
+        else:
+            pin.target = pin.target.contiguous()
+            held = Held(
+                True,
+                pin.vertex.numpy().astype(np.int64),
+                pin.target.numpy(),  # updated in place
+                np.ascontiguousarray(pin.velocity.numpy(), dtype=F32),
+                np.ascontiguousarray(pin.max_distance.numpy(), dtype=F32),
+                F32(keep),
+            )
+        w = np.ascontiguousarray(w.numpy(), dtype=F32)
+        step_frame(x.numpy(), v.numpy(), w, self.mass, self.constraints, self.edges, self.scene,
+                   held, substeps, self.dt, refresh, self.block)  # fmt: skip
+        state.x, state.v = x, v
+
+
+class Scene(NamedTuple):
+    gravity: np.ndarray  # [3]
+    capsules: np.ndarray  # [C, 7]: start, end, radius
+    planes: np.ndarray  # [P, 6]: point, unit normal
+    boxes: np.ndarray  # [Q, 8]: centre, half extents, cos and sin of the yaw
+    thickness: np.float32
+    friction: np.float32
+
+
+class Held(NamedTuple):
+    """The pins of a batch; with `on` False the arrays are empty and unused."""
+
+    on: bool
+    vertex: np.ndarray  # [B] int64
+    target: np.ndarray  # [3, B], moved along by the kernel
+    velocity: np.ndarray  # [3, B]
+    tether: np.ndarray  # [V, B] longest distance allowed from the pin
+    keep: np.float32  # velocity kept per substep relative to the pin
+
+
+class Block(NamedTuple):
+    """Scratch space for one block of trials, reused from block to block."""
+
+    x: np.ndarray  # [V, 4L] positions and inverse masses (0 for a held vertex)
+    v: np.ndarray  # [V, 3L] velocities
+    x_prev: np.ndarray  # [V, 3L] positions at the substep's start
+    pin: np.ndarray  # [2, 3L] pin targets and velocities
+    pin_vertex: np.ndarray  # [L]
+    tether: np.ndarray  # [V, L]
+    acc: np.ndarray  # [V, 7L] edge contacts' sums per vertex: push, radial, weight
+    scratch: np.ndarray  # [14L] e.g. one edge contact's terms before they are summed
+    reach: np.ndarray  # [L] how far a vertex may get before the next search
+    gap: np.ndarray  # [C, V] least distance less reach over the lanes, at the last search
+    near_vertices: np.ndarray  # [V] vertices near a capsule in some lane
+    edge_pairs: np.ndarray  # [E * C, 2] (edge, capsule) near in some lane
+    edge_vertices: np.ndarray  # [V] the distinct ends of those edges
+    mark: np.ndarray  # [V] 1 where a vertex is in edge_vertices
+    counts: np.ndarray  # [3] lengths of near_vertices, edge_pairs, edge_vertices
+
+    @staticmethod
+    def allocate(n_vertices: int, n_edges: int, n_capsules: int) -> Block:
+        def rows(width):
+            return np.zeros((n_vertices, width), F32)
+
+        return Block(
+            rows(4 * LANES), rows(3 * LANES), rows(3 * LANES),
+            np.zeros((2, 3 * LANES), F32), np.zeros(LANES, np.int64), rows(LANES),
+            rows(7 * LANES), np.zeros(14 * LANES, F32), np.zeros(LANES, F32),
+            np.zeros((max(n_capsules, 1), n_vertices), F32),
+            np.zeros(n_vertices, np.int64), np.zeros((max(n_edges * n_capsules, 1), 2), np.int64),
+            np.zeros(n_vertices, np.int64), np.zeros(n_vertices, np.int64),
+            np.zeros(3, np.int64),
+        )  # fmt: skip
+
+
+# --- one frame ----------------------------------------------------------------------
+
+
+@jit
+def step_frame(x, v, w, mass, constraints, edges, scene, held, substeps, dt, refresh, block):
+    """Advance x, v [3, V, B] (float32, in place) by `substeps` substeps of dt.
+
+    Contact candidates are found every `refresh` substeps.
+    """
+    batch = x.shape[2]
+    horizon = F32(refresh) * dt
+    for b0 in range(0, batch, LANES):
+        lanes = _lanes(b0, batch)
+        _load_block(x, v, w, held, lanes, block)
+        for k in range(substeps):
+            if k % refresh == 0:
+                find_contacts(block, edges, scene, horizon)
+            substep(block, mass, constraints, edges, scene, held.on, held.keep, dt)
+        _store_block(x, v, held, lanes, block)
+
+
+@jit
+def _lanes(b0, batch):
+    """Batch column of each lane of the block starting at b0; -1 pads the last block.
+
+    A padding lane simulates a copy of the block's first trial and is not stored.
+    """
+    lanes = np.empty(LANES, np.int64)
+    for lane in range(LANES):
+        lanes[lane] = b0 + lane if b0 + lane < batch else -1
+    return lanes
+
+
+@jit
+def _load_block(x, v, w, held, lanes, block):
+    for lane in range(LANES):
+        b = lanes[lane] if lanes[lane] >= 0 else lanes[0]
+        for i in range(x.shape[1]):
+            block.x[i, W + lane] = w[i, b]
+            for c in range(3):
+                block.x[i, c * LANES + lane] = x[c, i, b]
+                block.v[i, c * LANES + lane] = v[c, i, b]
+        if held.on:
+            block.pin_vertex[lane] = held.vertex[b]
+            for c in range(3):
+                block.pin[0, c * LANES + lane] = held.target[c, b]
+                block.pin[1, c * LANES + lane] = held.velocity[c, b]
+            for i in range(x.shape[1]):
+                block.tether[i, lane] = held.tether[i, b]
+
+
+@jit
+def _store_block(x, v, held, lanes, block):
+    for lane in range(LANES):
+        b = lanes[lane]
+        if b < 0:
+            continue
+        for i in range(x.shape[1]):
+            for c in range(3):
+                x[c, i, b] = block.x[i, c * LANES + lane]
+                v[c, i, b] = block.v[i, c * LANES + lane]
+        if held.on:
+            for c in range(3):
+                held.target[c, b] = block.pin[0, c * LANES + lane]
+
+
+# --- one substep ----------------------------------------------------------------------
+
+
+@jit
+def substep(block, mass, constraints, edges, scene, held, keep, dt):
+    """Gravity, the pin, one constraint pass, the tethers, contacts, velocities."""
+    x, v, x_prev = block.x, block.v, block.x_prev
+    x_prev[:] = x[:, :W]
+    for i in range(x.shape[0]):
+        vi = v[i]
+        for c in range(3):
+            g = scene.gravity[c] * dt
+            for lane in range(LANES):
+                vi[c * LANES + lane] += g
+    if held:
+        _hold(block, mass, keep, dt)
+    _integrate(x, x_prev, v, dt)
+    if held:
+        target = block.pin[0]
+        for lane in range(LANES):
+            for c in range(3):
+                x[block.pin_vertex[lane], c * LANES + lane] = target[c * LANES + lane]
+    project_distances(x, *constraints)
+    if held:
+        _tethers(x, block.pin[0], block.tether)
+    collide(block, edges, scene)
+    _velocities(v, x, x_prev, ONE / dt)
+
+
+@jit
+def _integrate(x, x_prev, v, dt):
+    for i in range(x.shape[0]):
+        xi, qi, vi = x[i], x_prev[i], v[i]
+        for k in range(3 * LANES):
+            xi[k] = qi[k] + vi[k] * dt
+
+
+@jit
+def _velocities(v, x, x_prev, inv_dt):
+    for i in range(x.shape[0]):
+        xi, qi, vi = x[i], x_prev[i], v[i]
+        for k in range(3 * LANES):
+            vi[k] = (xi[k] - qi[k]) * inv_dt
+
+
+@jit
+def _hold(block, mass, keep, dt):
+    """Decay motion relative to the pin, remove the spin about its vertical, move the pin.
+
+    (solver._hold_yaw says why a pinch grip needs the spin removed.)
+    """
+    x, v, target, velocity = block.x, block.v, block.pin[0], block.pin[1]
+    for i in range(x.shape[0]):
+        vi = v[i]
+        for k in range(3 * LANES):
+            vi[k] = velocity[k] + (vi[k] - velocity[k]) * keep
+    num = np.zeros(LANES, F32)
+    den = np.zeros(LANES, F32)
+    for i in range(x.shape[0]):
+        xi, vi, m = x[i], v[i], mass[i]
+        for lane in range(LANES):
+            rx, ry = xi[X + lane] - target[X + lane], xi[Y + lane] - target[Y + lane]
+            num[lane] += m * (rx * vi[Y + lane] - ry * vi[X + lane])
+            den[lane] += m * (rx * rx + ry * ry)
+    for lane in range(LANES):
+        num[lane] = num[lane] / max(den[lane], TINY)
+    for i in range(x.shape[0]):
+        xi, vi = x[i], v[i]
+        for lane in range(LANES):
+            rx, ry = xi[X + lane] - target[X + lane], xi[Y + lane] - target[Y + lane]
+            vi[X + lane] += num[lane] * ry
+            vi[Y + lane] -= num[lane] * rx
+    for k in range(3 * LANES):
+        target[k] += velocity[k] * dt
+
+
+@jit
+def project_distances(x, ci, cj, rest, alpha):
+    """One Gauss-Seidel pass of XPBD distance constraints, in the order given.
+
+    Constraints come colour by colour, and no two of a colour share a vertex,
+    so this sequential pass equals the torch solver's colour-parallel one.
+    """
+    for k in range(ci.shape[0]):
+        xi, xj, r, a = x[ci[k]], x[cj[k]], rest[k], alpha[k]
+        for lane in range(LANES):
+            wi, wj = xi[W + lane], xj[W + lane]
+            d0 = xi[X + lane] - xj[X + lane]
+            d1 = xi[Y + lane] - xj[Y + lane]
+            d2 = xi[Z + lane] - xj[Z + lane]
+            length = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            # With one pass per substep the Lagrange multiplier starts at zero.
+            dlam = (r - length) / max(wi + wj + a, TINY)
+            scale = dlam / max(length, SMALL)
+            si, sj = wi * scale, wj * scale
+            xi[X + lane] += si * d0
+            xi[Y + lane] += si * d1
+            xi[Z + lane] += si * d2
+            xj[X + lane] -= sj * d0
+            xj[Y + lane] -= sj * d1
+            xj[Z + lane] -= sj * d2
+
+
+@jit
+def _tethers(x, target, tether):
+    """No vertex farther from the pin than its geodesic rest distance (solver._project_tethers)."""
+    for i in range(x.shape[0]):
+        xi, limit = x[i], tether[i]
+        for lane in range(LANES):
+            r0 = xi[X + lane] - target[X + lane]
+            r1 = xi[Y + lane] - target[Y + lane]
+            r2 = xi[Z + lane] - target[Z + lane]
+            dist = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+            f = max(dist - limit[lane], ZERO) / max(dist, SMALL)
+            xi[X + lane] -= f * r0
+            xi[Y + lane] -= f * r1
+            xi[Z + lane] -= f * r2
+
+
+# --- contact candidates -------------------------------------------------------------
+
+
+@jit
+def find_contacts(block, edges, scene, horizon):
+    """The block's vertices and edges that may touch a capsule within `horizon` s.
+
+    As `Contacts.find`: a vertex moves at most (|v| + g t) t in time t, and an
+    edge's closest point is within half its length of an end.
+    """
+    x, v, reach, counts = block.x, block.v, block.reach, block.counts
+    gx, gy, gz = scene.gravity[0], scene.gravity[1], scene.gravity[2]
+    g = math.sqrt(gx * gx + gy * gy + gz * gz)
+    reach[:] = ZERO
+    for i in range(x.shape[0]):
+        vi = v[i]
+        for lane in range(LANES):
+            vx, vy, vz = vi[X + lane], vi[Y + lane], vi[Z + lane]
+            reach[lane] = max(reach[lane], vx * vx + vy * vy + vz * vz)
+    for lane in range(LANES):
+        travel = (math.sqrt(reach[lane]) + g * horizon) * horizon
+        reach[lane] = scene.thickness + travel * MARGIN + SLACK
+    # A vertex is near a capsule if in some lane its distance is below reach;
+    # an edge if some lane has an end within reach plus half an edge. Both
+    # need only the least (distance - reach) over the lanes, `gap`.
+    counts[0] = 0
+    margin = block.scratch[:LANES]
+    for i in range(x.shape[0]):
+        xi, nearest = x[i], INF
+        for c in range(scene.capsules.shape[0]):
+            cap = scene.capsules[c]
+            for lane in range(LANES):
+                sd = _capsule_sd(xi[X + lane], xi[Y + lane], xi[Z + lane], cap)[0]
+                margin[lane] = sd - reach[lane]
+            block.gap[c, i] = _least(margin)
+            nearest = min(nearest, block.gap[c, i])
+        if nearest < ZERO:
+            block.near_vertices[counts[0]] = i
+            counts[0] += 1
+    _find_edges(edges, scene.capsules.shape[0], block)
+
+
+@jit
+def _least(values):
+    """The smallest of values [L], in a plain loop (see the module docstring)."""
+    least = values[0]
+    for lane in range(1, LANES):
+        least = min(least, values[lane])
+    return least
+
+
+@jit
+def _find_edges(edges, n_capsules, block):
+    edge_a, edge_b, half_edge = edges
+    gap, counts, mark = block.gap, block.counts, block.mark
+    counts[1] = counts[2] = 0
+    mark[:] = 0
+    for c in range(n_capsules):
+        for e in range(edge_a.shape[0]):
+            a, b = edge_a[e], edge_b[e]
+            if min(gap[c, a], gap[c, b]) >= half_edge:
+                continue
+            block.edge_pairs[counts[1], 0] = e
+            block.edge_pairs[counts[1], 1] = c
+            counts[1] += 1
+            for end in (a, b):
+                if mark[end] == 0:
+                    mark[end] = 1
+                    block.edge_vertices[counts[2]] = end
+                    counts[2] += 1
+
+
+# --- contact response --------------------------------------------------------------
+
+
+@jit
+def collide(block, edges, scene):
+    """Edges against capsules, vertices against capsules, then planes and boxes."""
+    if block.counts[1]:
+        _collide_edges(block, edges, scene)
+    if block.counts[0]:
+        _collide_capsule_vertices(block, scene)
+    if scene.planes.shape[0] + scene.boxes.shape[0]:
+        _collide_planes_and_boxes(block, scene)
+
+
+@jit
+def _capsule_sd(p0, p1, p2, cap):
+    """Signed distance and outward normal of point p to capsule cap [7] (start, end, radius)."""
+    ab0, ab1, ab2 = cap[3] - cap[0], cap[4] - cap[1], cap[5] - cap[2]
+    r0, r1, r2 = p0 - cap[0], p1 - cap[1], p2 - cap[2]
+    t = (r0 * ab0 + r1 * ab1 + r2 * ab2) / max(ab0 * ab0 + ab1 * ab1 + ab2 * ab2, TINY)
+    t = min(max(t, ZERO), ONE)
+    d0, d1, d2 = r0 - t * ab0, r1 - t * ab1, r2 - t * ab2
+    dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    inv = ONE / max(dist, SMALL)
+    return dist - cap[6], d0 * inv, d1 * inv, d2 * inv
+
+
+@jit
+def _cancel(friction, t0, t1, t2, depth):
+    """Fraction of a slide to cancel: Coulomb friction with the push as normal impulse."""
+    slide = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+    cancel = min(friction * depth / max(slide, TINY), ONE)
+    return cancel if depth > ZERO else ZERO
+
+
+@jit
+def _respond(p0, p1, p2, q0, q1, q2, n0, n1, n2, depth, friction):
+    """Point p pushed out by depth along n, less friction's share of its slide from q."""
+    p0, p1, p2 = p0 + depth * n0, p1 + depth * n1, p2 + depth * n2
+    dx0, dx1, dx2 = p0 - q0, p1 - q1, p2 - q2
+    along = dx0 * n0 + dx1 * n1 + dx2 * n2
+    t0, t1, t2 = dx0 - along * n0, dx1 - along * n1, dx2 - along * n2
+    f = _cancel(friction, t0, t1, t2, depth)
+    return p0 - f * t0, p1 - f * t1, p2 - f * t2
+
+
+@jit
+def _collide_capsule_vertices(block, scene):
+    """Each near vertex against every capsule, all from the same positions (Jacobi)."""
+    moved = block.scratch[: 3 * LANES]
+    for k in range(block.counts[0]):
+        i = block.near_vertices[k]
+        xi, qi = block.x[i], block.x_prev[i]
+        moved[:] = ZERO
+        for c in range(scene.capsules.shape[0]):
+            cap = scene.capsules[c]
+            for lane in range(LANES):
+                p0, p1, p2 = xi[X + lane], xi[Y + lane], xi[Z + lane]
+                sd, n0, n1, n2 = _capsule_sd(p0, p1, p2, cap)
+                free = ONE if xi[W + lane] > ZERO else ZERO  # a held vertex is kinematic
+                depth = max(scene.thickness - sd, ZERO) * free
+                r0, r1, r2 = _respond(p0, p1, p2, qi[X + lane], qi[Y + lane], qi[Z + lane],
+                                      n0, n1, n2, depth, scene.friction)  # fmt: skip
+                moved[X + lane] += r0 - p0
+                moved[Y + lane] += r1 - p1
+                moved[Z + lane] += r2 - p2
+        for k3 in range(3 * LANES):
+            xi[k3] += moved[k3]
+
+
+@jit
+def _collide_planes_and_boxes(block, scene):
+    """Each vertex against its nearest plane or box (World.signed_distance)."""
+    best = block.scratch[: 4 * LANES]  # distance and normal of the nearest so far
+    for i in range(block.x.shape[0]):
+        xi = block.x[i]
+        best[:LANES] = INF
+        best[LANES:] = ZERO
+        for p in range(scene.planes.shape[0]):
+            q = scene.planes[p]
+            for lane in range(LANES):
+                sd = ((xi[X + lane] - q[0]) * q[3] + (xi[Y + lane] - q[1]) * q[4]
+                      + (xi[Z + lane] - q[2]) * q[5])  # fmt: skip
+                _keep_nearest(best, lane, sd, q[3], q[4], q[5])
+        for b in range(scene.boxes.shape[0]):
+            box = scene.boxes[b]
+            for lane in range(LANES):
+                sd, n0, n1, n2 = _box_sd(xi[X + lane], xi[Y + lane], xi[Z + lane], box)
+                _keep_nearest(best, lane, sd, n0, n1, n2)
+        _respond_nearest(xi, block.x_prev[i], best, scene)
+
+
+@jit
+def _keep_nearest(best, lane, sd, n0, n1, n2):
+    closer = sd < best[lane]
+    best[lane] = sd if closer else best[lane]
+    best[LANES + lane] = n0 if closer else best[LANES + lane]
+    best[2 * LANES + lane] = n1 if closer else best[2 * LANES + lane]
+    best[3 * LANES + lane] = n2 if closer else best[3 * LANES + lane]
+
+
+@jit
+def _respond_nearest(xi, qi, best, scene):
+    for lane in range(LANES):
+        free = ONE if xi[W + lane] > ZERO else ZERO
+        depth = max(scene.thickness - best[lane], ZERO) * free
+        r0, r1, r2 = _respond(xi[X + lane], xi[Y + lane], xi[Z + lane],
+                              qi[X + lane], qi[Y + lane], qi[Z + lane],
+                              best[LANES + lane], best[2 * LANES + lane], best[3 * LANES + lane],
+                              depth, scene.friction)  # fmt: skip
+        xi[X + lane], xi[Y + lane], xi[Z + lane] = r0, r1, r2
+
+
+@jit
+def _box_sd(p0, p1, p2, box):
+    """Signed distance and outward normal to a box [8] turned about +Z (world.box_distance)."""
+    c, s = box[6], box[7]
+    dx, dy, dz = p0 - box[0], p1 - box[1], p2 - box[2]
+    l0, l1, l2 = c * dx + s * dy, -s * dx + c * dy, dz
+    q0, q1, q2 = abs(l0) - box[3], abs(l1) - box[4], abs(l2) - box[5]
+    o0, o1, o2 = max(q0, ZERO), max(q1, ZERO), max(q2, ZERO)
+    out = math.sqrt(o0 * o0 + o1 * o1 + o2 * o2)
+    sd = out + min(max(q0, max(q1, q2)), ZERO)
+    # Outside: push along the clamped offset. Inside: leave through the
+    # nearest face (the first of equals, as argmax picks).
+    inv = ONE / max(out, TINY)
+    f0 = ONE if (q0 >= q1) and (q0 >= q2) else ZERO
+    f1 = ONE if (f0 == ZERO) and (q1 >= q2) else ZERO
+    f2 = ONE - f0 - f1
+    n0 = o0 * inv if out > ZERO else f0
+    n1 = o1 * inv if out > ZERO else f1
+    n2 = o2 * inv if out > ZERO else f2
+    n0 = -n0 if l0 < ZERO else n0
+    n1 = -n1 if l1 < ZERO else n1
+    n2 = -n2 if l2 < ZERO else n2
+    return sd, c * n0 - s * n1, s * n0 + c * n1, n2
+
+
+@jit
+def _collide_edges(block, edges, scene):
+    """Edges against capsules, as `Contacts._edges`: every edge from the same positions.
+
+    Each contact moves the edge's closest point out along its normal with the
+    least vertex motion; a vertex on several contacting edges moves by their
+    average, weighted by its share of each. Friction then acts at the
+    vertices, against their motion around the capsule's axis.
+    """
+    edge_a, edge_b = edges[0], edges[1]
+    acc, counts, terms = block.acc, block.counts, block.scratch
+    for k in range(counts[2]):
+        acc[block.edge_vertices[k]] = ZERO
+    for k in range(counts[1]):
+        e, cap = block.edge_pairs[k, 0], scene.capsules[block.edge_pairs[k, 1]]
+        a, b = edge_a[e], edge_b[e]
+        _edge_contact_terms(block.x[a], block.x[b], cap, scene.thickness, terms)
+        # Summed in a second loop: one loop that both computes and adds would
+        # need more run-time aliasing checks than LLVM allows, and stay scalar.
+        acc_a, acc_b = acc[a], acc[b]
+        for k7 in range(7 * LANES):
+            acc_a[k7] += terms[k7]
+            acc_b[k7] += terms[7 * LANES + k7]
+    for k in range(counts[2]):
+        i = block.edge_vertices[k]
+        _edge_vertex_response(block.x[i], block.x_prev[i], acc[i], scene.friction)
+
+
+@jit
+def _edge_contact_terms(xa, xb, cap, thickness, terms):
+    """One edge's contact with one capsule in every lane, as its ends' terms [14L].
+
+    Rows 0-6 are end a's push (3), radial direction (3) and weight; 7-13 end b's.
+    """
+    for lane in range(LANES):
+        a0, a1, a2 = xa[X + lane], xa[Y + lane], xa[Z + lane]
+        b0, b1, b2 = xb[X + lane], xb[Y + lane], xb[Z + lane]
+        s, g0, g1, g2 = _segment_segment(a0, a1, a2, b0 - a0, b1 - a1, b2 - a2, cap)
+        dist = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+        depth = max(cap[6] + thickness - dist, ZERO)
+        # Smallest vertex motion that moves the contact point out by `depth`.
+        u = ONE - s
+        wa, wb = xa[W + lane], xb[W + lane]
+        lam = ONE / max(wa * u * u + wb * s * s, TINY)
+        hit = ONE if depth > ZERO else ZERO
+        share_a, share_b = hit * u, hit * s
+        along_normal = lam * depth / max(dist, SMALL)
+        push_a, push_b = share_a * wa * u * along_normal, share_b * wb * s * along_normal
+        _, ra0, ra1, ra2 = _capsule_sd(a0, a1, a2, cap)
+        _, rb0, rb1, rb2 = _capsule_sd(b0, b1, b2, cap)
+        terms[lane], terms[LANES + lane], terms[2 * LANES + lane] = (
+            push_a * g0,
+            push_a * g1,
+            push_a * g2,
+        )
+        terms[3 * LANES + lane], terms[4 * LANES + lane], terms[5 * LANES + lane] = (
+            share_a * ra0,
+            share_a * ra1,
+            share_a * ra2,
+        )
+        terms[6 * LANES + lane] = share_a
+        terms[7 * LANES + lane], terms[8 * LANES + lane], terms[9 * LANES + lane] = (
+            push_b * g0,
+            push_b * g1,
+            push_b * g2,
+        )
+        terms[10 * LANES + lane], terms[11 * LANES + lane], terms[12 * LANES + lane] = (
+            share_b * rb0,
+            share_b * rb1,
+            share_b * rb2,
+        )
+        terms[13 * LANES + lane] = share_b  # fmt: skip
+
+
+@jit
+def _edge_vertex_response(xi, qi, acc, friction):
+    """Move a vertex by its weighted contact pushes, then resist its slide around the axis."""
+    for lane in range(LANES):
+        weight = max(acc[6 * LANES + lane], TINY)
+        m0, m1, m2 = acc[lane] / weight, acc[LANES + lane] / weight, acc[2 * LANES + lane] / weight
+        r0, r1, r2 = acc[3 * LANES + lane], acc[4 * LANES + lane], acc[5 * LANES + lane]
+        inv = ONE / max(math.sqrt(r0 * r0 + r1 * r1 + r2 * r2), TINY)
+        r0, r1, r2 = r0 * inv, r1 * inv, r2 * inv
+        p0, p1, p2 = xi[X + lane] + m0, xi[Y + lane] + m1, xi[Z + lane] + m2
+        dx0, dx1, dx2 = p0 - qi[X + lane], p1 - qi[Y + lane], p2 - qi[Z + lane]
+        along = dx0 * r0 + dx1 * r1 + dx2 * r2
+        t0, t1, t2 = dx0 - along * r0, dx1 - along * r1, dx2 - along * r2
+        f = _cancel(friction, t0, t1, t2, math.sqrt(m0 * m0 + m1 * m1 + m2 * m2))
+        xi[X + lane], xi[Y + lane], xi[Z + lane] = p0 - f * t0, p1 - f * t1, p2 - f * t2
+
+
+@jit
+def _segment_segment(a0, a1, a2, d10, d11, d12, cap):
+    """Closest points of segment a + s d1 and the capsule's axis (contact._segment_segment).
+
+    Returns s and the gap vector from the axis's point to the segment's.
+    """
+    d20, d21, d22 = cap[3] - cap[0], cap[4] - cap[1], cap[5] - cap[2]
+    r0, r1, r2 = a0 - cap[0], a1 - cap[1], a2 - cap[2]
+    aa = max(d10 * d10 + d11 * d11 + d12 * d12, TINY)
+    ee = max(d20 * d20 + d21 * d21 + d22 * d22, TINY)
+    f = r0 * d20 + r1 * d21 + r2 * d22
+    c = d10 * r0 + d11 * r1 + d12 * r2
+    bb = d10 * d20 + d11 * d21 + d12 * d22
+    denom = aa * ee - bb * bb
+    s = (bb * f - c * ee) / max(denom, TINY) if denom > TINY else ZERO
+    s = min(max(s, ZERO), ONE)
+    t = (bb * s + f) / ee
+    # Clamp t to the axis and recompute s for that t: two flat selects (a
+    # nested conditional here stops vectorisation).
+    s_low, s_high = min(max(-c / aa, ZERO), ONE), min(max((bb - c) / aa, ZERO), ONE)
+    s = s_low if t < ZERO else s
+    s = s_high if t > ONE else s
+    t = min(max(t, ZERO), ONE)
+    g0 = a0 + s * d10 - (cap[0] + t * d20)
+    g1 = a1 + s * d11 - (cap[1] + t * d21)
+    g2 = a2 + s * d12 - (cap[2] + t * d22)
+    return s, g0, g1, g2

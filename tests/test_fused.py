@@ -1,0 +1,137 @@
+"""The fused CPU kernels (sim/kernels.py) against the torch solver they replace.
+
+The torch solver is the readable reference; the kernels must compute the same
+thing. After one substep the two may differ only by float rounding (a few
+ulp at 1 m, about 1e-7 m); a wrong term moves vertices by millimetres.
+"""
+
+import numpy as np
+import pytest
+import torch
+
+from hangnet.config import Box, Capsule, Config, Plane, SceneConfig
+from hangnet.sim.garment import build_garment
+from hangnet.sim.kernels import LANES
+from hangnet.sim.solver import ClothState, Solver
+from hangnet.sim.world import World
+
+PAPER = Config()
+DT = PAPER.protocol.frame_dt_s / 96
+# Every kind of primitive, each touched by some garment: the paper's hanger
+# and floor, plus a box turned about the vertical under the bar.
+SCENE = SceneConfig(
+    primitives=[
+        *PAPER.scene.primitives,
+        Box(center=(0.0, 0.3, 0.96), half_extents=(0.05, 0.1, 0.03), yaw_deg=30.0),
+    ]
+)
+ROUNDING = 1e-6  # m: float32 rounding after one substep (1 ulp at 1 m is 1.2e-7)
+
+
+def garments_on_the_scene(n: int, seed: int = 0):
+    """Towels laid over the bar, the box and the floor, slightly crumpled and moving."""
+    garment = build_garment(PAPER.garment, PAPER.material)
+    rng = np.random.default_rng(seed)
+    # Turned 20-70 degrees about the vertical: an edge parallel to the bar has
+    # no unique closest point, and rounding alone would move its contact.
+    yaw = torch.tensor(rng.uniform(0.35, 1.2, n), dtype=torch.float32)[:, None]
+    flat = garment.rest_positions[None].repeat(n, 1, 1)
+    x = flat.clone()
+    x[..., 0] = flat[..., 0] * torch.cos(yaw) - flat[..., 1] * torch.sin(yaw)
+    x[..., 1] = flat[..., 0] * torch.sin(yaw) + flat[..., 1] * torch.cos(yaw)
+    x[..., 1] += torch.tensor(rng.uniform(-0.4, 0.4, n), dtype=torch.float32)[:, None]
+    # On the bar, the box or the floor, up to a few mm into the 3 mm contact
+    # shell, as the solver leaves them. (Deeper, an edge can pass through the
+    # bar's axis, where its push direction is undefined.)
+    height = rng.choice([1.0115, 0.9915, 0.0015], n)
+    x[..., 2] += torch.tensor(height, dtype=torch.float32)[:, None]
+    x += torch.tensor(rng.normal(0, 0.001, x.shape), dtype=torch.float32)
+    v = torch.tensor(rng.normal(0, 0.5, x.shape), dtype=torch.float32)
+    return garment, x, v
+
+
+def both_solvers(garment, substeps: int):
+    world = World.from_config(SCENE)
+    return [
+        Solver(garment, world, PAPER.material, DT * substeps, substeps, backend=b)
+        for b in ("torch", "fused")
+    ]
+
+
+def test_one_free_substep_matches_torch_to_rounding():
+    garment, x, v = garments_on_the_scene(2 * LANES + 5)  # a padded last block too
+    torch_solver, fused = both_solvers(garment, substeps=1)
+    a, b = (ClothState.from_positions(x.clone(), v.clone()) for _ in range(2))
+    torch_solver.step_frame(a)
+    fused.step_frame(b)
+    assert (a.x - b.x).abs().max().item() < ROUNDING
+    # Contacts acted: without the scene the substep ends elsewhere.
+    empty = World.from_config(SceneConfig(primitives=[]))
+    c = ClothState.from_positions(x.clone(), v.clone())
+    Solver(garment, empty, PAPER.material, DT, 1, backend="torch").step_frame(c)
+    assert (a.x - c.x).abs().max().item() > 1e-3
+
+
+def test_one_held_substep_matches_torch_to_rounding():
+    garment, x, v = garments_on_the_scene(LANES + 3, seed=1)
+    torch_solver, fused = both_solvers(garment, substeps=1)
+    rng = np.random.default_rng(2)
+    vertex = torch.tensor(rng.integers(0, garment.n_vertices, len(x)))
+    target = x[torch.arange(len(x)), vertex] + 0.002
+    velocity = torch.tensor(rng.normal(0, 0.05, target.shape), dtype=torch.float32)
+    pins = [s.pin(vertex, target.clone(), velocity) for s in (torch_solver, fused)]
+    a, b = (ClothState.from_positions(x.clone(), v.clone()) for _ in range(2))
+    torch_solver.step_frame(a, pins[0], pinned_damping=4.0)
+    fused.step_frame(b, pins[1], pinned_damping=4.0)
+    assert (a.x - b.x).abs().max().item() < ROUNDING
+    assert torch.equal(pins[0].target, pins[1].target)
+    held = b.x[:, vertex, torch.arange(len(x))]
+    assert torch.allclose(held, pins[1].target, atol=1e-6)  # the held vertex is on its pin
+
+
+@pytest.mark.parametrize("substeps", [8, 96])
+def test_a_frame_stays_close_to_torch(substeps):
+    """Over a frame rounding grows through contact and friction, but stays far below a mm."""
+    garment, x, v = garments_on_the_scene(LANES, seed=3)
+    torch_solver, fused = both_solvers(garment, substeps)
+    a, b = (ClothState.from_positions(x.clone(), v.clone()) for _ in range(2))
+    torch_solver.step_frame(a)
+    fused.step_frame(b)
+    assert (a.x - b.x).abs().max().item() < 2e-4
+
+
+def test_a_trial_does_not_depend_on_its_block_mates():
+    """Contact candidates are found per block of trials; a wider list must change nothing."""
+    garment, x, v = garments_on_the_scene(2 * LANES, seed=4)
+    _, fused = both_solvers(garment, substeps=24)
+    first = x[:LANES]
+    mates = [x[LANES:], x[LANES:].flip(0) + torch.tensor([0.0, 0.0, 0.3])]
+    results = []
+    for other in mates:
+        state = ClothState.from_positions(torch.cat([first, other]), torch.zeros_like(x))
+        for _ in range(3):
+            fused.step_frame(state)
+        results.append(state.x[..., :LANES].clone())
+    assert torch.equal(results[0], results[1])
+
+
+def test_an_empty_world_and_a_lone_capsule_run():
+    """No planes or boxes, or no primitives at all: the kernels skip what is absent."""
+    garment = build_garment(PAPER.garment, PAPER.material)
+    x = garment.rest_positions[None].repeat(3, 1, 1) + torch.tensor([0.0, 0.0, 1.02])
+    for primitives in ([], [Capsule(start=(0, -0.5, 1), end=(0, 0.5, 1), radius=0.01)]):
+        world = World.from_config(SceneConfig(primitives=primitives))
+        states = []
+        for backend in ("torch", "fused"):
+            solver = Solver(garment, world, PAPER.material, 1 / 24, 24, backend=backend)
+            state = ClothState.from_positions(x.clone())
+            solver.step_frame(state)
+            states.append(state.x)
+        assert (states[0] - states[1]).abs().max().item() < 1e-4
+
+
+def test_an_unknown_backend_is_refused():
+    garment = build_garment(PAPER.garment, PAPER.material)
+    world = World.from_config(SceneConfig(primitives=[Plane()]))
+    with pytest.raises(ValueError, match="unknown solver backend"):
+        Solver(garment, world, PAPER.material, 1 / 24, 24, backend="cuda-magic")
