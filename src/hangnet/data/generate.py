@@ -20,6 +20,7 @@ from dataclasses import dataclass, fields
 from multiprocessing import get_context
 from pathlib import Path
 
+import numba
 import numpy as np
 import torch
 from tqdm import tqdm
@@ -29,6 +30,7 @@ from hangnet.data.dataset import Dataset, DatasetWriter, dataset_attrs
 from hangnet.errors import HangnetError
 from hangnet.sim.camera import Camera
 from hangnet.sim.garment import build_garment
+from hangnet.sim.solver import resolve_backend
 from hangnet.sim.trial import RestShapes, Simulator, TrialBatch, sample_seeds
 
 
@@ -172,12 +174,19 @@ class RayExecutor:
 REST_SHAPES_VERSION = 2
 
 
-def rest_cache_path(cfg: Config) -> Path:
-    """Rest shapes depend on the garment, material, solver and protocol only."""
+def rest_cache_path(cfg: Config, device: str = "cpu") -> Path:
+    """Rest shapes depend on the garment, material, solver and protocol only.
+
+    And on the code that computed them: the fused and torch solvers agree to
+    rounding only, and rounding decides the last bits of a dataset.
+    """
     key = cfg.to_dict()
     relevant = {k: key[k] for k in ("garment", "material", "solver", "protocol", "generation")}
     relevant["gravity"] = key["scene"]["gravity"]
     relevant["torch"] = torch.__version__
+    relevant["backend"] = resolve_backend("auto", device)
+    if relevant["backend"] == "fused":
+        relevant["numba"] = numba.__version__
     relevant["algorithm"] = REST_SHAPES_VERSION
     digest = hashlib.sha256(json.dumps(relevant, sort_keys=True).encode()).hexdigest()[:16]
     root = Path(os.environ.get("HANGNET_CACHE", Path.home() / ".cache" / "hangnet"))
@@ -189,8 +198,8 @@ def _load_rest(path: str):
     return data["shapes"], data["settle_s"]
 
 
-def ensure_rest_shapes(cfg: Config, executor, progress: bool) -> Path:
-    path = rest_cache_path(cfg)
+def ensure_rest_shapes(cfg: Config, executor, progress: bool, device: str = "cpu") -> Path:
+    path = rest_cache_path(cfg, device)
     if path.exists():
         return path
     garment = build_garment(cfg.garment, cfg.material)
@@ -247,7 +256,7 @@ def generate(
             try:
                 rest_arg = None
                 if cfg.engine.name == "hangnet":
-                    rest = ensure_rest_shapes(cfg, run, progress)
+                    rest = ensure_rest_shapes(cfg, run, progress, device)
                     rest_arg = str(rest) if executor == "local" else _load_rest(str(rest))
                 bar = tqdm(total=todo, desc="trials", unit="trial", disable=not progress)
                 for ok, failed in run.map("run_shard", [(out, a, b, rest_arg) for a, b in shards]):

@@ -8,10 +8,13 @@ for all of the frame's substeps, and every expression runs across the block's
 trials in SIMD registers.
 
 The arithmetic is the torch solver's, step for step (`Solver._predict_eager`,
-`Contacts`); the two agree to float rounding, which tests check. One
-difference of bookkeeping: contact candidates are found per block, not per
-trial. A candidate that cannot touch moves nothing, so the wider list changes
-no result.
+`Contacts`); the two agree to float rounding, which tests check.
+
+Contacts with capsules are few and differ from trial to trial, so they are
+not run across the block's lanes: each (edge, trial) and (vertex, trial)
+candidate is its own scalar computation. (Across lanes, a block of 16 paper
+drops held 5-8x the candidates of its trials taken one by one, every one
+of them computed in all 16 lanes.)
 
 How the code is shaped for LLVM's vectoriser (each rule was measured: a loop
 that breaks one runs 5-10x slower):
@@ -147,12 +150,13 @@ class Block(NamedTuple):
     pin_vertex: np.ndarray  # [L]
     tether: np.ndarray  # [V, L]
     acc: np.ndarray  # [V, 7L] edge contacts' sums per vertex: push, radial, weight
-    scratch: np.ndarray  # [14L] e.g. one edge contact's terms before they are summed
+    scratch: np.ndarray  # [4L] the nearest plane or box so far
     reach: np.ndarray  # [L] how far a vertex may get before the next search
+    sd: np.ndarray  # [C, V, L] distances to each capsule at the last search
     gap: np.ndarray  # [C, V] least distance less reach over the lanes, at the last search
-    near_vertices: np.ndarray  # [V] vertices near a capsule in some lane
-    edge_pairs: np.ndarray  # [E * C, 2] (edge, capsule) near in some lane
-    edge_vertices: np.ndarray  # [V] the distinct ends of those edges
+    near_vertices: np.ndarray  # [V * L, 2] (vertex, lane) near a capsule
+    edge_pairs: np.ndarray  # [E * C * L, 3] (edge, capsule, lane) near
+    edge_vertices: np.ndarray  # [V] the distinct ends of those edges, in any lane
     mark: np.ndarray  # [V] 1 where a vertex is in edge_vertices
     counts: np.ndarray  # [3] lengths of near_vertices, edge_pairs, edge_vertices
 
@@ -164,9 +168,11 @@ class Block(NamedTuple):
         return Block(
             rows(4 * LANES), rows(3 * LANES), rows(3 * LANES),
             np.zeros((2, 3 * LANES), F32), np.zeros(LANES, np.int64), rows(LANES),
-            rows(7 * LANES), np.zeros(14 * LANES, F32), np.zeros(LANES, F32),
+            rows(7 * LANES), np.zeros(4 * LANES, F32), np.zeros(LANES, F32),
+            np.zeros((max(n_capsules, 1), n_vertices, LANES), F32),
             np.zeros((max(n_capsules, 1), n_vertices), F32),
-            np.zeros(n_vertices, np.int64), np.zeros((max(n_edges * n_capsules, 1), 2), np.int64),
+            np.zeros((n_vertices * LANES, 2), np.int64),
+            np.zeros((max(n_edges * n_capsules, 1) * LANES, 3), np.int64),
             np.zeros(n_vertices, np.int64), np.zeros(n_vertices, np.int64),
             np.zeros(3, np.int64),
         )  # fmt: skip
@@ -379,24 +385,36 @@ def find_contacts(block, edges, scene, horizon):
     for lane in range(LANES):
         travel = (math.sqrt(reach[lane]) + g * horizon) * horizon
         reach[lane] = scene.thickness + travel * MARGIN + SLACK
-    # A vertex is near a capsule if in some lane its distance is below reach;
-    # an edge if some lane has an end within reach plus half an edge. Both
-    # need only the least (distance - reach) over the lanes, `gap`.
+    # A vertex is a candidate in a lane where its distance is below reach; an
+    # edge where an end is within reach plus half an edge. `gap`, the least
+    # (distance - reach) over the lanes, rules most out before any lane is read.
     counts[0] = 0
     margin = block.scratch[:LANES]
     for i in range(x.shape[0]):
         xi, nearest = x[i], INF
         for c in range(scene.capsules.shape[0]):
-            cap = scene.capsules[c]
+            cap, sdi = scene.capsules[c], block.sd[c, i]
             for lane in range(LANES):
-                sd = _capsule_sd(xi[X + lane], xi[Y + lane], xi[Z + lane], cap)[0]
-                margin[lane] = sd - reach[lane]
+                sdi[lane] = _capsule_sd(xi[X + lane], xi[Y + lane], xi[Z + lane], cap)[0]
+                margin[lane] = sdi[lane] - reach[lane]
             block.gap[c, i] = _least(margin)
             nearest = min(nearest, block.gap[c, i])
         if nearest < ZERO:
-            block.near_vertices[counts[0]] = i
-            counts[0] += 1
+            _add_near_lanes(block, i, scene.capsules.shape[0])
     _find_edges(edges, scene.capsules.shape[0], block)
+
+
+@jit
+def _add_near_lanes(block, i, n_capsules):
+    counts = block.counts
+    for lane in range(LANES):
+        nearest = INF
+        for c in range(n_capsules):
+            nearest = min(nearest, block.sd[c, i, lane] - block.reach[lane])
+        if nearest < ZERO:
+            block.near_vertices[counts[0], 0] = i
+            block.near_vertices[counts[0], 1] = lane
+            counts[0] += 1
 
 
 @jit
@@ -419,9 +437,13 @@ def _find_edges(edges, n_capsules, block):
             a, b = edge_a[e], edge_b[e]
             if min(gap[c, a], gap[c, b]) >= half_edge:
                 continue
-            block.edge_pairs[counts[1], 0] = e
-            block.edge_pairs[counts[1], 1] = c
-            counts[1] += 1
+            sa, sb = block.sd[c, a], block.sd[c, b]
+            for lane in range(LANES):
+                if min(sa[lane], sb[lane]) - block.reach[lane] < half_edge:
+                    block.edge_pairs[counts[1], 0] = e
+                    block.edge_pairs[counts[1], 1] = c
+                    block.edge_pairs[counts[1], 2] = lane
+                    counts[1] += 1
             for end in (a, b):
                 if mark[end] == 0:
                     mark[end] = 1
@@ -477,26 +499,20 @@ def _respond(p0, p1, p2, q0, q1, q2, n0, n1, n2, depth, friction):
 
 @jit
 def _collide_capsule_vertices(block, scene):
-    """Each near vertex against every capsule, all from the same positions (Jacobi)."""
-    moved = block.scratch[: 3 * LANES]
+    """Each candidate (vertex, lane) against every capsule, all from the same position."""
+    x, x_prev, friction = block.x, block.x_prev, scene.friction
     for k in range(block.counts[0]):
-        i = block.near_vertices[k]
-        xi, qi = block.x[i], block.x_prev[i]
-        moved[:] = ZERO
+        i, lane = block.near_vertices[k, 0], block.near_vertices[k, 1]
+        p0, p1, p2 = x[i, X + lane], x[i, Y + lane], x[i, Z + lane]
+        q0, q1, q2 = x_prev[i, X + lane], x_prev[i, Y + lane], x_prev[i, Z + lane]
+        free = ONE if x[i, W + lane] > ZERO else ZERO  # a held vertex is kinematic
+        m0 = m1 = m2 = ZERO
         for c in range(scene.capsules.shape[0]):
-            cap = scene.capsules[c]
-            for lane in range(LANES):
-                p0, p1, p2 = xi[X + lane], xi[Y + lane], xi[Z + lane]
-                sd, n0, n1, n2 = _capsule_sd(p0, p1, p2, cap)
-                free = ONE if xi[W + lane] > ZERO else ZERO  # a held vertex is kinematic
-                depth = max(scene.thickness - sd, ZERO) * free
-                r0, r1, r2 = _respond(p0, p1, p2, qi[X + lane], qi[Y + lane], qi[Z + lane],
-                                      n0, n1, n2, depth, scene.friction)  # fmt: skip
-                moved[X + lane] += r0 - p0
-                moved[Y + lane] += r1 - p1
-                moved[Z + lane] += r2 - p2
-        for k3 in range(3 * LANES):
-            xi[k3] += moved[k3]
+            sd, n0, n1, n2 = _capsule_sd(p0, p1, p2, scene.capsules[c])
+            depth = max(scene.thickness - sd, ZERO) * free
+            r0, r1, r2 = _respond(p0, p1, p2, q0, q1, q2, n0, n1, n2, depth, friction)
+            m0, m1, m2 = m0 + (r0 - p0), m1 + (r1 - p1), m2 + (r2 - p2)
+        x[i, X + lane], x[i, Y + lane], x[i, Z + lane] = p0 + m0, p1 + m1, p2 + m2
 
 
 @jit
@@ -577,68 +593,49 @@ def _collide_edges(block, edges, scene):
     vertices, against their motion around the capsule's axis.
     """
     edge_a, edge_b = edges[0], edges[1]
-    acc, counts, terms = block.acc, block.counts, block.scratch
+    acc, counts = block.acc, block.counts
     for k in range(counts[2]):
         acc[block.edge_vertices[k]] = ZERO
     for k in range(counts[1]):
-        e, cap = block.edge_pairs[k, 0], scene.capsules[block.edge_pairs[k, 1]]
-        a, b = edge_a[e], edge_b[e]
-        _edge_contact_terms(block.x[a], block.x[b], cap, scene.thickness, terms)
-        # Summed in a second loop: one loop that both computes and adds would
-        # need more run-time aliasing checks than LLVM allows, and stay scalar.
-        acc_a, acc_b = acc[a], acc[b]
-        for k7 in range(7 * LANES):
-            acc_a[k7] += terms[k7]
-            acc_b[k7] += terms[7 * LANES + k7]
+        e, c, lane = block.edge_pairs[k, 0], block.edge_pairs[k, 1], block.edge_pairs[k, 2]
+        _edge_contact(block.x, acc, edge_a[e], edge_b[e], lane, scene.capsules[c], scene.thickness)
     for k in range(counts[2]):
         i = block.edge_vertices[k]
         _edge_vertex_response(block.x[i], block.x_prev[i], acc[i], scene.friction)
 
 
 @jit
-def _edge_contact_terms(xa, xb, cap, thickness, terms):
-    """One edge's contact with one capsule in every lane, as its ends' terms [14L].
+def _edge_contact(x, acc, a, b, lane, cap, thickness):
+    """Add edge a-b's contact with capsule cap in one lane to its ends' sums in acc.
 
-    Rows 0-6 are end a's push (3), radial direction (3) and weight; 7-13 end b's.
+    A vertex's sums are its push (3), its radial direction (3) and its weight.
     """
-    for lane in range(LANES):
-        a0, a1, a2 = xa[X + lane], xa[Y + lane], xa[Z + lane]
-        b0, b1, b2 = xb[X + lane], xb[Y + lane], xb[Z + lane]
-        s, g0, g1, g2 = _segment_segment(a0, a1, a2, b0 - a0, b1 - a1, b2 - a2, cap)
-        dist = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
-        depth = max(cap[6] + thickness - dist, ZERO)
-        # Smallest vertex motion that moves the contact point out by `depth`.
-        u = ONE - s
-        wa, wb = xa[W + lane], xb[W + lane]
-        lam = ONE / max(wa * u * u + wb * s * s, TINY)
-        hit = ONE if depth > ZERO else ZERO
-        share_a, share_b = hit * u, hit * s
-        along_normal = lam * depth / max(dist, SMALL)
-        push_a, push_b = share_a * wa * u * along_normal, share_b * wb * s * along_normal
-        _, ra0, ra1, ra2 = _capsule_sd(a0, a1, a2, cap)
-        _, rb0, rb1, rb2 = _capsule_sd(b0, b1, b2, cap)
-        terms[lane], terms[LANES + lane], terms[2 * LANES + lane] = (
-            push_a * g0,
-            push_a * g1,
-            push_a * g2,
-        )
-        terms[3 * LANES + lane], terms[4 * LANES + lane], terms[5 * LANES + lane] = (
-            share_a * ra0,
-            share_a * ra1,
-            share_a * ra2,
-        )
-        terms[6 * LANES + lane] = share_a
-        terms[7 * LANES + lane], terms[8 * LANES + lane], terms[9 * LANES + lane] = (
-            push_b * g0,
-            push_b * g1,
-            push_b * g2,
-        )
-        terms[10 * LANES + lane], terms[11 * LANES + lane], terms[12 * LANES + lane] = (
-            share_b * rb0,
-            share_b * rb1,
-            share_b * rb2,
-        )
-        terms[13 * LANES + lane] = share_b  # fmt: skip
+    a0, a1, a2, wa = x[a, X + lane], x[a, Y + lane], x[a, Z + lane], x[a, W + lane]
+    b0, b1, b2, wb = x[b, X + lane], x[b, Y + lane], x[b, Z + lane], x[b, W + lane]
+    s, g0, g1, g2 = _segment_segment(a0, a1, a2, b0 - a0, b1 - a1, b2 - a2, cap)
+    dist = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+    depth = cap[6] + thickness - dist
+    if depth <= ZERO:
+        return
+    # Smallest vertex motion that moves the contact point out by `depth`.
+    u = ONE - s
+    lam = ONE / max(wa * u * u + wb * s * s, TINY)
+    along_normal = lam * depth / max(dist, SMALL)
+    _, ra0, ra1, ra2 = _capsule_sd(a0, a1, a2, cap)
+    _, rb0, rb1, rb2 = _capsule_sd(b0, b1, b2, cap)
+    _add_share(acc[a], lane, u, u * wa * u * along_normal, g0, g1, g2, ra0, ra1, ra2)
+    _add_share(acc[b], lane, s, s * wb * s * along_normal, g0, g1, g2, rb0, rb1, rb2)
+
+
+@jit
+def _add_share(acc, lane, share, push, g0, g1, g2, r0, r1, r2):
+    acc[lane] += push * g0
+    acc[LANES + lane] += push * g1
+    acc[2 * LANES + lane] += push * g2
+    acc[3 * LANES + lane] += share * r0
+    acc[4 * LANES + lane] += share * r1
+    acc[5 * LANES + lane] += share * r2
+    acc[6 * LANES + lane] += share
 
 
 @jit

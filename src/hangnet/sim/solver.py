@@ -31,6 +31,24 @@ from hangnet.sim.garment import Garment
 from hangnet.sim.kernels import FusedSolver
 from hangnet.sim.world import World
 
+BACKENDS = ("fused", "torch")
+
+
+def resolve_backend(backend: str, device: str) -> str:
+    """The solver code that runs: "auto" is "fused" on the CPU and "torch" elsewhere.
+
+    "fused": the Numba kernels of sim/kernels.py, a whole frame per call (on
+    the CPU 3-4x faster than compiled torch). "torch": tensor operations, the
+    readable reference and the GPU path. They agree to float rounding.
+    """
+    if backend == "auto":
+        return "fused" if device == "cpu" else "torch"
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown solver backend {backend!r}: use auto, fused or torch")
+    if backend == "fused" and device != "cpu":
+        raise ValueError("the fused solver runs on the CPU only: use backend torch on a GPU")
+    return backend
+
 
 @dataclass
 class ClothState:
@@ -121,20 +139,14 @@ class Solver:
         # loops: 2-3x faster than eager, which is memory-bound at one pass over
         # the arrays per operation. dynamic=True gives one kernel for every
         # batch and candidate count, so shrinking batches do not recompile.
-        # "fused": the Numba kernels of sim/kernels.py, a frame per call (the
-        # CPU default, 5-10x faster); "torch": tensor operations, for a GPU.
-        if backend == "auto":
-            backend = "fused" if garment.mass.device.type == "cpu" else "torch"
-        if backend not in ("fused", "torch"):
-            raise ValueError(f"unknown solver backend {backend!r}: use auto, fused or torch")
-        self.backend = backend
+        self.backend = resolve_backend(backend, garment.mass.device.type)
         self.fused = (
             FusedSolver(garment, world, material, self.color_order, self.dt)
-            if backend == "fused"
+            if self.backend == "fused"
             else None
         )
         self._predict = self._predict_eager
-        if compile and backend == "torch":
+        if compile and self.backend == "torch":
             self._predict = compile_dynamic(self._predict_eager, lambda x, *_: x.shape[-1])
             self.contacts.compile()
 
