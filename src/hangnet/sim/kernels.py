@@ -11,10 +11,12 @@ The arithmetic is the torch solver's, step for step (`Solver._predict_eager`,
 `Contacts`); the two agree to float rounding, which tests check.
 
 Contacts with capsules are few and differ from trial to trial, so they are
-not run across the block's lanes: each (edge, trial) and (vertex, trial)
-candidate is its own scalar computation. (Across lanes, a block of 16 paper
-drops held 5-8x the candidates of its trials taken one by one, every one
-of them computed in all 16 lanes.)
+not run across the block's lanes: the candidates are (edge, trial) and
+(vertex, trial) pairs. (Across lanes, a block of 16 paper drops held 5-8x
+the candidates of its trials taken one by one, every one of them computed in
+all 16 lanes.) Edge contacts, the costliest, are packed: a chunk of pairs is
+copied into contiguous arrays, computed across pairs in SIMD, and its terms
+added back to the vertices one by one.
 
 How the code is shaped for LLVM's vectoriser (each rule was measured: a loop
 that breaks one runs 5-10x slower):
@@ -49,6 +51,7 @@ F32 = np.float32
 ZERO, ONE, HALF = F32(0.0), F32(1.0), F32(0.5)
 TINY, SMALL = F32(1e-12), F32(1e-9)
 INF = F32(np.inf)
+PACK = 256  # edge-capsule pairs computed together; a constant, so rows sit at fixed offsets
 # Contact search: 1.5x the farthest a vertex can move, plus 0.1 mm (Contacts.find).
 MARGIN, SLACK = F32(1.5), F32(1e-4)
 # Reassociation and contraction let the lane loops vectorise; no "nnan" or
@@ -156,6 +159,9 @@ class Block(NamedTuple):
     gap: np.ndarray  # [C, V] least distance less reach over the lanes, at the last search
     near_vertices: np.ndarray  # [V * L, 2] (vertex, lane) near a capsule
     edge_pairs: np.ndarray  # [E * C * L, 3] (edge, capsule, lane) near
+    capsule_start: np.ndarray  # [C + 1] where each capsule's pairs start in edge_pairs
+    pack: np.ndarray  # [8 * PACK] a chunk of pairs' ends: x, y, z and w of a, then of b
+    terms: np.ndarray  # [14 * PACK] their contact terms, 7 per end (see _add_terms)
     edge_vertices: np.ndarray  # [V] the distinct ends of those edges, in any lane
     mark: np.ndarray  # [V] 1 where a vertex is in edge_vertices
     counts: np.ndarray  # [3] lengths of near_vertices, edge_pairs, edge_vertices
@@ -173,6 +179,8 @@ class Block(NamedTuple):
             np.zeros((max(n_capsules, 1), n_vertices), F32),
             np.zeros((n_vertices * LANES, 2), np.int64),
             np.zeros((max(n_edges * n_capsules, 1) * LANES, 3), np.int64),
+            np.zeros(n_capsules + 1, np.int64), np.zeros(8 * PACK, F32),
+            np.zeros(14 * PACK, F32),
             np.zeros(n_vertices, np.int64), np.zeros(n_vertices, np.int64),
             np.zeros(3, np.int64),
         )  # fmt: skip
@@ -433,6 +441,7 @@ def _find_edges(edges, n_capsules, block):
     counts[1] = counts[2] = 0
     mark[:] = 0
     for c in range(n_capsules):
+        block.capsule_start[c] = counts[1]
         for e in range(edge_a.shape[0]):
             a, b = edge_a[e], edge_b[e]
             if min(gap[c, a], gap[c, b]) >= half_edge:
@@ -449,6 +458,7 @@ def _find_edges(edges, n_capsules, block):
                     mark[end] = 1
                     block.edge_vertices[counts[2]] = end
                     counts[2] += 1
+    block.capsule_start[n_capsules] = counts[1]
 
 
 # --- contact response --------------------------------------------------------------
@@ -592,50 +602,74 @@ def _collide_edges(block, edges, scene):
     average, weighted by its share of each. Friction then acts at the
     vertices, against their motion around the capsule's axis.
     """
-    edge_a, edge_b = edges[0], edges[1]
     acc, counts = block.acc, block.counts
     for k in range(counts[2]):
         acc[block.edge_vertices[k]] = ZERO
-    for k in range(counts[1]):
-        e, c, lane = block.edge_pairs[k, 0], block.edge_pairs[k, 1], block.edge_pairs[k, 2]
-        _edge_contact(block.x, acc, edge_a[e], edge_b[e], lane, scene.capsules[c], scene.thickness)
+    for c in range(scene.capsules.shape[0]):
+        first, last = block.capsule_start[c], block.capsule_start[c + 1]
+        for start in range(first, last, PACK):
+            n = min(PACK, last - start)
+            _pack_ends(block, edges, start, n)
+            _edge_terms(block.pack, block.terms, n, scene.capsules[c], scene.thickness)
+            _add_terms(block, edges, start, n)
     for k in range(counts[2]):
         i = block.edge_vertices[k]
         _edge_vertex_response(block.x[i], block.x_prev[i], acc[i], scene.friction)
 
 
 @jit
-def _edge_contact(x, acc, a, b, lane, cap, thickness):
-    """Add edge a-b's contact with capsule cap in one lane to its ends' sums in acc.
-
-    A vertex's sums are its push (3), its radial direction (3) and its weight.
-    """
-    a0, a1, a2, wa = x[a, X + lane], x[a, Y + lane], x[a, Z + lane], x[a, W + lane]
-    b0, b1, b2, wb = x[b, X + lane], x[b, Y + lane], x[b, Z + lane], x[b, W + lane]
-    s, g0, g1, g2 = _segment_segment(a0, a1, a2, b0 - a0, b1 - a1, b2 - a2, cap)
-    dist = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
-    depth = cap[6] + thickness - dist
-    if depth <= ZERO:
-        return
-    # Smallest vertex motion that moves the contact point out by `depth`.
-    u = ONE - s
-    lam = ONE / max(wa * u * u + wb * s * s, TINY)
-    along_normal = lam * depth / max(dist, SMALL)
-    _, ra0, ra1, ra2 = _capsule_sd(a0, a1, a2, cap)
-    _, rb0, rb1, rb2 = _capsule_sd(b0, b1, b2, cap)
-    _add_share(acc[a], lane, u, u * wa * u * along_normal, g0, g1, g2, ra0, ra1, ra2)
-    _add_share(acc[b], lane, s, s * wb * s * along_normal, g0, g1, g2, rb0, rb1, rb2)
+def _pack_ends(block, edges, start, n):
+    """Copy the ends of pairs start .. start + n into block.pack, a row per coordinate."""
+    x, pack, pairs = block.x, block.pack, block.edge_pairs
+    for k in range(n):
+        e, lane = pairs[start + k, 0], pairs[start + k, 2]
+        a, b = edges[0][e], edges[1][e]
+        for r in range(4):  # x, y, z, w at offsets X, Y, Z, W
+            pack[r * PACK + k] = x[a, r * LANES + lane]
+            pack[(4 + r) * PACK + k] = x[b, r * LANES + lane]
 
 
 @jit
-def _add_share(acc, lane, share, push, g0, g1, g2, r0, r1, r2):
-    acc[lane] += push * g0
-    acc[LANES + lane] += push * g1
-    acc[2 * LANES + lane] += push * g2
-    acc[3 * LANES + lane] += share * r0
-    acc[4 * LANES + lane] += share * r1
-    acc[5 * LANES + lane] += share * r2
-    acc[6 * LANES + lane] += share
+def _edge_terms(pack, terms, n, cap, thickness):
+    """Contact terms of n packed edges with capsule cap, across the pairs in SIMD.
+
+    Per end: push (3), radial direction (3) and weight, all zero without contact.
+    """
+    for k in range(n):
+        a0, a1, a2, wa = pack[k], pack[PACK + k], pack[2 * PACK + k], pack[3 * PACK + k]
+        b0, b1, b2 = pack[4 * PACK + k], pack[5 * PACK + k], pack[6 * PACK + k]
+        wb = pack[7 * PACK + k]
+        s, g0, g1, g2 = _segment_segment(a0, a1, a2, b0 - a0, b1 - a1, b2 - a2, cap)
+        dist = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+        depth = max(cap[6] + thickness - dist, ZERO)
+        hit = ONE if depth > ZERO else ZERO
+        # Smallest vertex motion that moves the contact point out by `depth`.
+        u = ONE - s
+        lam = ONE / max(wa * u * u + wb * s * s, TINY)
+        along_normal = lam * depth / max(dist, SMALL)
+        share_a, share_b = hit * u, hit * s
+        push_a, push_b = share_a * wa * u * along_normal, share_b * wb * s * along_normal
+        _, ra0, ra1, ra2 = _capsule_sd(a0, a1, a2, cap)
+        _, rb0, rb1, rb2 = _capsule_sd(b0, b1, b2, cap)
+        terms[k], terms[PACK + k], terms[2 * PACK + k] = push_a * g0, push_a * g1, push_a * g2
+        terms[3 * PACK + k], terms[4 * PACK + k] = share_a * ra0, share_a * ra1
+        terms[5 * PACK + k], terms[6 * PACK + k] = share_a * ra2, share_a
+        terms[7 * PACK + k], terms[8 * PACK + k] = push_b * g0, push_b * g1
+        terms[9 * PACK + k], terms[10 * PACK + k] = push_b * g2, share_b * rb0
+        terms[11 * PACK + k], terms[12 * PACK + k] = share_b * rb1, share_b * rb2
+        terms[13 * PACK + k] = share_b
+
+
+@jit
+def _add_terms(block, edges, start, n):
+    """Add each packed pair's terms to its two ends' sums in block.acc."""
+    acc, terms, pairs = block.acc, block.terms, block.edge_pairs
+    for k in range(n):
+        e, lane = pairs[start + k, 0], pairs[start + k, 2]
+        a, b = edges[0][e], edges[1][e]
+        for r in range(7):
+            acc[a, r * LANES + lane] += terms[r * PACK + k]
+            acc[b, r * LANES + lane] += terms[(7 + r) * PACK + k]
 
 
 @jit
