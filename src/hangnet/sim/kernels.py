@@ -164,7 +164,8 @@ class Block(NamedTuple):
     terms: np.ndarray  # [14 * PACK] their contact terms, 7 per end (see _add_terms)
     edge_vertices: np.ndarray  # [V] the distinct ends of those edges, in any lane
     mark: np.ndarray  # [V] 1 where a vertex is in edge_vertices
-    counts: np.ndarray  # [3] lengths of near_vertices, edge_pairs, edge_vertices
+    ground: np.ndarray  # [V] vertices near a plane or box in some lane
+    counts: np.ndarray  # [4] lengths of near_vertices, edge_pairs, edge_vertices, ground
 
     @staticmethod
     def allocate(n_vertices: int, n_edges: int, n_capsules: int) -> Block:
@@ -182,7 +183,7 @@ class Block(NamedTuple):
             np.zeros(n_capsules + 1, np.int64), np.zeros(8 * PACK, F32),
             np.zeros(14 * PACK, F32),
             np.zeros(n_vertices, np.int64), np.zeros(n_vertices, np.int64),
-            np.zeros(3, np.int64),
+            np.zeros(n_vertices, np.int64), np.zeros(4, np.int64),
         )  # fmt: skip
 
 
@@ -259,16 +260,14 @@ def _store_block(x, v, held, lanes, block):
 def substep(block, mass, constraints, edges, scene, held, keep, dt):
     """Gravity, the pin, one constraint pass, the tethers, contacts, velocities."""
     x, v, x_prev = block.x, block.v, block.x_prev
-    x_prev[:] = x[:, :W]
-    for i in range(x.shape[0]):
-        vi = v[i]
-        for c in range(3):
-            g = scene.gravity[c] * dt
-            for lane in range(LANES):
-                vi[c * LANES + lane] += g
+    gravity_dt = block.scratch[: 3 * LANES]
+    for c in range(3):
+        gravity_dt[c * LANES : (c + 1) * LANES] = scene.gravity[c] * dt
     if held:
+        _add_gravity(v, gravity_dt)
         _hold(block, mass, keep, dt)
-    _integrate(x, x_prev, v, dt)
+        gravity_dt[:] = ZERO
+    _integrate(x, x_prev, v, gravity_dt, dt)
     if held:
         target = block.pin[0]
         for lane in range(LANES):
@@ -282,10 +281,21 @@ def substep(block, mass, constraints, edges, scene, held, keep, dt):
 
 
 @jit
-def _integrate(x, x_prev, v, dt):
+def _add_gravity(v, gravity_dt):
+    for i in range(v.shape[0]):
+        vi = v[i]
+        for k in range(3 * LANES):
+            vi[k] += gravity_dt[k]
+
+
+@jit
+def _integrate(x, x_prev, v, gravity_dt, dt):
+    """Keep the substep's start, add gravity_dt to the velocities, move: one pass."""
     for i in range(x.shape[0]):
         xi, qi, vi = x[i], x_prev[i], v[i]
         for k in range(3 * LANES):
+            qi[k] = xi[k]
+            vi[k] += gravity_dt[k]
             xi[k] = qi[k] + vi[k] * dt
 
 
@@ -410,6 +420,33 @@ def find_contacts(block, edges, scene, horizon):
         if nearest < ZERO:
             _add_near_lanes(block, i, scene.capsules.shape[0])
     _find_edges(edges, scene.capsules.shape[0], block)
+    _find_ground(block, scene)
+
+
+@jit
+def _find_ground(block, scene):
+    """The vertices within reach of a plane or box in some lane: the rest cannot touch one."""
+    x, reach, counts, margin = block.x, block.reach, block.counts, block.scratch[:LANES]
+    counts[3] = 0
+    for i in range(x.shape[0]):
+        xi, nearest = x[i], INF
+        for p in range(scene.planes.shape[0]):
+            q = scene.planes[p]
+            for lane in range(LANES):
+                sd = ((xi[X + lane] - q[0]) * q[3] + (xi[Y + lane] - q[1]) * q[4]
+                      + (xi[Z + lane] - q[2]) * q[5])  # fmt: skip
+                margin[lane] = sd - reach[lane]
+            nearest = min(nearest, _least(margin))
+        for b in range(scene.boxes.shape[0]):
+            box = scene.boxes[b]
+            for lane in range(LANES):
+                margin[lane] = (
+                    _box_sd(xi[X + lane], xi[Y + lane], xi[Z + lane], box)[0] - reach[lane]
+                )
+            nearest = min(nearest, _least(margin))
+        if nearest < ZERO:
+            block.ground[counts[3]] = i
+            counts[3] += 1
 
 
 @jit
@@ -471,7 +508,7 @@ def collide(block, edges, scene):
         _collide_edges(block, edges, scene)
     if block.counts[0]:
         _collide_capsule_vertices(block, scene)
-    if scene.planes.shape[0] + scene.boxes.shape[0]:
+    if block.counts[3]:
         _collide_planes_and_boxes(block, scene)
 
 
@@ -527,9 +564,10 @@ def _collide_capsule_vertices(block, scene):
 
 @jit
 def _collide_planes_and_boxes(block, scene):
-    """Each vertex against its nearest plane or box (World.signed_distance)."""
+    """Each vertex near one against its nearest plane or box (World.signed_distance)."""
     best = block.scratch[: 4 * LANES]  # distance and normal of the nearest so far
-    for i in range(block.x.shape[0]):
+    for k in range(block.counts[3]):
+        i = block.ground[k]
         xi = block.x[i]
         best[:LANES] = INF
         best[LANES:] = ZERO
