@@ -1,4 +1,4 @@
-"""Warp versus PyTorch on the CPU for the solver's constraint pass.
+"""Warp, PyTorch and the fused Numba kernels on the CPU for the solver's constraint pass.
 
     make bench    # or: .venv/bin/pip install warp-lang==1.19.0 (the optional [warp] extra)
     .venv/bin/python benchmarks/warp_vs_torch.py [--batches 64 128 256] [--substep]
@@ -11,7 +11,9 @@ and pass, for:
 - Warp, one launch per colour on [B, V] vec3 positions (a trial's vertices
   contiguous), and on [3, V, B] floats (torch's batch-last layout);
 - Warp, one launch per pass: a thread per trial runs all colours in order.
-  Constraints of one colour share no vertex, so this is the same arithmetic.
+  Constraints of one colour share no vertex, so this is the same arithmetic;
+- the solver's fused Numba kernel (`kernels.project_distances`), the CPU
+  default: blocks of LANES trials, each constraint vectorised across them.
 
 Optionally (--substep) a whole free substep (gravity, integration, the pass,
 the velocity update; no pin, no contact) as torch eager / compiled and as one
@@ -27,10 +29,12 @@ import platform
 import tempfile
 import time
 
+import numpy as np
 import torch
 import warp as wp
 
 from hangnet.config import Config
+from hangnet.sim import kernels
 from hangnet.sim.garment import build_garment
 from hangnet.sim.solver import Solver
 from hangnet.sim.world import World
@@ -251,6 +255,30 @@ def free_substep_torch(solver: Solver):
     return step
 
 
+def fused_pass(solver: Solver, x: torch.Tensor, w: torch.Tensor):
+    """The fused kernel's pass over every block of x [3, V, B]; and the result as [3, V, B]."""
+    lanes = kernels.LANES
+    batch = x.shape[-1]
+    blocks = []
+    for b0 in range(0, batch, lanes):
+        cols = [min(b, batch - 1) for b in range(b0, b0 + lanes)]  # pad with the last trial
+        rows = torch.cat([x[c][:, cols] for c in range(3)] + [w[:, cols]], dim=1)
+        blocks.append(np.ascontiguousarray(rows.numpy(), dtype=np.float32))
+
+    def run():
+        for block in blocks:
+            kernels.project_distances(block, *solver.fused.constraints)
+
+    def result():
+        out = torch.stack(
+            [torch.cat([torch.from_numpy(b[:, c * lanes : (c + 1) * lanes]) for b in blocks], 1)
+             for c in range(3)]
+        )  # fmt: skip
+        return out[..., :batch]
+
+    return run, result
+
+
 def check(name: str, got: torch.Tensor, want: torch.Tensor) -> float:
     err = float((got - want).abs().max())
     assert err <= TOLERANCE_M, f"{name} differs from torch eager by {err:.3g} m"
@@ -361,6 +389,10 @@ def main() -> None:
         row["compiled"], _ = us_per_trial(
             lambda x=x, w=w: compiled(x, w), batch, args.passes, args.repeats
         )
+        run, result = fused_pass(solver, x, w)
+        run()
+        errs["fused"] = check("fused Numba", result(), want)
+        row["fused"], _ = us_per_trial(run, batch, args.passes, args.repeats)
         for variant in warp_pass.VARIANTS:
             run, result = warp_pass.setup(variant, x, w)
             run()
@@ -390,18 +422,21 @@ def main() -> None:
     print("constraint pass, us per trial and pass (best of runs, one thread)")
     print(
         "batch   torch eager  torch compiled  Warp colour [B,V]  Warp colour [3,V,B]"
-        "  Warp per-trial  Warp best / compiled"
+        "  Warp per-trial  fused Numba  Warp best / compiled  compiled / fused"
     )
     for r in rows:
         best = min(r["color_bv"], r["color_3vb"], r["per_trial"])
         print(
             f"{r['batch']:5d}  {r['eager']:12.2f}  {r['compiled']:14.2f}  {r['color_bv']:17.2f}  "
-            f"{r['color_3vb']:19.2f}  {r['per_trial']:14.2f}  {best / r['compiled']:20.2f}"
+            f"{r['color_3vb']:19.2f}  {r['per_trial']:14.2f}  {r['fused']:11.2f}  "
+            f"{best / r['compiled']:20.2f}  {r['compiled'] / r['fused']:16.2f}"
         )
     ratio = max(r[k + "_cpu"] for r in rows for k in ("color_bv", "color_3vb", "per_trial"))
     print(f"Warp CPU time / wall time, worst case: {ratio:.2f} (1.0 = one thread)")
     ns = min(min(r["color_bv"], r["color_3vb"], r["per_trial"]) for r in rows) * 1e3 / n
     print(f"fastest Warp variant: {ns:.1f} ns per constraint")
+    ns = min(r["fused"] for r in rows) * 1e3 / n
+    print(f"fused Numba: {ns:.2f} ns per constraint and trial")
     if args.substep:
         print()
         print("free substep (gravity, integration, pass, velocity), us per trial and substep")

@@ -101,18 +101,28 @@ def test_a_frame_stays_close_to_torch(substeps):
 
 
 def test_a_trial_does_not_depend_on_its_block_mates():
-    """Contact candidates are found per block of trials; a wider list must change nothing."""
-    garment, x, v = garments_on_the_scene(2 * LANES, seed=4)
+    """Candidates are gathered per block of LANES trials; other trials must change nothing.
+
+    The second half of one block stays; the first half is replaced by other
+    garments, by the same ones lifted 30 cm, or by garments gone NaN (lane 0
+    among them, where a search over lanes starts).
+    """
+    garment, x, v = garments_on_the_scene(LANES, seed=4)
     _, fused = both_solvers(garment, substeps=24)
-    first = x[:LANES]
-    mates = [x[LANES:], x[LANES:].flip(0) + torch.tensor([0.0, 0.0, 0.3])]
+    half = LANES // 2
+    other, kept = x[:half], x[half:]
+    diverged = other.clone()
+    diverged[::3] = float("nan")  # a blown-up trial must not leak into the others
+    mates = [other, other.flip(0) + torch.tensor([0.0, 0.0, 0.3]), diverged]
     results = []
-    for other in mates:
-        state = ClothState.from_positions(torch.cat([first, other]), torch.zeros_like(x))
+    for mate in mates:
+        state = ClothState.from_positions(torch.cat([mate, kept]))
         for _ in range(3):
             fused.step_frame(state)
-        results.append(state.x[..., :LANES].clone())
+        results.append(state.x[..., half:].clone())
+    assert torch.isfinite(results[0]).all()
     assert torch.equal(results[0], results[1])
+    assert torch.equal(results[0], results[2])
 
 
 def test_an_empty_world_and_a_lone_capsule_run():

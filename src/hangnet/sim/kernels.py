@@ -54,6 +54,11 @@ INF = F32(np.inf)
 PACK = 256  # edge-capsule pairs computed together; a constant, so rows sit at fixed offsets
 # Contact search: 1.5x the farthest a vertex can move, plus 0.1 mm (Contacts.find).
 MARGIN, SLACK = F32(1.5), F32(1e-4)
+# Planes and boxes get 1 cm more. The search bounds a vertex's travel by its
+# velocity, but a constraint or contact correction can move it further within
+# a substep; torch tests planes densely, so a miss here would differ from it.
+# (Garments laid crumpled on the floor showed such misses at the bare margin.)
+GROUND_SLACK = F32(0.01)
 # Reassociation and contraction let the lane loops vectorise; no "nnan" or
 # "ninf", so a diverged trial's NaN still reaches the caller's check.
 FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
@@ -425,8 +430,12 @@ def find_contacts(block, edges, scene, horizon):
 
 @jit
 def _find_ground(block, scene):
-    """The vertices within reach of a plane or box in some lane: the rest cannot touch one."""
-    x, reach, counts, margin = block.x, block.reach, block.counts, block.scratch[:LANES]
+    """The vertices within reach of a plane or box in some lane, with GROUND_SLACK to spare."""
+    x, counts, margin = block.x, block.counts, block.scratch[:LANES]
+    reach = block.scratch[LANES : 2 * LANES]
+    reach[:] = block.reach
+    for lane in range(LANES):
+        reach[lane] += GROUND_SLACK
     counts[3] = 0
     for i in range(x.shape[0]):
         xi, nearest = x[i], INF
@@ -464,10 +473,13 @@ def _add_near_lanes(block, i, n_capsules):
 
 @jit
 def _least(values):
-    """The smallest of values [L], in a plain loop (see the module docstring)."""
-    least = values[0]
-    for lane in range(1, LANES):
-        least = min(least, values[lane])
+    """The smallest of values [L], NaNs left out, in a plain loop (see the module docstring).
+
+    A diverged trial's NaN must not hide its block mates' contacts.
+    """
+    least = INF
+    for lane in range(LANES):
+        least = values[lane] if values[lane] < least else least
     return least
 
 
