@@ -50,17 +50,19 @@ def garments_on_the_scene(n: int, seed: int = 0):
     return garment, x, v
 
 
-def both_solvers(garment, substeps: int):
-    world = World.from_config(SCENE)
+def both_solvers(garment, substeps: int, scene=SCENE):
+    world = World.from_config(scene)
     return [
         Solver(garment, world, PAPER.material, DT * substeps, substeps, backend=b)
         for b in ("torch", "fused")
     ]
 
 
-def test_one_free_substep_matches_torch_to_rounding():
+@pytest.mark.parametrize("scene", [SCENE, PAPER.scene], ids=["with a box", "paper"])
+def test_one_free_substep_matches_torch_to_rounding(scene):
+    """(The paper's scene, one plane and no box, takes the kernels' floor-only path.)"""
     garment, x, v = garments_on_the_scene(2 * LANES + 5)  # a padded last block too
-    torch_solver, fused = both_solvers(garment, substeps=1)
+    torch_solver, fused = both_solvers(garment, substeps=1, scene=scene)
     a, b = (ClothState.from_positions(x.clone(), v.clone()) for _ in range(2))
     torch_solver.step_frame(a)
     fused.step_frame(b)

@@ -424,7 +424,7 @@ def find_contacts(block, edges, scene, horizon):
             nearest = min(nearest, block.gap[c, i])
         if nearest < ZERO:
             _add_near_lanes(block, i, scene.capsules.shape[0])
-    _find_edges(edges, scene.capsules.shape[0], block)
+    _find_edges(edges, scene.capsules, block)
     _find_ground(block, scene)
 
 
@@ -484,24 +484,39 @@ def _least(values):
 
 
 @jit
-def _find_edges(edges, n_capsules, block):
+def _find_edges(edges, capsules, block):
+    """(edge, capsule, lane) triples whose edge is within reach of the capsule.
+
+    An edge's points move no further than its ends, so the vertices' bound
+    holds for the edge's own distance. The ends' distances rule most edges out
+    first: the closest point is within half an edge of an end.
+    """
     edge_a, edge_b, half_edge = edges
-    gap, counts, mark = block.gap, block.counts, block.mark
+    gap, counts, mark, x = block.gap, block.counts, block.mark, block.x
+    n_capsules = capsules.shape[0]
     counts[1] = counts[2] = 0
     mark[:] = 0
     for c in range(n_capsules):
         block.capsule_start[c] = counts[1]
+        cap = capsules[c]
         for e in range(edge_a.shape[0]):
             a, b = edge_a[e], edge_b[e]
             if min(gap[c, a], gap[c, b]) >= half_edge:
                 continue
-            sa, sb = block.sd[c, a], block.sd[c, b]
+            sa, sb, found = block.sd[c, a], block.sd[c, b], counts[1]
             for lane in range(LANES):
-                if min(sa[lane], sb[lane]) - block.reach[lane] < half_edge:
+                if min(sa[lane], sb[lane]) - block.reach[lane] >= half_edge:
+                    continue
+                a0, a1, a2 = x[a, X + lane], x[a, Y + lane], x[a, Z + lane]
+                d0, d1, d2 = x[b, X + lane] - a0, x[b, Y + lane] - a1, x[b, Z + lane] - a2
+                _, g0, g1, g2 = _segment_segment(a0, a1, a2, d0, d1, d2, cap)
+                if math.sqrt(g0 * g0 + g1 * g1 + g2 * g2) - cap[6] < block.reach[lane]:
                     block.edge_pairs[counts[1], 0] = e
                     block.edge_pairs[counts[1], 1] = c
                     block.edge_pairs[counts[1], 2] = lane
                     counts[1] += 1
+            if counts[1] == found:
+                continue
             for end in (a, b):
                 if mark[end] == 0:
                     mark[end] = 1
@@ -577,6 +592,9 @@ def _collide_capsule_vertices(block, scene):
 @jit
 def _collide_planes_and_boxes(block, scene):
     """Each vertex near one against its nearest plane or box (World.signed_distance)."""
+    if scene.planes.shape[0] == 1 and scene.boxes.shape[0] == 0:
+        _collide_floor(block, scene)  # the common scene: nothing to pick between
+        return
     best = block.scratch[: 4 * LANES]  # distance and normal of the nearest so far
     for k in range(block.counts[3]):
         i = block.ground[k]
@@ -604,6 +622,24 @@ def _keep_nearest(best, lane, sd, n0, n1, n2):
     best[LANES + lane] = n0 if closer else best[LANES + lane]
     best[2 * LANES + lane] = n1 if closer else best[2 * LANES + lane]
     best[3 * LANES + lane] = n2 if closer else best[3 * LANES + lane]
+
+
+@jit
+def _collide_floor(block, scene):
+    """As _collide_planes_and_boxes for a scene with one plane and no box, in one loop."""
+    q, thickness, friction = scene.planes[0], scene.thickness, scene.friction
+    n0, n1, n2 = q[3], q[4], q[5]
+    for k in range(block.counts[3]):
+        i = block.ground[k]
+        xi, qi = block.x[i], block.x_prev[i]
+        for lane in range(LANES):
+            p0, p1, p2 = xi[X + lane], xi[Y + lane], xi[Z + lane]
+            sd = (p0 - q[0]) * n0 + (p1 - q[1]) * n1 + (p2 - q[2]) * n2
+            free = ONE if xi[W + lane] > ZERO else ZERO
+            depth = max(thickness - sd, ZERO) * free
+            r0, r1, r2 = _respond(p0, p1, p2, qi[X + lane], qi[Y + lane], qi[Z + lane],
+                                  n0, n1, n2, depth, friction)  # fmt: skip
+            xi[X + lane], xi[Y + lane], xi[Z + lane] = r0, r1, r2
 
 
 @jit
