@@ -26,7 +26,7 @@ $(BLENDER_STAMP): requirements-blender.txt
 # Generate a small dataset with the paper preset, draw it, split it, train a
 # classifier for two epochs and write its evaluation report.
 demo: $(VENV_STAMP)
-	.venv/bin/hangnet generate --preset paper --n 256 --seed 0 --out demo/paper-256.zarr --workers 2 --batch 128 --compile
+	.venv/bin/hangnet generate --preset paper --n 256 --seed 0 --out demo/paper-256.zarr --workers 2 --batch 128
 	.venv/bin/hangnet info demo/paper-256.zarr
 	.venv/bin/hangnet show demo/paper-256.zarr --n 16 --out demo/paper-256.png
 	.venv/bin/hangnet split demo/paper-256.zarr --seed 0

@@ -27,7 +27,11 @@ def generate(
     batch: int = typer.Option(None, "--batch", help="Trials per batch (part of the config)"),
     executor: str = typer.Option("local", "--executor", help="local or ray"),
     address: str = typer.Option(None, "--address", help="Ray cluster address"),
-    compile: bool = typer.Option(False, "--compile/--no-compile", help="torch.compile the solver"),
+    compile: bool = typer.Option(
+        False,
+        "--compile/--no-compile",
+        help="torch.compile the torch solver (--device cuda); the CPU's fused solver needs none",
+    ),
     engine: str = typer.Option(
         None, "--engine", help="hangnet (default) or blender (needs `make install-blender`)"
     ),
@@ -65,7 +69,9 @@ def crosscheck(
     preset: str = typer.Option(None, "--preset", help="Named config (default: paper)"),
     config: Path = typer.Option(None, "--config", help="YAML or TOML config file"),
     workers: int = typer.Option(1, "--workers", help="Processes per engine"),
-    compile: bool = typer.Option(False, "--compile/--no-compile", help="torch.compile hangnet"),
+    compile: bool = typer.Option(
+        False, "--compile/--no-compile", help="torch.compile hangnet's torch solver (GPU only)"
+    ),
 ) -> None:
     """Run the same trials in hangnet and in Blender, and compare (needs install-blender)."""
     from hangnet.config import load_config
