@@ -147,3 +147,42 @@ def test_an_unknown_backend_is_refused():
     world = World.from_config(SceneConfig(primitives=[Plane()]))
     with pytest.raises(ValueError, match="unknown solver backend"):
         Solver(garment, world, PAPER.material, 1 / 24, 24, backend="cuda-magic")
+
+
+def test_damping_matches_torch():
+    """The kernels' end-of-frame damping (float64 sums) against solver.damp_deformation,
+    on the same moving garments: both keep the rigid motion and take the rest."""
+    from hangnet.sim import kernels
+    from hangnet.sim.solver import damp_deformation
+
+    garment, x, v = garments_on_the_scene(LANES, seed=5)
+    state = ClothState.from_positions(x.clone(), v.clone())
+    fused = Solver(garment, World.from_config(SCENE), PAPER.material, DT, 1).fused
+    block, mass = fused.block, fused.mass
+    w = np.ones((garment.n_vertices, LANES), np.float32)
+    xs, vs = state.x.numpy().copy(), state.v.numpy().copy()
+    held = kernels.Held.none(garment.n_vertices)
+    lanes = np.arange(LANES)
+    kernels._load_block(xs, vs, w, held, lanes, block)
+    kernels.damp_deformation(block, mass, np.float32(0.5))
+    kernels._store_block(xs, vs, held, lanes, block)
+    damp_deformation(state, garment.mass[:, None], 0.5)
+    taken = (v.permute(2, 1, 0) - state.v).abs().max().item()
+    assert taken > 0.1  # half the deformation velocity went
+    assert np.abs(vs - state.v.numpy()).max() < 1e-6
+    assert np.array_equal(xs, state.x.numpy())  # damping moves nothing
+
+
+def test_a_trials_arrays_do_not_depend_on_its_batch():
+    """On the CPU a trial's result is its own: same arrays alone, in a wider batch, reversed."""
+    from hangnet.sim.trial import Simulator, sample_seeds
+
+    sim = Simulator(PAPER)
+    seeds = sample_seeds(7, np.arange(2 * LANES))
+    alone = sim.run(seeds[:5])
+    wide = sim.run(seeds)
+    reversed_ = sim.run(seeds[::-1].copy())
+    for name in ("depth_mm", "com", "floor", "status", "settle_s", "verts_release", "verts_final"):
+        mine = getattr(alone, name)
+        assert np.array_equal(mine, getattr(wide, name)[:5]), name
+        assert np.array_equal(mine, getattr(reversed_, name)[::-1][:5]), name

@@ -105,13 +105,17 @@ class FusedSolver:
         self.dt = F32(dt)
         self.block = Block.allocate(len(self.mass), len(edges), len(world.capsules))
 
-    def step_frame(self, state, w, pin, keep: float, substeps: int, refresh: int) -> None:
-        """Advance state (float32 CPU tensors [3, V, B]) by one frame, in place."""
+    def step_frame(
+        self, state, w, pin, keep: float, substeps: int, refresh: int, damping: float
+    ) -> None:
+        """Advance state (float32 CPU tensors [3, V, B]) by one frame, in place.
+
+        `damping` is the fraction of deformation velocity removed at the frame's end.
+        """
         n_vertices = len(self.mass)
         x, v = state.x.contiguous(), state.v.contiguous()
         if pin is None:
-            held = Held(False, np.zeros(0, np.int64), *(np.zeros((3, 0), F32),) * 2,
-                        np.zeros((n_vertices, 0), F32), ONE)  # fmt: skip
+            held = Held.none(n_vertices)
         else:
             pin.target = pin.target.contiguous()
             held = Held(
@@ -124,7 +128,7 @@ class FusedSolver:
             )
         w = np.ascontiguousarray(w.numpy(), dtype=F32)
         step_frame(x.numpy(), v.numpy(), w, self.mass, self.constraints, self.edges, self.scene,
-                   held, substeps, self.dt, refresh, self.block)  # fmt: skip
+                   held, substeps, self.dt, refresh, F32(damping), self.block)  # fmt: skip
         state.x, state.v = x, v
 
 
@@ -146,6 +150,11 @@ class Held(NamedTuple):
     velocity: np.ndarray  # [3, B]
     tether: np.ndarray  # [V, B] longest distance allowed from the pin
     keep: np.float32  # velocity kept per substep relative to the pin
+
+    @staticmethod
+    def none(n_vertices: int) -> Held:
+        empty = np.zeros((3, 0), F32)
+        return Held(False, np.zeros(0, np.int64), empty, empty, np.zeros((n_vertices, 0), F32), ONE)
 
 
 class Block(NamedTuple):
@@ -196,10 +205,13 @@ class Block(NamedTuple):
 
 
 @jit
-def step_frame(x, v, w, mass, constraints, edges, scene, held, substeps, dt, refresh, block):
+def step_frame(
+    x, v, w, mass, constraints, edges, scene, held, substeps, dt, refresh, damping, block
+):
     """Advance x, v [3, V, B] (float32, in place) by `substeps` substeps of dt.
 
-    Contact candidates are found every `refresh` substeps.
+    Contact candidates are found every `refresh` substeps; at the end, the
+    fraction `damping` of each trial's deformation velocity is removed.
     """
     batch = x.shape[2]
     horizon = F32(refresh) * dt
@@ -210,6 +222,8 @@ def step_frame(x, v, w, mass, constraints, edges, scene, held, substeps, dt, ref
             if k % refresh == 0:
                 find_contacts(block, edges, scene, horizon)
             substep(block, mass, constraints, edges, scene, held.on, held.keep, dt)
+        if damping > ZERO:
+            damp_deformation(block, mass, damping)
         _store_block(x, v, held, lanes, block)
 
 
@@ -384,6 +398,92 @@ def _tethers(x, target, tether):
             xi[X + lane] -= f * r0
             xi[Y + lane] -= f * r1
             xi[Z + lane] -= f * r2
+
+
+@jit
+def damp_deformation(block, mass, fraction):
+    """Remove `fraction` of each vertex's velocity relative to its trial's rigid motion.
+
+    As solver.damp_deformation: the rigid motion (translation and rotation,
+    Mueller et al. 2007) is kept, so damping never slows free fall or a free
+    spin. Sums run per lane in float64, in a fixed order: a trial's result
+    does not depend on the other trials of its batch (in torch it did, by
+    rounding, which a drop's chaos then amplified).
+    """
+    x, v = block.x, block.v
+    s = np.zeros((16, LANES), np.float64)  # the per-lane sums, named below
+    for i in range(x.shape[0]):
+        xi, vi, m = x[i], v[i], np.float64(mass[i])
+        for lane in range(LANES):
+            for c in range(3):
+                s[c, lane] += m * xi[c * LANES + lane]
+                s[3 + c, lane] += m * vi[c * LANES + lane]
+    total = np.float64(0.0)
+    for i in range(x.shape[0]):
+        total += mass[i]
+    for k in range(6):
+        for lane in range(LANES):
+            s[k, lane] /= total  # centre of mass (0-2) and its velocity (3-5)
+    for i in range(x.shape[0]):
+        xi, vi, m = x[i], v[i], np.float64(mass[i])
+        for lane in range(LANES):
+            r0, r1, r2 = (
+                xi[X + lane] - s[0, lane],
+                xi[Y + lane] - s[1, lane],
+                xi[Z + lane] - s[2, lane],
+            )
+            u0, u1, u2 = (
+                vi[X + lane] - s[3, lane],
+                vi[Y + lane] - s[4, lane],
+                vi[Z + lane] - s[5, lane],
+            )
+            s[6, lane] += m * (r1 * u2 - r2 * u1)  # angular momentum (6-8)
+            s[7, lane] += m * (r2 * u0 - r0 * u2)
+            s[8, lane] += m * (r0 * u1 - r1 * u0)
+            s[9, lane] += m * r0 * r0  # second moments (9-14): xx, yy, zz, xy, xz, yz
+            s[10, lane] += m * r1 * r1
+            s[11, lane] += m * r2 * r2
+            s[12, lane] += m * r0 * r1
+            s[13, lane] += m * r0 * r2
+            s[14, lane] += m * r1 * r2
+    omega = block.scratch[: 3 * LANES]
+    for lane in range(LANES):
+        w0, w1, w2 = _spin(s[:, lane])
+        omega[X + lane], omega[Y + lane], omega[Z + lane] = w0, w1, w2
+    f = np.float64(fraction)
+    for i in range(x.shape[0]):
+        xi, vi = x[i], v[i]
+        for lane in range(LANES):
+            r0, r1, r2 = (
+                xi[X + lane] - s[0, lane],
+                xi[Y + lane] - s[1, lane],
+                xi[Z + lane] - s[2, lane],
+            )
+            w0, w1, w2 = omega[X + lane], omega[Y + lane], omega[Z + lane]
+            rigid0 = s[3, lane] + (w1 * r2 - w2 * r1)
+            rigid1 = s[4, lane] + (w2 * r0 - w0 * r2)
+            rigid2 = s[5, lane] + (w0 * r1 - w1 * r0)
+            vi[X + lane] -= F32(f * (vi[X + lane] - rigid0))
+            vi[Y + lane] -= F32(f * (vi[Y + lane] - rigid1))
+            vi[Z + lane] -= F32(f * (vi[Z + lane] - rigid2))
+
+
+@jit
+def _spin(s):
+    """Angular velocity of one trial: its inertia tensor (from the sums s) solved against
+    its angular momentum, by Cramer's rule; 1e-9 on the diagonal, as in torch."""
+    xx, yy, zz, xy, xz, yz = s[9], s[10], s[11], s[12], s[13], s[14]
+    a00, a11, a22 = yy + zz + 1e-9, xx + zz + 1e-9, xx + yy + 1e-9
+    a01, a02, a12 = -xy, -xz, -yz
+    c00, c01, c02 = a11 * a22 - a12 * a12, a02 * a12 - a01 * a22, a01 * a12 - a02 * a11
+    c11, c12, c22 = a00 * a22 - a02 * a02, a01 * a02 - a00 * a12, a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    l0, l1, l2 = s[6] / det, s[7] / det, s[8] / det
+    return (
+        c00 * l0 + c01 * l1 + c02 * l2,
+        c01 * l0 + c11 * l1 + c12 * l2,
+        c02 * l0 + c12 * l1 + c22 * l2,
+    )
 
 
 # --- contact candidates -------------------------------------------------------------

@@ -64,8 +64,12 @@ class ClothState:
         return self.x.permute(2, 1, 0)
 
     def com(self) -> torch.Tensor:
-        """Centre of mass as the paper defines it, the mean vertex position [B, 3]."""
-        return self.x.mean(dim=1).T
+        """Centre of mass as the paper defines it, the mean vertex position [B, 3].
+
+        Summed in float64: a float32 mean's rounding depends on the batch's
+        width (torch vectorises across it), and a trial's CoM should not.
+        """
+        return self.x.double().mean(dim=1).T.float()
 
     def select(self, rows: torch.Tensor) -> ClothState:
         """The trials `rows` [K] of the batch, as a new state."""
@@ -173,15 +177,15 @@ class Solver:
         """
         w = self._inverse_masses(state.batch, pin)
         keep = math.exp(-pinned_damping * self.dt)
+        damping = 1.0 - math.exp(-self.damping_per_s * self.frame_dt)
         x_start = state.x.clone() if self.backend == "fused" else state.x
-        if self.backend == "fused":
-            self.fused.step_frame(state, w, pin, keep, self.substeps, self.refresh)
+        if self.backend == "fused":  # damps in the kernel
+            self.fused.step_frame(state, w, pin, keep, self.substeps, self.refresh, damping)
         else:
             self._step_frame_torch(state, w, pin, keep)
-        x = state.x
-        if self.damping_per_s > 0:
-            damp_deformation(state, self.mass, 1.0 - math.exp(-self.damping_per_s * self.frame_dt))
-        moved = x - x_start
+            if damping > 0:
+                damp_deformation(state, self.mass, damping)
+        moved = state.x - x_start
         return (moved * moved).sum(0).amax(0).sqrt() / self.frame_dt
 
     def _step_frame_torch(self, state: ClothState, w, pin: Pin | None, keep: float) -> None:
