@@ -167,7 +167,7 @@ class Block(NamedTuple):
     pin_vertex: np.ndarray  # [L]
     tether: np.ndarray  # [V, L]
     acc: np.ndarray  # [V, 7L] edge contacts' sums per vertex: push, radial, weight
-    scratch: np.ndarray  # [4L] the nearest plane or box so far
+    scratch: np.ndarray  # [4L] short-lived per-lane values: margins, the nearest plane, spins
     reach: np.ndarray  # [L] how far a vertex may get before the next search
     sd: np.ndarray  # [C, V, L] distances to each capsule at the last search
     gap: np.ndarray  # [C, V] least distance less reach over the lanes, at the last search
@@ -804,12 +804,18 @@ def _collide_edges(block, edges, scene):
 
 
 @jit
+def _pair_ends(block, edges, k):
+    """The two vertices and the lane of edge pair k."""
+    e = block.edge_pairs[k, 0]
+    return edges[0][e], edges[1][e], block.edge_pairs[k, 2]
+
+
+@jit
 def _pack_ends(block, edges, start, n):
     """Copy the ends of pairs start .. start + n into block.pack, a row per coordinate."""
-    x, pack, pairs = block.x, block.pack, block.edge_pairs
+    x, pack = block.x, block.pack
     for k in range(n):
-        e, lane = pairs[start + k, 0], pairs[start + k, 2]
-        a, b = edges[0][e], edges[1][e]
+        a, b, lane = _pair_ends(block, edges, start + k)
         for r in range(4):  # x, y, z, w at offsets X, Y, Z, W
             pack[r * PACK + k] = x[a, r * LANES + lane]
             pack[(4 + r) * PACK + k] = x[b, r * LANES + lane]
@@ -849,10 +855,9 @@ def _edge_terms(pack, terms, n, cap, thickness):
 @jit
 def _add_terms(block, edges, start, n):
     """Add each packed pair's terms to its two ends' sums in block.acc."""
-    acc, terms, pairs = block.acc, block.terms, block.edge_pairs
+    acc, terms = block.acc, block.terms
     for k in range(n):
-        e, lane = pairs[start + k, 0], pairs[start + k, 2]
-        a, b = edges[0][e], edges[1][e]
+        a, b, lane = _pair_ends(block, edges, start + k)
         for r in range(7):
             acc[a, r * LANES + lane] += terms[r * PACK + k]
             acc[b, r * LANES + lane] += terms[(7 + r) * PACK + k]
