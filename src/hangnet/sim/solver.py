@@ -38,8 +38,9 @@ def resolve_backend(backend: str, device: str) -> str:
     """The solver code that runs: "auto" is "fused" on the CPU and "torch" elsewhere.
 
     "fused": the Numba kernels of sim/kernels.py, a whole frame per call (on
-    the CPU 3-4x faster than compiled torch). "torch": tensor operations, the
-    readable reference and the GPU path. They agree to float rounding.
+    the CPU 5-6x faster than compiled torch, end to end). "torch": tensor
+    operations, the readable reference and the GPU path. They agree to float
+    rounding.
     """
     if backend == "auto":
         return "fused" if device == "cpu" else "torch"
@@ -138,17 +139,17 @@ class Solver:
         # a search every 8 (3.5 ms) makes a drop substep 1.5x faster than every
         # 24, with bit-identical results (every 6: no faster; docs/simulator.md).
         self.refresh = max(1, substeps // 12)
-        # torch.compile fuses the dense part of a substep (integration, the
-        # constraint pass, the tethers) and each contact kernel into a few
-        # loops: 2-3x faster than eager, which is memory-bound at one pass over
-        # the arrays per operation. dynamic=True gives one kernel for every
-        # batch and candidate count, so shrinking batches do not recompile.
         self.backend = resolve_backend(backend, garment.mass.device.type)
         self.fused = (
             FusedSolver(garment, world, material, self.color_order, self.dt)
             if self.backend == "fused"
             else None
         )
+        # torch.compile fuses the dense part of a substep (integration, the
+        # constraint pass, the tethers) and each contact kernel into a few
+        # loops: 2-3x faster than eager, which is memory-bound at one pass over
+        # the arrays per operation. dynamic=True gives one kernel for every
+        # batch and candidate count, so shrinking batches do not recompile.
         self._predict = self._predict_eager
         if compile and self.backend == "torch":
             self._predict = compile_dynamic(self._predict_eager, lambda x, *_: x.shape[-1])
@@ -178,6 +179,7 @@ class Solver:
         w = self._inverse_masses(state.batch, pin)
         keep = math.exp(-pinned_damping * self.dt)
         damping = 1.0 - math.exp(-self.damping_per_s * self.frame_dt)
+        # The kernels move x in place; the torch code makes new tensors.
         x_start = state.x.clone() if self.backend == "fused" else state.x
         if self.backend == "fused":  # damps in the kernel
             self.fused.step_frame(state, w, pin, keep, self.substeps, self.refresh, damping)
