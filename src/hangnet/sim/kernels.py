@@ -8,7 +8,9 @@ for all of the frame's substeps, and every expression runs across the block's
 trials in SIMD registers.
 
 The arithmetic is the torch solver's, step for step (`Solver._predict_eager`,
-`Contacts`); the two agree to float rounding, which tests check.
+`Contacts`, `damp_deformation`); the two agree to float rounding, which
+tests check. Lanes never mix: a trial's result does not depend on the other
+trials of its block or batch, bit for bit.
 
 Contacts with capsules are few and differ from trial to trial, so they are
 not run across the block's lanes: the candidates are (edge, trial) and
