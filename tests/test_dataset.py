@@ -1,10 +1,8 @@
 """Generator and dataset: layout, determinism, resume, refusal, inspection."""
 
-import os
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -66,28 +64,48 @@ def test_two_workers_give_bit_identical_arrays(reference, tmp_path):
         np.testing.assert_array_equal(a[name], b[name], err_msg=name)
 
 
+# Runs the CLI, but SIGKILLs its whole process group half way through the
+# second shard: its data arrays are written, its status is not. A kill timed
+# from outside raced the solver, which finishes this tiny dataset in 0.3 s.
+KILL_MID_SECOND_SHARD = """
+import os, signal, sys
+from hangnet.cli import main
+from hangnet.data.dataset import DatasetWriter
+
+calls = []
+real_write = DatasetWriter.write
+
+def write_then_die(self, start, batch):
+    calls.append(start)
+    if len(calls) < 2:
+        return real_write(self, start, batch)
+    for name in ("depth_mm", "com"):
+        self.group[name][start : start + len(batch.status)] = getattr(batch, name)
+    os.killpg(os.getpgid(0), signal.SIGKILL)
+
+DatasetWriter.write = write_then_die
+sys.argv = ["hangnet", *sys.argv[1:]]
+main()
+"""
+
+
 def test_a_hard_killed_run_resumes_to_the_uninterrupted_result(reference, tmp_path):
     out, _ = reference
     cfg_path = tmp_path / "tiny.yaml"
     tiny_config(seed=3).save(cfg_path)
     target = tmp_path / "killed.zarr"
-    cmd = [sys.executable, "-m", "hangnet.cli", "generate", "--config", str(cfg_path),
-           "--seed", "3", "--n", str(N), "--out", str(target)]  # fmt: skip
-    proc = subprocess.Popen(cmd, start_new_session=True, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 300
-    while time.time() < deadline:  # kill once the first shard has landed
-        try:
-            if (zarr.open_group(str(target), mode="r")["status"][:] > 0).any():
-                break
-        except Exception:  # noqa: BLE001 - not created yet
-            pass
-        time.sleep(0.2)
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
+    args = ["generate", "--config", str(cfg_path), "--seed", "3", "--n", str(N),
+            "--out", str(target)]  # fmt: skip
+    killed = subprocess.run([sys.executable, "-c", KILL_MID_SECOND_SHARD, *args],
+                            start_new_session=True, capture_output=True)  # fmt: skip
+    assert killed.returncode == -signal.SIGKILL, killed.stderr.decode()[-2000:]
     partial = zarr.open_group(str(target), mode="r")["status"][:]
-    assert 0 < (partial > 0).sum() < N, "the kill should land between shards"
-    res = subprocess.run(cmd, capture_output=True, text=True)
+    assert (partial > 0).sum() == 8, "only the first shard should have landed"
+    res = subprocess.run(
+        [sys.executable, "-m", "hangnet.cli", *args], capture_output=True, text=True
+    )
     assert res.returncode == 0, res.stderr
+    assert "(16 trials run" in res.stdout, "the resume should run only the missing shards"
     a, b = arrays(out), arrays(target)
     for name in a:
         np.testing.assert_array_equal(a[name], b[name], err_msg=name)
