@@ -173,7 +173,9 @@ class Block(NamedTuple):
     reach: np.ndarray  # [L] how far a vertex may get before the next search
     sd: np.ndarray  # [C, V, L] distances to each capsule at the last search
     gap: np.ndarray  # [C, V] least distance less reach over the lanes, at the last search
-    near_vertices: np.ndarray  # [V * L, 2] (vertex, lane) near a capsule
+    near_vertices: np.ndarray  # [C * V * L, 2] (vertex, lane) near a capsule, capsule by capsule
+    vertex_start: np.ndarray  # [C + 1] where each capsule's vertices start in near_vertices
+    moves: np.ndarray  # [3, C * V * L] each near vertex's correction by its capsule
     edge_pairs: np.ndarray  # [E * C * L, 3] (edge, capsule, lane) near
     capsule_start: np.ndarray  # [C + 1] where each capsule's pairs start in edge_pairs
     pack: np.ndarray  # [8 * PACK] a chunk of pairs' ends: x, y, z and w of a, then of b
@@ -194,7 +196,9 @@ class Block(NamedTuple):
             rows(7 * LANES), np.zeros(4 * LANES, F32), np.zeros(LANES, F32),
             np.zeros((max(n_capsules, 1), n_vertices, LANES), F32),
             np.zeros((max(n_capsules, 1), n_vertices), F32),
-            np.zeros((n_vertices * LANES, 2), np.int64),
+            np.zeros((max(n_capsules, 1) * n_vertices * LANES, 2), np.int64),
+            np.zeros(n_capsules + 1, np.int64),
+            np.zeros((3, max(n_capsules, 1) * n_vertices * LANES), F32),
             np.zeros((max(n_edges * n_capsules, 1) * LANES, 3), np.int64),
             np.zeros(n_capsules + 1, np.int64), np.zeros(8 * PACK, F32),
             np.zeros(14 * PACK, F32),
@@ -513,19 +517,16 @@ def find_contacts(block, edges, scene, horizon):
     # A vertex is a candidate in a lane where its distance is below reach; an
     # edge where an end is within reach plus half an edge. `gap`, the least
     # (distance - reach) over the lanes, rules most out before any lane is read.
-    counts[0] = 0
     margin = block.scratch[:LANES]
     for i in range(x.shape[0]):
-        xi, nearest = x[i], INF
+        xi = x[i]
         for c in range(scene.capsules.shape[0]):
             cap, sdi = scene.capsules[c], block.sd[c, i]
             for lane in range(LANES):
                 sdi[lane] = _capsule_sd(xi[X + lane], xi[Y + lane], xi[Z + lane], cap)[0]
                 margin[lane] = sdi[lane] - reach[lane]
             block.gap[c, i] = _least(margin)
-            nearest = min(nearest, block.gap[c, i])
-        if nearest < ZERO:
-            _add_near_lanes(block, i, scene.capsules.shape[0])
+    _find_vertices(block, scene.capsules.shape[0])
     _find_edges(edges, scene.capsules, block)
     _find_ground(block, scene)
 
@@ -561,16 +562,22 @@ def _find_ground(block, scene):
 
 
 @jit
-def _add_near_lanes(block, i, n_capsules):
+def _find_vertices(block, n_capsules):
+    """(vertex, lane) pairs within reach of each capsule, capsule by capsule, as torch lists them."""
     counts = block.counts
-    for lane in range(LANES):
-        nearest = INF
-        for c in range(n_capsules):
-            nearest = min(nearest, block.sd[c, i, lane] - block.reach[lane])
-        if nearest < ZERO:
-            block.near_vertices[counts[0], 0] = i
-            block.near_vertices[counts[0], 1] = lane
-            counts[0] += 1
+    counts[0] = 0
+    for c in range(n_capsules):
+        block.vertex_start[c] = counts[0]
+        for i in range(block.x.shape[0]):
+            if block.gap[c, i] >= ZERO:
+                continue
+            sdi = block.sd[c, i]
+            for lane in range(LANES):
+                if sdi[lane] - block.reach[lane] < ZERO:
+                    block.near_vertices[counts[0], 0] = i
+                    block.near_vertices[counts[0], 1] = lane
+                    counts[0] += 1
+    block.vertex_start[n_capsules] = counts[0]
 
 
 @jit
@@ -675,20 +682,48 @@ def _respond(p0, p1, p2, q0, q1, q2, n0, n1, n2, depth, friction):
 
 @jit
 def _collide_capsule_vertices(block, scene):
-    """Each candidate (vertex, lane) against every capsule, all from the same position."""
-    x, x_prev, friction = block.x, block.x_prev, scene.friction
+    """Each candidate (vertex, lane) against its capsule, as `Contacts._capsule_vertices`.
+
+    All corrections are computed from the same positions, in packed chunks
+    across the candidates in SIMD, then added in the candidates' order.
+    """
+    for c in range(scene.capsules.shape[0]):
+        first, last = block.vertex_start[c], block.vertex_start[c + 1]
+        for start in range(first, last, PACK):
+            n = min(PACK, last - start)
+            _pack_vertices(block, start, n)
+            _vertex_moves(block.pack, block.moves[:, start:], n, scene.capsules[c], scene)
+    x, moves = block.x, block.moves
     for k in range(block.counts[0]):
         i, lane = block.near_vertices[k, 0], block.near_vertices[k, 1]
-        p0, p1, p2 = x[i, X + lane], x[i, Y + lane], x[i, Z + lane]
-        q0, q1, q2 = x_prev[i, X + lane], x_prev[i, Y + lane], x_prev[i, Z + lane]
-        free = ONE if x[i, W + lane] > ZERO else ZERO  # a held vertex is kinematic
-        m0 = m1 = m2 = ZERO
-        for c in range(scene.capsules.shape[0]):
-            sd, n0, n1, n2 = _capsule_sd(p0, p1, p2, scene.capsules[c])
-            depth = max(scene.thickness - sd, ZERO) * free
-            r0, r1, r2 = _respond(p0, p1, p2, q0, q1, q2, n0, n1, n2, depth, friction)
-            m0, m1, m2 = m0 + (r0 - p0), m1 + (r1 - p1), m2 + (r2 - p2)
-        x[i, X + lane], x[i, Y + lane], x[i, Z + lane] = p0 + m0, p1 + m1, p2 + m2
+        x[i, X + lane] += moves[0, k]
+        x[i, Y + lane] += moves[1, k]
+        x[i, Z + lane] += moves[2, k]
+
+
+@jit
+def _pack_vertices(block, start, n):
+    """Copy candidates start .. start + n into block.pack: x, y, z, w, then the substep's start."""
+    x, x_prev, pack = block.x, block.x_prev, block.pack
+    for k in range(n):
+        i, lane = block.near_vertices[start + k, 0], block.near_vertices[start + k, 1]
+        for r in range(4):
+            pack[r * PACK + k] = x[i, r * LANES + lane]
+        for r in range(3):
+            pack[(4 + r) * PACK + k] = x_prev[i, r * LANES + lane]
+
+
+@jit
+def _vertex_moves(pack, moves, n, cap, scene):
+    """Corrections [3, n] of n packed vertices by capsule cap, across them in SIMD."""
+    for k in range(n):
+        p0, p1, p2 = pack[k], pack[PACK + k], pack[2 * PACK + k]
+        free = ONE if pack[3 * PACK + k] > ZERO else ZERO  # a held vertex is kinematic
+        sd, n0, n1, n2 = _capsule_sd(p0, p1, p2, cap)
+        depth = max(scene.thickness - sd, ZERO) * free
+        q0, q1, q2 = pack[4 * PACK + k], pack[5 * PACK + k], pack[6 * PACK + k]
+        r0, r1, r2 = _respond(p0, p1, p2, q0, q1, q2, n0, n1, n2, depth, scene.friction)
+        moves[0, k], moves[1, k], moves[2, k] = r0 - p0, r1 - p1, r2 - p2
 
 
 @jit
