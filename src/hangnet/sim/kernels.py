@@ -168,7 +168,7 @@ class Block(NamedTuple):
     pin: np.ndarray  # [2, 3L] pin targets and velocities
     pin_vertex: np.ndarray  # [L]
     tether: np.ndarray  # [V, L]
-    acc: np.ndarray  # [V, 7L] edge contacts' sums per vertex: push, radial, weight
+    acc: np.ndarray  # [V, 7L] edge contacts' sums per vertex: push, radial, weight; zero between uses
     scratch: np.ndarray  # [4L] short-lived per-lane values: margins, the nearest plane, spins
     reach: np.ndarray  # [L] how far a vertex may get before the next search
     sd: np.ndarray  # [C, V, L] distances to each capsule at the last search
@@ -176,14 +176,14 @@ class Block(NamedTuple):
     near_vertices: np.ndarray  # [C * V * L, 2] (vertex, lane) near a capsule, capsule by capsule
     vertex_start: np.ndarray  # [C + 1] where each capsule's vertices start in near_vertices
     moves: np.ndarray  # [3, C * V * L] each near vertex's correction by its capsule
-    edge_pairs: np.ndarray  # [E * C * L, 3] (edge, capsule, lane) near
+    edge_pairs: np.ndarray  # [E * C * L, 2] ends of an edge near a capsule, as _slot offsets
     capsule_start: np.ndarray  # [C + 1] where each capsule's pairs start in edge_pairs
     pack: np.ndarray  # [8 * PACK] a chunk of pairs' ends: x, y, z and w of a, then of b
     terms: np.ndarray  # [14 * PACK] their contact terms, 7 per end (see _add_terms)
-    edge_vertices: np.ndarray  # [V] the distinct ends of those edges, in any lane
-    mark: np.ndarray  # [V] 1 where a vertex is in edge_vertices
+    touched: np.ndarray  # [V] vertices on an edge in contact in some lane, this substep
+    mark: np.ndarray  # [V] 1 where a vertex is in touched
     ground: np.ndarray  # [V] vertices near a plane or box in some lane
-    counts: np.ndarray  # [4] lengths of near_vertices, edge_pairs, edge_vertices, ground
+    counts: np.ndarray  # [4] lengths of near_vertices, edge_pairs, touched, ground
 
     @staticmethod
     def allocate(n_vertices: int, n_edges: int, n_capsules: int) -> Block:
@@ -199,7 +199,7 @@ class Block(NamedTuple):
             np.zeros((max(n_capsules, 1) * n_vertices * LANES, 2), np.int64),
             np.zeros(n_capsules + 1, np.int64),
             np.zeros((3, max(n_capsules, 1) * n_vertices * LANES), F32),
-            np.zeros((max(n_edges * n_capsules, 1) * LANES, 3), np.int64),
+            np.zeros((max(n_edges * n_capsules, 1) * LANES, 2), np.int64),
             np.zeros(n_capsules + 1, np.int64), np.zeros(8 * PACK, F32),
             np.zeros(14 * PACK, F32),
             np.zeros(n_vertices, np.int64), np.zeros(n_vertices, np.int64),
@@ -601,10 +601,9 @@ def _find_edges(edges, capsules, block):
     first: the closest point is within half an edge of an end.
     """
     edge_a, edge_b, half_edge = edges
-    gap, counts, mark, x = block.gap, block.counts, block.mark, block.x
+    gap, counts, x = block.gap, block.counts, block.x
     n_capsules = capsules.shape[0]
-    counts[1] = counts[2] = 0
-    mark[:] = 0
+    counts[1] = 0
     for c in range(n_capsules):
         block.capsule_start[c] = counts[1]
         cap = capsules[c]
@@ -612,7 +611,7 @@ def _find_edges(edges, capsules, block):
             a, b = edge_a[e], edge_b[e]
             if min(gap[c, a], gap[c, b]) >= half_edge:
                 continue
-            sa, sb, found = block.sd[c, a], block.sd[c, b], counts[1]
+            sa, sb = block.sd[c, a], block.sd[c, b]
             for lane in range(LANES):
                 if min(sa[lane], sb[lane]) - block.reach[lane] >= half_edge:
                     continue
@@ -620,17 +619,9 @@ def _find_edges(edges, capsules, block):
                 d0, d1, d2 = x[b, X + lane] - a0, x[b, Y + lane] - a1, x[b, Z + lane] - a2
                 _, g0, g1, g2 = _segment_segment(a0, a1, a2, d0, d1, d2, cap)
                 if math.sqrt(g0 * g0 + g1 * g1 + g2 * g2) - cap[6] < block.reach[lane]:
-                    block.edge_pairs[counts[1], 0] = e
-                    block.edge_pairs[counts[1], 1] = c
-                    block.edge_pairs[counts[1], 2] = lane
+                    block.edge_pairs[counts[1], 0] = _slot(a, lane)
+                    block.edge_pairs[counts[1], 1] = _slot(b, lane)
                     counts[1] += 1
-            if counts[1] == found:
-                continue
-            for end in (a, b):
-                if mark[end] == 0:
-                    mark[end] = 1
-                    block.edge_vertices[counts[2]] = end
-                    counts[2] += 1
     block.capsule_start[n_capsules] = counts[1]
 
 
@@ -824,38 +815,47 @@ def _collide_edges(block, edges, scene):
     least vertex motion; a vertex on several contacting edges moves by their
     average, weighted by its share of each. Friction then acts at the
     vertices, against their motion around the capsule's axis.
+
+    Only the pairs in contact add terms, and only their ends move: the other
+    candidates' terms are exact zeros, which would leave a vertex unchanged.
     """
     acc, counts = block.acc, block.counts
-    for k in range(counts[2]):
-        acc[block.edge_vertices[k]] = ZERO
+    counts[2] = 0
     for c in range(scene.capsules.shape[0]):
         first, last = block.capsule_start[c], block.capsule_start[c + 1]
         for start in range(first, last, PACK):
             n = min(PACK, last - start)
-            _pack_ends(block, edges, start, n)
+            _pack_ends(block, start, n)
             _edge_terms(block.pack, block.terms, n, scene.capsules[c], scene.thickness)
-            _add_terms(block, edges, start, n)
+            _add_terms(block, start, n)
     for k in range(counts[2]):
-        i = block.edge_vertices[k]
+        i = block.touched[k]
         _edge_vertex_response(block.x[i], block.x_prev[i], acc[i], scene.friction)
+        acc[i] = ZERO
+        block.mark[i] = 0
 
 
 @jit
-def _pair_ends(block, edges, k):
-    """The two vertices and the lane of edge pair k."""
-    e = block.edge_pairs[k, 0]
-    return edges[0][e], edges[1][e], block.edge_pairs[k, 2]
+def _slot(i, lane):
+    """Vertex i's x coordinate in lane `lane`, as an offset into the flattened block.x."""
+    return i * 4 * LANES + lane
 
 
 @jit
-def _pack_ends(block, edges, start, n):
+def _acc_slot(slot):
+    """The same vertex and lane's offset into the flattened block.acc (rows of 7 L)."""
+    return slot // (4 * LANES) * 7 * LANES + slot % (4 * LANES)
+
+
+@jit
+def _pack_ends(block, start, n):
     """Copy the ends of pairs start .. start + n into block.pack, a row per coordinate."""
-    x, pack = block.x, block.pack
+    x, pack, pairs = block.x.reshape(block.x.size), block.pack, block.edge_pairs
     for k in range(n):
-        a, b, lane = _pair_ends(block, edges, start + k)
+        a, b = pairs[start + k, 0], pairs[start + k, 1]
         for r in range(4):  # x, y, z, w at offsets X, Y, Z, W
-            pack[r * PACK + k] = x[a, r * LANES + lane]
-            pack[(4 + r) * PACK + k] = x[b, r * LANES + lane]
+            pack[r * PACK + k] = x[a + r * LANES]
+            pack[(4 + r) * PACK + k] = x[b + r * LANES]
 
 
 @jit
@@ -890,14 +890,27 @@ def _edge_terms(pack, terms, n, cap, thickness):
 
 
 @jit
-def _add_terms(block, edges, start, n):
-    """Add each packed pair's terms to its two ends' sums in block.acc."""
-    acc, terms = block.acc, block.terms
+def _add_terms(block, start, n):
+    """Add the terms of each packed pair in contact to its two ends' sums in block.acc."""
+    acc, terms, pairs = block.acc.reshape(block.acc.size), block.terms, block.edge_pairs
     for k in range(n):
-        a, b, lane = _pair_ends(block, edges, start + k)
+        if not terms[6 * PACK + k] + terms[13 * PACK + k] > ZERO:  # the shares sum to 1 in contact
+            continue
+        a, b = _acc_slot(pairs[start + k, 0]), _acc_slot(pairs[start + k, 1])
         for r in range(7):
-            acc[a, r * LANES + lane] += terms[r * PACK + k]
-            acc[b, r * LANES + lane] += terms[(7 + r) * PACK + k]
+            acc[a + r * LANES] += terms[r * PACK + k]
+            acc[b + r * LANES] += terms[(7 + r) * PACK + k]
+        _touch(block, pairs[start + k, 0] // (4 * LANES))
+        _touch(block, pairs[start + k, 1] // (4 * LANES))
+
+
+@jit
+def _touch(block, i):
+    """Add vertex i to the substep's touched vertices, once."""
+    if block.mark[i] == 0:
+        block.mark[i] = 1
+        block.touched[block.counts[2]] = i
+        block.counts[2] += 1
 
 
 @jit
