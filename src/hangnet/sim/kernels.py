@@ -168,7 +168,7 @@ class Block(NamedTuple):
     pin: np.ndarray  # [2, 3L] pin targets and velocities
     pin_vertex: np.ndarray  # [L]
     tether: np.ndarray  # [V, L]
-    acc: np.ndarray  # [V, 7L] edge contacts' sums per vertex: push, radial, weight; zero between uses
+    acc: np.ndarray  # [V, 7L] edge contacts' sums per vertex: push, radial, weight (0 when unused)
     scratch: np.ndarray  # [4L] short-lived per-lane values: margins, the nearest plane, spins
     reach: np.ndarray  # [L] how far a vertex may get before the next search
     sd: np.ndarray  # [C, V, L] distances to each capsule at the last search
@@ -502,7 +502,7 @@ def find_contacts(block, edges, scene, horizon):
     As `Contacts.find`: a vertex moves at most (|v| + g t) t in time t, and an
     edge's closest point is within half its length of an end.
     """
-    x, v, reach, counts = block.x, block.v, block.reach, block.counts
+    x, v, reach = block.x, block.v, block.reach
     gx, gy, gz = scene.gravity[0], scene.gravity[1], scene.gravity[2]
     g = math.sqrt(gx * gx + gy * gy + gz * gz)
     reach[:] = ZERO
@@ -563,7 +563,7 @@ def _find_ground(block, scene):
 
 @jit
 def _find_vertices(block, n_capsules):
-    """(vertex, lane) pairs within reach of each capsule, capsule by capsule, as torch lists them."""
+    """(vertex, lane) pairs within reach of each capsule, capsule by capsule (as in torch)."""
     counts = block.counts
     counts[0] = 0
     for c in range(n_capsules):
