@@ -757,6 +757,9 @@ def _collide_floor(block, scene):
     """As _collide_planes_and_boxes for a scene with one plane and no box, in one loop."""
     q, thickness, friction = scene.planes[0], scene.thickness, scene.friction
     n0, n1, n2 = q[3], q[4], q[5]
+    if n0 == ZERO and n1 == ZERO and n2 == ONE:
+        _collide_level_floor(block, q[2], thickness, friction)
+        return
     for k in range(block.counts[3]):
         i = block.ground[k]
         xi, qi = block.x[i], block.x_prev[i]
@@ -768,6 +771,26 @@ def _collide_floor(block, scene):
             r0, r1, r2 = _respond(p0, p1, p2, qi[X + lane], qi[Y + lane], qi[Z + lane],
                                   n0, n1, n2, depth, friction)  # fmt: skip
             xi[X + lane], xi[Y + lane], xi[Z + lane] = r0, r1, r2
+
+
+@jit
+def _collide_level_floor(block, height, thickness, friction):
+    """_collide_floor for a floor facing +Z: the same arithmetic less its exact zeros.
+
+    With the normal (0, 0, 1) the push is along z only and the slide is the
+    move in x and y, so the result is bit-identical, at half the work.
+    """
+    for k in range(block.counts[3]):
+        i = block.ground[k]
+        xi, qi = block.x[i], block.x_prev[i]
+        for lane in range(LANES):
+            free = ONE if xi[W + lane] > ZERO else ZERO
+            depth = max(thickness - (xi[Z + lane] - height), ZERO) * free
+            t0, t1 = xi[X + lane] - qi[X + lane], xi[Y + lane] - qi[Y + lane]
+            f = _cancel(friction, t0, t1, ZERO, depth)
+            xi[X + lane] -= f * t0
+            xi[Y + lane] -= f * t1
+            xi[Z + lane] += depth
 
 
 @jit
