@@ -46,7 +46,11 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-LANES = 16  # trials per block: one AVX-512 register of float32
+# Trials per block. Each constraint costs LLVM's run-time aliasing checks
+# (about 40 compares and branches) besides its arithmetic; 32 lanes share them
+# out over twice the trials of 16 (measured: 8-20 % faster a drop frame; 8
+# lanes ran at half the speed of 16).
+LANES = 32
 X, Y, Z, W = 0, LANES, 2 * LANES, 3 * LANES  # offsets in a vertex's row
 
 F32 = np.float32
