@@ -13,6 +13,7 @@ from hangnet.config import Box, Capsule, Config, Plane, SceneConfig
 from hangnet.sim.garment import build_garment
 from hangnet.sim.kernels import LANES
 from hangnet.sim.solver import ClothState, Solver
+from hangnet.sim.trial import _first_contact_lift_torch, first_contact_lift
 from hangnet.sim.world import World
 
 PAPER = Config()
@@ -198,3 +199,32 @@ def test_a_trials_arrays_do_not_depend_on_its_batch():
         mine = getattr(alone, name)
         assert np.array_equal(mine, getattr(wide, name)[:5]), name
         assert np.array_equal(mine, getattr(reversed_, name)[::-1][:5]), name
+
+
+@pytest.mark.parametrize("scene", [SCENE, PAPER.scene], ids=["with a box", "paper"])
+def test_the_first_contact_sweep_matches_torch(scene):
+    """The kernel's strided sweep finds the very lift torch's exhaustive one does."""
+    garment = build_garment(PAPER.garment, PAPER.material)
+    rng = np.random.default_rng(8)
+    n = 200
+    flat = garment.rest_positions[None].repeat(n, 1, 1)
+    # Towels hanging down from their top edge, tilted, turned, anywhere near the hanger.
+    tilt = torch.tensor(rng.uniform(1.2, 1.57, n), dtype=torch.float32)[:, None]
+    yaw = torch.tensor(rng.uniform(0, 3.14, n), dtype=torch.float32)[:, None]
+    u, h = flat[..., 0], flat[..., 1] - flat[..., 1].amax(-1, keepdim=True)
+    shape = torch.stack([u, h * torch.cos(tilt), h * torch.sin(tilt)], -1)
+    x, y = shape[..., 0].clone(), shape[..., 1].clone()
+    shape[..., 0] = x * torch.cos(yaw) - y * torch.sin(yaw)
+    shape[..., 1] = x * torch.sin(yaw) + y * torch.cos(yaw)
+    offset = rng.normal([0.0, 0.0, 1.5], [0.15, 0.5, 0.2], (n, 3))
+    shape = shape + torch.tensor(offset, dtype=torch.float32)[:, None]
+    world = World.from_config(scene)
+    thickness, edge = PAPER.material.thickness_m, garment.max_edge_length
+    fast = first_contact_lift(shape, world, thickness, edge)
+    reach, step = thickness + edge + 0.01, 0.01
+    max_lift = (world.top() + reach - shape[..., 2].amin(-1)).clamp_min(0.0)
+    n_lifts = int(max_lift.max().item() / step) + 2
+    slow = _first_contact_lift_torch(shape, world, reach, step, max_lift, n_lifts)
+    np.testing.assert_array_equal(fast, slow)
+    touching = np.isfinite(fast)
+    assert 0.2 < touching.mean() < 0.9 and (fast[touching] > 0.05).any()

@@ -101,19 +101,7 @@ class FusedSolver:
             np.ascontiguousarray(edges[:, 1], dtype=np.int64),
             F32(HALF * garment.max_edge_length),
         )
-        yaws = [math.radians(b.yaw_deg) for b in world.boxes]
-        boxes = [
-            (*b.center, *b.half_extents, math.cos(y), math.sin(y))
-            for b, y in zip(world.boxes, yaws)
-        ]
-        self.scene = Scene(
-            np.array(world.gravity, F32),
-            np.array([(*c.start, *c.end, c.radius) for c in world.capsules], F32).reshape(-1, 7),
-            np.array([(*p.point, *p.normal) for p in world.planes], F32).reshape(-1, 6),
-            np.array(boxes, F32).reshape(-1, 8),
-            F32(material.thickness_m),
-            F32(material.friction),
-        )
+        self.scene = Scene.pack(world, material.thickness_m, material.friction)
         self.mass = garment.mass.cpu().numpy().astype(F32)
         self.dt = F32(dt)
         self.block = Block.allocate(len(self.mass), len(edges), len(world.capsules))
@@ -152,6 +140,22 @@ class Scene(NamedTuple):
     boxes: np.ndarray  # [Q, 8]: centre, half extents, cos and sin of the yaw
     thickness: np.float32
     friction: np.float32
+
+    @staticmethod
+    def pack(world, thickness: float, friction: float) -> Scene:
+        yaws = [math.radians(b.yaw_deg) for b in world.boxes]
+        boxes = [
+            (*b.center, *b.half_extents, math.cos(y), math.sin(y))
+            for b, y in zip(world.boxes, yaws)
+        ]
+        return Scene(
+            np.array(world.gravity, F32),
+            np.array([(*c.start, *c.end, c.radius) for c in world.capsules], F32).reshape(-1, 7),
+            np.array([(*p.point, *p.normal) for p in world.planes], F32).reshape(-1, 6),
+            np.array(boxes, F32).reshape(-1, 8),
+            F32(thickness),
+            F32(friction),
+        )
 
 
 class Held(NamedTuple):
@@ -990,3 +994,48 @@ def _segment_segment(a0, a1, a2, d10, d11, d12, cap):
     g1 = a1 + s * d11 - (cap[1] + t * d21)
     g2 = a2 + s * d12 - (cap[2] + t * d22)
     return s, g0, g1, g2
+
+
+# --- the settle's first-contact sweep -------------------------------------------------
+
+
+@jit
+def first_contact_lifts(shape, scene, reach, step, max_lift, n):
+    """For trial.first_contact_lift: the highest lift k * step, k < n and at most
+    max_lift [B], at which garment shape [B, V, 3] is within reach of a primitive.
+
+    Returns float32 lifts [B], -inf where there is none. The scene's distance
+    changes by at most the lift's change (it is 1-Lipschitz), so a lift found
+    clear by D - reach rules out the grid points less than that away: the scan
+    from the top takes strides, not a test at every step.
+    """
+    out = np.full(shape.shape[0], -INF, F32)
+    for b in range(shape.shape[0]):
+        k = n - 1
+        while k >= 0:
+            lift = F32(k) * step
+            if lift > max_lift[b]:
+                k -= 1
+                continue
+            gap = _scene_distance(shape[b], lift, scene) - reach
+            if gap < ZERO:
+                out[b] = lift
+                break
+            # Less a micrometre, for rounding: a stride never skips a near lift.
+            k -= max(1, int(math.ceil((gap - F32(1e-6)) / step)))
+    return out
+
+
+@jit
+def _scene_distance(points, lift, scene):
+    """Least signed distance of points [V, 3], raised by lift, to any primitive."""
+    least = INF
+    for i in range(points.shape[0]):
+        p0, p1, p2 = points[i, 0], points[i, 1], points[i, 2] + lift
+        for q in scene.planes:
+            least = min(least, (p0 - q[0]) * q[3] + (p1 - q[1]) * q[4] + (p2 - q[2]) * q[5])
+        for c in range(scene.capsules.shape[0]):
+            least = min(least, _capsule_sd(p0, p1, p2, scene.capsules[c])[0])
+        for b in range(scene.boxes.shape[0]):
+            least = min(least, _box_sd(p0, p1, p2, scene.boxes[b])[0])
+    return least
