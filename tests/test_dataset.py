@@ -226,3 +226,14 @@ def test_split_is_stratified_seeded_and_stored(reference, tmp_path):
     parts = [split_indices(ds, name) for name in ("train", "val", "test")]
     assert sum(map(len, parts)) == (ds.status == 1).sum()
     assert "split     train" in ds.describe()
+
+
+def test_cached_rest_shapes_are_keyed_by_the_solver_code(monkeypatch):
+    """A hanging towel is chaotic: shapes cached by older kernels must not be reused."""
+    from hangnet.data import generate as gen
+
+    cfg = tiny_config()
+    path = gen.rest_cache_path(cfg)
+    assert gen.rest_cache_path(cfg) == path
+    monkeypatch.setattr(gen, "_solver_code_digest", lambda: "another kernel")
+    assert gen.rest_cache_path(cfg) != path

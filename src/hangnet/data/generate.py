@@ -174,6 +174,15 @@ class RayExecutor:
 REST_SHAPES_VERSION = 2
 
 
+def _solver_code_digest() -> str:
+    """A digest of the code a rest shape comes from. A hanging towel is chaotic
+    (its fold is a broken symmetry), so a change of rounding alone moved
+    cached shapes by up to 12 cm; a stale cache would break determinism."""
+    sim = Path(__file__).resolve().parent.parent / "sim"
+    sources = ("garment.py", "kernels.py", "solver.py", "trial.py", "world.py")
+    return hashlib.sha256(b"".join((sim / name).read_bytes() for name in sources)).hexdigest()
+
+
 def rest_cache_path(cfg: Config, device: str = "cpu") -> Path:
     """Rest shapes depend on the garment, material, solver and protocol only.
 
@@ -188,6 +197,7 @@ def rest_cache_path(cfg: Config, device: str = "cpu") -> Path:
     if relevant["backend"] == "fused":
         relevant["numba"] = numba.__version__
     relevant["algorithm"] = REST_SHAPES_VERSION
+    relevant["code"] = _solver_code_digest()
     digest = hashlib.sha256(json.dumps(relevant, sort_keys=True).encode()).hexdigest()[:16]
     root = Path(os.environ.get("HANGNET_CACHE", Path.home() / ".cache" / "hangnet"))
     return root / f"rest-{digest}.npz"
