@@ -63,3 +63,24 @@ def test_preprocessing_maps_missing_and_far_to_one_and_metres_to_halves():
     mm = np.array([[0, 1000, 2000, 2500, 500]], dtype=np.uint16)
     np.testing.assert_allclose(preprocess_depth(mm), [[1.0, 0.5, 1.0, 1.0, 0.25]])
     assert preprocess_depth(mm).dtype == np.float32
+
+
+def test_the_kernel_z_buffer_equals_torchs_pixel_for_pixel():
+    """Crumpled towels in view, some partly behind the camera: the same depth, bit for bit."""
+    from hangnet.config import Config
+    from hangnet.sim.garment import build_garment
+
+    cfg = Config()
+    garment = build_garment(cfg.garment, cfg.material)
+    cam = Camera.from_config(cfg.camera)
+    rng = np.random.default_rng(0)
+    n = 12
+    verts = garment.rest_positions[None].repeat(n, 1, 1)
+    verts = verts + torch.tensor(rng.normal(0, 0.05, verts.shape), dtype=torch.float32)
+    centre = rng.normal([0.3, 0.0, 1.0], [0.5, 0.4, 0.3], (n, 1, 3))
+    centre[-1, 0, 0] = 1.5  # straddles the camera's position: triangles behind it are left out
+    verts = verts + torch.tensor(centre, dtype=torch.float32)
+    fast = cam.garment_depth(verts, garment.triangles)
+    slow = cam._garment_depth_torch(*cam.project(verts), garment.triangles)
+    assert torch.equal(fast, slow)
+    assert torch.isfinite(fast).float().mean() > 0.02

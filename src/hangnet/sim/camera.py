@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from hangnet.config import CameraConfig
+from hangnet.sim import kernels
 from hangnet.sim.world import World
 
 
@@ -93,6 +94,18 @@ class Camera:
     def garment_depth(self, points: torch.Tensor, triangles: torch.Tensor) -> torch.Tensor:
         """Z-buffer depth [B, H, W] of triangle meshes with vertices [B, V, 3]; inf = empty."""
         u, v, z = self.project(points)
+        if points.device.type == "cpu":  # the same z-buffer as a kernel, 10x faster
+            zbuf = kernels.rasterise(
+                *(np.ascontiguousarray(a.numpy(), dtype=np.float32) for a in (u, v, z)),
+                np.ascontiguousarray(triangles.numpy(), dtype=np.int64),
+                self.height,
+                self.width,
+            )
+            return torch.from_numpy(zbuf).reshape(-1, self.height, self.width)
+        return self._garment_depth_torch(u, v, z, triangles)
+
+    def _garment_depth_torch(self, u, v, z, triangles) -> torch.Tensor:
+        """garment_depth on any device, in chunks of triangles over pixel windows."""
         tri_u, tri_v, tri_z = u[:, triangles], v[:, triangles], z[:, triangles]  # [B, F, 3]
         # Triangles behind or at the camera cannot be seen by a forward camera.
         visible = (tri_z > 1e-3).all(-1)
@@ -101,12 +114,10 @@ class Camera:
         hi_u = (tri_u.amax(-1) - 0.5).floor().clamp(-1, self.width - 1)
         hi_v = (tri_v.amax(-1) - 0.5).floor().clamp(-1, self.height - 1)
         span = int(max((hi_u - lo_u).max().item(), (hi_v - lo_v).max().item(), 0)) + 1
-        zbuf = torch.full(
-            (points.shape[0], self.height * self.width + 1), math.inf, device=points.device
-        )
+        zbuf = torch.full((u.shape[0], self.height * self.width + 1), math.inf, device=u.device)
         # Rasterise in chunks of triangles so the pixel window stays small in memory.
-        step = max(1, 2_000_000 // (points.shape[0] * span * span))
-        offsets = torch.arange(span, device=points.device, dtype=points.dtype)
+        step = max(1, 2_000_000 // (u.shape[0] * span * span))
+        offsets = torch.arange(span, device=u.device, dtype=u.dtype)
         for f0 in range(0, triangles.shape[0], step):
             sl = slice(f0, f0 + step)
             self._rasterise(
