@@ -35,7 +35,13 @@ that breaks one runs 5-10x slower):
   vectorisation;
 - every float is float32; a Python float literal would promote the
   arithmetic to float64, at half the SIMD width, so constants are float32
-  module globals.
+  module globals;
+- offsets into a flattened block array are unsigned (`_U`): Numba wraps a
+  negative signed index with a select, which hides the access pattern.
+
+The depth camera's z-buffer (`rasterise`) and the settle's first-contact
+sweep (`first_contact_lifts`) live here too: torch's versions of both spent
+most of their time in temporaries.
 """
 
 from __future__ import annotations
