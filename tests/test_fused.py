@@ -225,6 +225,6 @@ def test_the_first_contact_sweep_matches_torch(scene):
     max_lift = (world.top() + reach - shape[..., 2].amin(-1)).clamp_min(0.0)
     n_lifts = int(max_lift.max().item() / step) + 2
     slow = _first_contact_lift_torch(shape, world, reach, step, max_lift, n_lifts)
-    np.testing.assert_array_equal(fast, slow)
+    np.testing.assert_array_equal(fast, np.where(slow >= 0, slow, np.inf))
     touching = np.isfinite(fast)
     assert 0.2 < touching.mean() < 0.9 and (fast[touching] > 0.05).any()

@@ -354,13 +354,18 @@ def first_contact_lift(
             np.float32(step),
             max_lift.numpy().astype(np.float32),
             n,
-        ).astype(np.float64)
-        return np.where(best >= 0, best, math.inf)
-    return _first_contact_lift_torch(shape, world, reach, step, max_lift, n)
+        )
+    else:
+        best = _first_contact_lift_torch(shape, world, reach, step, max_lift, n)
+    best = best.astype(np.float64)
+    return np.where(best >= 0, best, math.inf)
 
 
 def _first_contact_lift_torch(shape, world, reach, step, max_lift, n):
-    """first_contact_lift on any device: every lift tested, 16 at a time."""
+    """first_contact_lift's sweep on any device: every lift tested, 16 at a time.
+
+    Returns the highest near lift per trial [B] as numpy, -inf where none is.
+    """
     lifts = torch.arange(n, device=shape.device, dtype=shape.dtype) * step
     best = torch.full((shape.shape[0],), -math.inf, device=shape.device)
     for chunk in torch.split(torch.arange(n, device=shape.device), 16):
@@ -371,8 +376,7 @@ def _first_contact_lift_torch(shape, world, reach, step, max_lift, n):
         sd, _ = world.signed_distance(pts.permute(3, 0, 1, 2))  # [B, K, V]
         near = (sd.amin(-1) < reach) & (lifts[chunk] <= max_lift[:, None])
         best = torch.maximum(best, torch.where(near, lifts[chunk], -math.inf).amax(-1))
-    best = best.cpu().numpy().astype(np.float64)
-    return np.where(best >= 0, best, math.inf)
+    return best.cpu().numpy()
 
 
 @dataclass
