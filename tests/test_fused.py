@@ -26,6 +26,7 @@ SCENE = SceneConfig(
         Box(center=(0.0, 0.3, 0.96), half_extents=(0.05, 0.1, 0.03), yaw_deg=30.0),
     ]
 )
+F32 = np.float32
 ROUNDING = 1e-6  # m: float32 rounding after one substep (1 ulp at 1 m is 1.2e-7)
 
 
@@ -228,3 +229,31 @@ def test_the_first_contact_sweep_matches_torch(scene):
     np.testing.assert_array_equal(fast, np.where(slow >= 0, slow, np.inf))
     touching = np.isfinite(fast)
     assert 0.2 < touching.mean() < 0.9 and (fast[touching] > 0.05).any()
+
+
+def test_a_block_searches_again_once_a_vertex_may_have_outrun_the_search():
+    """The search allows for the travel its velocities bound; measured travel beyond it
+    (a recoil from rest, at release) calls for a new search before the next substep."""
+    from hangnet.sim import kernels as K
+
+    garment, x, v = garments_on_the_scene(LANES, seed=9)
+    _, fused = both_solvers(garment, substeps=8)
+    fs = fused.fused
+    w = np.ascontiguousarray(fused._inverse_masses(LANES, None).numpy(), dtype=np.float32)
+    state = ClothState.from_positions(x.clone(), torch.zeros_like(v))  # at rest: a small bound
+    block = fs.block
+    K._load_block(state.x.numpy(), state.v.numpy(), w, K.Held.none(garment.n_vertices),
+                  K._lanes(0, LANES), block)  # fmt: skip
+    K.find_contacts(block, fs.edges, fs.scene, F32(8) * fs.dt)
+    allowed = block.travel[0].copy()
+    assert (allowed > 0).all() and (block.travel[1] == 0).all() and not K._outran(block)
+    block.x_prev[:] = block.x[:, : 3 * LANES]
+    block.x[:, K.Z] -= 0.5 * allowed[0]  # lane 0 moves half its allowance: no new search yet
+    K._velocities(block, F32(1) / fs.dt, fs.dt)
+    assert not K._outran(block)
+    block.x_prev[:] = block.x[:, : 3 * LANES]
+    block.x[:, K.Z] -= 0.6 * allowed[0]  # and on past it
+    K._velocities(block, F32(1) / fs.dt, fs.dt)
+    assert K._outran(block)
+    K.find_contacts(block, fs.edges, fs.scene, F32(8) * fs.dt)
+    assert not K._outran(block)

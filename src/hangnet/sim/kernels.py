@@ -193,6 +193,7 @@ class Block(NamedTuple):
     scratch: np.ndarray  # [4L] short-lived per-lane values: margins, the nearest plane, spins
     spin: np.ndarray  # [2L] a held substep's sums for the spin about the pin
     reach: np.ndarray  # [L] how far a vertex may get before the next search
+    travel: np.ndarray  # [2, L] the travel the search allowed for, and the most since it
     sd: np.ndarray  # [C, V, L] distances to each capsule at the last search
     gap: np.ndarray  # [C, V] least distance less reach over the lanes, at the last search
     near_vertices: np.ndarray  # [C * V * L, 2] (vertex, lane) near a capsule, capsule by capsule
@@ -216,7 +217,7 @@ class Block(NamedTuple):
             rows(4 * LANES), rows(3 * LANES), rows(3 * LANES),
             np.zeros((2, 3 * LANES), F32), np.zeros(LANES, np.int64), rows(LANES),
             rows(7 * LANES), np.zeros(4 * LANES, F32), np.zeros(2 * LANES, F32),
-            np.zeros(LANES, F32),
+            np.zeros(LANES, F32), np.zeros((2, LANES), F32),
             np.zeros((max(n_capsules, 1), n_vertices, LANES), F32),
             np.zeros((max(n_capsules, 1), n_vertices), F32),
             np.zeros((max(n_capsules, 1) * n_vertices * LANES, 2), np.int64),
@@ -248,7 +249,7 @@ def step_frame(
         lanes = _lanes(b0, batch)
         _load_block(x, v, w, held, lanes, block)
         for k in range(substeps):
-            if k % refresh == 0:
+            if k % refresh == 0 or _outran(block):
                 find_contacts(block, edges, scene, horizon)
             substep(block, mass, constraints, edges, scene, held.on, held.keep, dt)
         if damping > ZERO:
@@ -324,7 +325,7 @@ def substep(block, mass, constraints, edges, scene, held, keep, dt):
     if held:
         _tethers(x, block.pin[0], block.tether)
     collide(block, edges, scene)
-    _velocities(v, x, x_prev, ONE / dt)
+    _velocities(block, ONE / dt, dt)
 
 
 @jit
@@ -339,11 +340,38 @@ def _integrate(x, x_prev, v, gravity_dt, dt):
 
 
 @jit
-def _velocities(v, x, x_prev, inv_dt):
+def _velocities(block, inv_dt, dt):
+    """Velocities from the substep's move; the largest move adds to each lane's travel."""
+    x, x_prev, v = block.x, block.x_prev, block.v
+    fastest = block.scratch[:LANES]
+    fastest[:] = ZERO
     for i in range(x.shape[0]):
         xi, qi, vi = x[i], x_prev[i], v[i]
         for k in range(3 * LANES):
             vi[k] = (xi[k] - qi[k]) * inv_dt
+        for lane in range(LANES):
+            s2 = (
+                vi[X + lane] * vi[X + lane]
+                + vi[Y + lane] * vi[Y + lane]
+                + vi[Z + lane] * vi[Z + lane]
+            )
+            fastest[lane] = s2 if s2 > fastest[lane] else fastest[lane]
+    for lane in range(LANES):
+        block.travel[1, lane] += math.sqrt(fastest[lane]) * dt
+
+
+@jit
+def _outran(block):
+    """Whether a vertex of some lane may have moved further than the last search allowed for.
+
+    The search bounds travel by velocity, but a constraint pass can move a
+    vertex further: at release, the cloth stretched by the pin recoils from
+    rest, up to 13x the bound in the first 8 substeps. Then search again.
+    """
+    for lane in range(LANES):
+        if block.travel[1, lane] > block.travel[0, lane]:
+            return True
+    return False
 
 
 @jit
@@ -534,6 +562,8 @@ def find_contacts(block, edges, scene, horizon):
     for lane in range(LANES):
         travel = (math.sqrt(reach[lane]) + g * horizon) * horizon
         reach[lane] = scene.thickness + travel * MARGIN + SLACK
+        block.travel[0, lane] = travel * MARGIN + SLACK
+        block.travel[1, lane] = ZERO
     # A vertex is a candidate in a lane where its distance is below reach; an
     # edge where an end is within reach plus half an edge. `gap`, the least
     # (distance - reach) over the lanes, rules most out before any lane is read.
