@@ -179,11 +179,11 @@ class Solver:
         w = self._inverse_masses(state.batch, pin)
         keep = math.exp(-pinned_damping * self.dt)
         damping = 1.0 - math.exp(-self.damping_per_s * self.frame_dt)
-        # The kernels move x in place; the torch code makes new tensors.
-        x_start = state.x.clone() if self.backend == "fused" else state.x
-        if self.backend == "fused":  # damps in the kernel
+        if self.backend == "fused":  # moves x in place, and damps in the kernel
+            x_start = state.x.clone()
             self.fused.step_frame(state, w, pin, keep, self.substeps, self.refresh, damping)
-        else:
+        else:  # makes new tensors
+            x_start = state.x
             self._step_frame_torch(state, w, pin, keep)
             if damping > 0:
                 damp_deformation(state, self.mass, damping)
