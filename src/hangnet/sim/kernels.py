@@ -36,8 +36,10 @@ that breaks one runs 5-10x slower):
 - every float is float32; a Python float literal would promote the
   arithmetic to float64, at half the SIMD width, so constants are float32
   module globals;
-- offsets into a flattened block array are unsigned (`_U`): Numba wraps a
-  negative signed index with a select, which hides the access pattern.
+- where even that leaves LLVM guarding a loop with aliasing checks that
+  cost more than its arithmetic, the loop is written as LLVM vector code
+  (`_Lanes`): the distance constraints, whose two rows LLVM cannot prove
+  apart.
 
 The depth camera's z-buffer (`rasterise`) and the settle's first-contact
 sweep (`first_contact_lifts`) live here too: torch's versions of both spent
@@ -51,6 +53,10 @@ from typing import NamedTuple
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 # Trials per block. Each constraint costs LLVM's run-time aliasing checks
 # (about 40 compares and branches) besides its arithmetic; 32 lanes share them
@@ -63,13 +69,6 @@ F32 = np.float32
 ZERO, ONE, HALF = F32(0.0), F32(1.0), F32(0.5)
 TINY, SMALL = F32(1e-12), F32(1e-9)
 INF = F32(np.inf)
-# Unsigned offsets into a flattened block array: Numba wraps a negative
-# signed index with a select, which hides the address pattern from LLVM
-# (that loop stayed scalar); unsigned indices need none. The constraint pass
-# runs 4 % faster this way than on row views in a real block (18 % in a
-# micro-benchmark).
-_U = np.uint64
-_ROW, _X, _Y, _Z, _W = _U(4 * LANES), _U(X), _U(Y), _U(Z), _U(W)
 PACK = 256  # edge-capsule pairs computed together; a constant, so rows sit at fixed offsets
 # Contact search: 1.5x the farthest a vertex can move, plus 0.1 mm (Contacts.find).
 MARGIN, SLACK = F32(1.5), F32(1e-4)
@@ -83,6 +82,103 @@ GROUND_SLACK = F32(0.01)
 FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 jit = numba.njit(fastmath=FAST, error_model="numpy", cache=True, nogil=True)
+
+
+# --- explicit SIMD: a row's lanes as one LLVM vector ------------------------------------
+
+W_ROW = 3  # the inverse mass's place in a loaded row: [x, y, z, w]
+_FLAGS = tuple(sorted(FAST))  # `jit`'s fastmath flags, on every vector instruction
+
+
+class _Vec:
+    """LANES float32 values as one LLVM vector, in an intrinsic's code generator.
+
+    Its operators emit vector instructions, so a generator reads like the lane
+    loop it replaces.
+    """
+
+    def __init__(self, builder, value):
+        self.builder, self.value = builder, value
+
+    def _op(self, name, other):
+        emit = getattr(self.builder, name)
+        return _Vec(self.builder, emit(self.value, other.value, flags=_FLAGS))
+
+    def __add__(self, other):
+        return self._op("fadd", other)
+
+    def __sub__(self, other):
+        return self._op("fsub", other)
+
+    def __mul__(self, other):
+        return self._op("fmul", other)
+
+    def __truediv__(self, other):
+        return self._op("fdiv", other)
+
+
+class _Lanes:
+    """Vector operations on a flattened block array [V * 4 * LANES], for an intrinsic."""
+
+    TYPE = ir.VectorType(ir.FloatType(), LANES)
+
+    def __init__(self, context, builder, array_type, array):
+        self.builder = builder
+        self.data = context.make_array(array_type)(context, builder, array).data
+
+    @staticmethod
+    def rows(context, builder, sig, args):
+        """(lanes, row of vertex i, row of vertex j, *scalars) of an intrinsic (flat, i, j, ...)."""
+        lanes = _Lanes(context, builder, sig.args[0], args[0])
+        return (lanes, _Row(lanes, args[1]), _Row(lanes, args[2]), *args[3:])
+
+    def splat(self, scalar) -> _Vec:
+        """A float32 (an LLVM value or a numpy constant) in every lane."""
+        if not isinstance(scalar, ir.Value):
+            scalar = ir.Constant(ir.FloatType(), float(scalar))
+        one = self.builder.insert_element(ir.Constant(self.TYPE, ir.Undefined), scalar, _I32_0)
+        return _Vec(self.builder, self.builder.shuffle_vector(one, one, _SPLAT))
+
+    def sqrt(self, v: _Vec) -> _Vec:
+        fn = self._intrinsic("llvm.sqrt", 1)
+        return _Vec(self.builder, self.builder.call(fn, [v.value], fastmath=_FLAGS))
+
+    def max(self, a: _Vec, b) -> _Vec:
+        """Numba's max(a, b), lane by lane: b if b > a else a (so a NaN in a stays)."""
+        b = b if isinstance(b, _Vec) else self.splat(b)
+        greater = self.builder.fcmp_ordered(">", b.value, a.value)
+        return _Vec(self.builder, self.builder.select(greater, b.value, a.value))
+
+    def _intrinsic(self, name, n_args):
+        fnty = ir.FunctionType(self.TYPE, [self.TYPE] * n_args)
+        return cgutils.get_or_insert_function(self.builder.module, fnty, f"{name}.v{LANES}f32")
+
+
+class _Row:
+    """A vertex's row of a block array: x, y, z and w, each across the lanes."""
+
+    def __init__(self, lanes: _Lanes, vertex):
+        self.lanes = lanes
+        b = lanes.builder
+        start = b.mul(vertex, ir.Constant(vertex.type, 4 * LANES))
+        offsets = [b.add(start, ir.Constant(vertex.type, c * LANES)) for c in range(4)]
+        self.pointers = [
+            b.bitcast(b.gep(lanes.data, [o], inbounds=True), _Lanes.TYPE.as_pointer())
+            for o in offsets
+        ]
+
+    def load(self) -> list[_Vec]:
+        b = self.lanes.builder
+        return [_Vec(b, b.load(p, align=4)) for p in self.pointers]
+
+    def store(self, values: list[_Vec]) -> None:
+        """Stores x, y and z (or as many as given) from `values`."""
+        for p, v in zip(self.pointers, values):
+            self.lanes.builder.store(v.value, p, align=4)
+
+
+_I32_0 = ir.Constant(ir.IntType(32), 0)
+_SPLAT = ir.Constant(ir.VectorType(ir.IntType(32), LANES), [0] * LANES)
 
 
 # --- the solver's entry point ---------------------------------------------------------
@@ -415,27 +511,41 @@ def project_distances(x, ci, cj, rest, alpha):
 
     Constraints come colour by colour, and no two of a colour share a vertex,
     so this sequential pass equals the torch solver's colour-parallel one.
-    Indices are unsigned offsets into the flattened block (see `_U`).
     """
     flat = x.reshape(x.size)
     for k in range(ci.shape[0]):
-        i, j, r, a = _U(ci[k]) * _ROW, _U(cj[k]) * _ROW, rest[k], alpha[k]
-        for lane in range(_U(LANES)):
-            wi, wj = flat[i + _W + lane], flat[j + _W + lane]
-            d0 = flat[i + _X + lane] - flat[j + _X + lane]
-            d1 = flat[i + _Y + lane] - flat[j + _Y + lane]
-            d2 = flat[i + _Z + lane] - flat[j + _Z + lane]
-            length = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-            # With one pass per substep the Lagrange multiplier starts at zero.
-            dlam = (r - length) / max(wi + wj + a, TINY)
-            scale = dlam / max(length, SMALL)
-            si, sj = wi * scale, wj * scale
-            flat[i + _X + lane] += si * d0
-            flat[i + _Y + lane] += si * d1
-            flat[i + _Z + lane] += si * d2
-            flat[j + _X + lane] -= sj * d0
-            flat[j + _Y + lane] -= sj * d1
-            flat[j + _Z + lane] -= sj * d2
+        _project_distance(flat, ci[k], cj[k], rest[k], alpha[k])
+
+
+@intrinsic
+def _project_distance(typingctx, flat, i, j, rest, alpha):
+    """The distance constraint between vertices i and j, in every lane of a block at once.
+
+    Written as LLVM vector code, because a lane loop cannot say what this can:
+    all the lanes' loads come before their stores. LLVM cannot prove rows i
+    and j apart, so it guarded the loop with a run-time check that they do not
+    overlap, about 150 scalar instructions per constraint next to 140 of
+    arithmetic; this runs the pass 1.6x as fast, with bit-identical results.
+    The arithmetic is the lane loop's, operation for operation:
+
+        d = x_i - x_j;  length = |d|
+        dlam = (rest - length) / max(w_i + w_j + alpha, TINY)   # one pass: lambda starts at 0
+        x_i += w_i dlam / max(length, SMALL) d;  x_j -= w_j dlam / max(length, SMALL) d
+    """
+
+    def codegen(context, builder, sig, args):
+        rows, row_i, row_j, r, a = _Lanes.rows(context, builder, sig, args)
+        xi, xj = row_i.load(), row_j.load()  # [x, y, z, w], each across the lanes
+        d = [xi[c] - xj[c] for c in range(3)]
+        length = rows.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        dlam = (rows.splat(r) - length) / rows.max(xi[W_ROW] + xj[W_ROW] + rows.splat(a), TINY)
+        scale = dlam / rows.max(length, SMALL)
+        si, sj = xi[W_ROW] * scale, xj[W_ROW] * scale
+        row_i.store([xi[c] + si * d[c] for c in range(3)])
+        row_j.store([xj[c] - sj * d[c] for c in range(3)])
+        return context.get_dummy_value()
+
+    return types.void(flat, i, j, rest, alpha), codegen
 
 
 @jit
