@@ -64,6 +64,23 @@ def both_solvers(garment, substeps: int, scene=SCENE):
     ]
 
 
+def test_batches_that_settle_together_equal_batches_run_alone():
+    """run_batches lets a batch's slow settlers share blocks with the next batches'
+    garments; each garment keeps its own clock, so every array is as run alone."""
+    from hangnet.sim.trial import Simulator, sample_seeds
+
+    sim = Simulator(PAPER)
+    batches = [(k, sample_seeds(11, np.arange(12 * k, 12 * k + 12))) for k in range(3)]
+    # The next batch joins once fewer than 4 garments settle: mid-way, in other lanes.
+    together = dict(sim.run_batches(batches, refill_below=4))
+    assert sorted(together) == [0, 1, 2]
+    assert sum((together[k].settle_s > 0).sum() for k in together) > 12  # many settled
+    for key, seeds in batches:
+        alone = sim.run(seeds)
+        for name in ("depth_mm", "com", "status", "settle_s", "verts_release", "verts_final"):
+            assert np.array_equal(getattr(alone, name), getattr(together[key], name)), name
+
+
 @pytest.mark.parametrize("scene", [SCENE, PAPER.scene], ids=["with a box", "paper"])
 def test_one_free_substep_matches_torch_to_rounding(scene):
     """(The paper's scene, one plane and no box, takes the kernels' floor-only path.)"""

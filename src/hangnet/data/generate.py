@@ -14,6 +14,7 @@ import errno
 import hashlib
 import json
 import os
+import queue
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, fields
@@ -68,25 +69,51 @@ class ShardWorker:
         shapes, secs = RestShapes.compute_group(self.cfg, rows, self.device, self.compile)
         return rows, shapes, secs
 
-    def run_shard(self, out: str, start: int, stop: int, rest) -> tuple[int, int]:
-        """Simulate samples [start, stop) and write them; returns (ok, failed) counts."""
-        seeds = sample_seeds(self.cfg.seed, np.arange(start, stop))
+    def shards(self, out: str, tasks, rest):
+        """Simulate and write the shards (start, stop) taken from the queue `tasks`
+        until it is empty; yields each one's (ok, failed) counts once written.
+
+        The hangnet engine takes a shard only when its settling pool runs low
+        (`Simulator.run_batches`), so several shards can be in flight at once.
+        """
+        writer = DatasetWriter(_open_group(out), self.cfg)
+        for (start, stop), batch in self._simulate(_drain(tasks), rest):
+            batch = _take(batch, stop - start)
+            writer.write(start, batch)
+            yield int((batch.status == 1).sum()), int((batch.status == 2).sum())
+
+    def run_shards(self, out: str, tasks, done, rest) -> None:
+        """`shards`, for another process: each shard's counts go to the queue `done`."""
+        for counts in self.shards(out, tasks, rest):
+            done.put(counts)
+
+    def _simulate(self, shards, rest):
+        """(shard, TrialBatch) for each shard, in the order they finish."""
+        seeds = ((shard, sample_seeds(self.cfg.seed, np.arange(*shard))) for shard in shards)
         if self.cfg.engine.name == "blender":
             from hangnet.sim.blender import BlenderSimulator
 
             self.sim = self.sim or BlenderSimulator(self.cfg)
-            batch = self.sim.run(seeds)  # trial by trial: no batch to fill
-        else:
-            if self.sim is None:
-                shapes, secs = _load_rest(rest) if isinstance(rest, str) else rest
-                rest_shapes = RestShapes.from_arrays(shapes, secs, self.device)
-                self.sim = Simulator(self.cfg, self.device, self.compile, rest_shapes=rest_shapes)
+            yield from ((shard, self.sim.run(s)) for shard, s in seeds)  # trial by trial
+            return
+        if self.sim is None:
+            shapes, secs = _load_rest(rest) if isinstance(rest, str) else rest
+            rest_shapes = RestShapes.from_arrays(shapes, secs, self.device)
+            self.sim = Simulator(self.cfg, self.device, self.compile, rest_shapes=rest_shapes)
+        if not self.sim.trials_are_independent:
             # Always simulate a full batch, so every shard runs the same kernels.
-            padded = np.resize(seeds, self.cfg.generation.batch_size)
-            batch = _take(self.sim.run(padded), stop - start)
-        writer = DatasetWriter(_open_group(out), self.cfg)
-        writer.write(start, batch)
-        return int((batch.status == 1).sum()), int((batch.status == 2).sum())
+            size = self.cfg.generation.batch_size
+            seeds = ((shard, np.resize(s, size)) for shard, s in seeds)
+        yield from self.sim.run_batches(seeds)
+
+
+def _drain(tasks):
+    """The items of a queue, taken one by one until it is empty."""
+    while True:
+        try:
+            yield tasks.get_nowait()
+        except queue.Empty:
+            return
 
 
 _WORKER: ShardWorker | None = None
@@ -119,12 +146,15 @@ class LocalExecutor:
 
     def __init__(self, cfg: Config, workers: int, device: str, compile: bool):
         args = (cfg.model_dump_json(), device, compile)
+        self.workers = workers
+        self.ctx = get_context("spawn")  # no forked torch thread pools
         if workers == 1:
             self.pool = None
             _init_process(*args)
         else:
-            ctx = get_context("spawn")  # no forked torch thread pools
-            self.pool = ProcessPoolExecutor(workers, ctx, initializer=_init_process, initargs=args)
+            self.pool = ProcessPoolExecutor(
+                workers, self.ctx, initializer=_init_process, initargs=args
+            )
 
     def map(self, method: str, arg_list):
         if self.pool is None:
@@ -134,6 +164,27 @@ class LocalExecutor:
         futures = [self.pool.submit(_call, method, *args) for args in arg_list]
         for fut in as_completed(futures):
             yield fut.result()
+
+    def run_shards(self, out: str, shards, rest):
+        """Every worker takes shards from one shared queue; yields (ok, failed) per shard."""
+        if self.pool is None:
+            yield from _WORKER.shards(out, _queue_of(queue.Queue(), shards), rest)
+            return
+        with self.ctx.Manager() as manager:  # queues the pool's processes share
+            tasks, done = _queue_of(manager.Queue(), shards), manager.Queue()
+            futures = [
+                self.pool.submit(_call, "run_shards", out, tasks, done, rest)
+                for _ in range(self.workers)
+            ]
+
+            def check():  # a worker's exception, raised here
+                for fut in futures:
+                    if fut.done():
+                        fut.result()
+
+            yield from _collect(done, len(shards), check)
+            for fut in futures:  # each worker returns once the queue is empty
+                fut.result()
 
     def shutdown(self) -> None:
         if self.pool is not None:
@@ -162,9 +213,39 @@ class RayExecutor:
             lambda a, args: getattr(a, method).remote(*args), list(arg_list)
         )
 
+    def run_shards(self, out: str, shards, rest):
+        from ray.util.queue import Queue
+
+        tasks, done = _queue_of(Queue(), shards), Queue()
+        refs = [a.run_shards.remote(out, tasks, done, rest) for a in self.actors]
+
+        def check():  # a worker's exception, raised here
+            ready, _ = self.ray.wait(refs, num_returns=len(refs), timeout=0)
+            self.ray.get(ready)
+
+        yield from _collect(done, len(shards), check)
+        self.ray.get(refs)
+
     def shutdown(self) -> None:
         for a in self.actors:
             self.ray.kill(a)
+
+
+def _queue_of(q, items):
+    for item in items:
+        q.put(item)
+    return q
+
+
+def _collect(done, n: int, check):
+    """The n items workers put on the queue `done`; `check` raises a failed worker's error."""
+    for _ in range(n):
+        while True:
+            try:
+                yield done.get(timeout=0.5)
+                break
+            except queue.Empty:
+                check()
 
 
 # --- rest-shape cache ----------------------------------------------------------
@@ -269,7 +350,7 @@ def generate(
                     rest = ensure_rest_shapes(cfg, run, progress, device)
                     rest_arg = str(rest) if executor == "local" else _load_rest(str(rest))
                 bar = tqdm(total=todo, desc="trials", unit="trial", disable=not progress)
-                for ok, failed in run.map("run_shard", [(out, a, b, rest_arg) for a, b in shards]):
+                for ok, failed in run.run_shards(out, shards, rest_arg):
                     bar.update(ok + failed)
                 bar.close()
             finally:

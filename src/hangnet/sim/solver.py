@@ -76,6 +76,10 @@ class ClothState:
         """The trials `rows` [K] of the batch, as a new state."""
         return ClothState(self.x.index_select(2, rows), self.v.index_select(2, rows))
 
+    def concat(self, other: ClothState) -> ClothState:
+        """This batch's trials, then `other`'s."""
+        return ClothState(torch.cat([self.x, other.x], 2), torch.cat([self.v, other.v], 2))
+
     @staticmethod
     def from_positions(positions: torch.Tensor, velocities=None) -> ClothState:
         x = positions.permute(2, 1, 0).contiguous()
@@ -102,6 +106,15 @@ class Pin:
             self.target[:, rows],
             self.velocity[:, rows],
             self.max_distance[:, rows],
+        )
+
+    def concat(self, other: Pin) -> Pin:
+        """This batch's pins, then `other`'s."""
+        return Pin(
+            torch.cat([self.vertex, other.vertex]),
+            torch.cat([self.target, other.target], 1),
+            torch.cat([self.velocity, other.velocity], 1),
+            torch.cat([self.max_distance, other.max_distance], 1),
         )
 
 

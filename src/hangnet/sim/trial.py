@@ -15,6 +15,7 @@ being lowered are simulated from the height of first contact.
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from contextlib import contextmanager
@@ -165,6 +166,16 @@ class Simulator:
             else RestShapes.compute(cfg, device, compile, backend)
         )
 
+    @property
+    def trials_are_independent(self) -> bool:
+        """Whether a trial's arrays are its own, bit for bit, whatever its batch.
+
+        True for the fused CPU kernels (tests check it). Torch's reductions may
+        round differently with a batch's width, so there a batch is simulated
+        as a whole, on its own.
+        """
+        return self.solver.backend == "fused"
+
     # --- the trial -------------------------------------------------------------
 
     def run(self, seeds: np.ndarray, record_frames: bool = False, timings=None) -> TrialBatch:
@@ -173,12 +184,85 @@ class Simulator:
         With `record_frames`, also keeps every frame's vertices (`batch.frames`).
         A `timings` dict accumulates seconds per phase: settle, depth, drop.
         """
+        ((_, batch),) = self.run_batches([(None, seeds)], record_frames, timings)
+        return batch
+
+    def run_batches(
+        self, batches, record_frames=False, timings=None, refill_below=4 * kernels.LANES
+    ):
+        """Run batches of trials; yields (key, TrialBatch) as each one is done.
+
+        `batches` is an iterable of (key, seeds), taken lazily. Garments still
+        settling from one batch share their blocks with the next batch's, so
+        lanes do not idle while a batch's last few slow garments settle (one
+        batch at a time, a third of the settle's lanes did). The next batch is
+        taken in once fewer than `refill_below` garments are settling, so
+        batches may finish out of order. Where trials are not independent,
+        each batch settles alone.
+        """
         clock = _PhaseClock(timings)
-        vertex, xyz, yaw = sample_pins(self.cfg, seeds, self.garment.n_vertices)
-        status = np.full(len(seeds), STATUS_OK, dtype=np.uint8)
-        with clock("settle"):
-            released, settle_s, settled = self.settle(vertex, xyz, yaw)
-        status[~settled] = STATUS_FAILED
+        settling = _Settling(self)
+        if not self.trials_are_independent:
+            refill_below = 1  # take the next batch only once the pool is empty
+        waiting: dict[int, _Pending] = {}
+        source, exhausted, ids = iter(batches), False, itertools.count()
+        while True:
+            while not exhausted and settling.size < refill_below:
+                item = next(source, None)
+                if item is None:
+                    exhausted = True
+                else:
+                    key, seeds = item
+                    with clock("settle"):
+                        pending = self._start(key, seeds, settling, next(ids))
+                    waiting[pending.id] = pending
+            for done in [p for p in waiting.values() if p.unsettled == 0]:
+                del waiting[done.id]
+                yield done.key, self._finish(done, record_frames, clock)
+            if settling.size == 0:  # so every batch taken in is done
+                if exhausted:
+                    return
+                continue
+            with clock("settle"):
+                for batch_id, row, positions, secs in settling.step():
+                    waiting[batch_id].arrive(row, positions, secs)
+
+    def _start(self, key, seeds, settling: _Settling, batch_id: int, pins=None) -> _Pending:
+        """Draw a batch's pins; garments that meet the hanger on their way down join `settling`.
+
+        A garment that touches nothing while lowered arrives already static,
+        in its cached rest shape turned by its yaw (a turn keeps a
+        free-hanging garment static). `pins` = (vertex, xyz, yaw) replaces the
+        seeds' draw.
+        """
+        p = self.cfg.protocol
+        vertex, xyz, yaw = pins or sample_pins(self.cfg, seeds, self.garment.n_vertices)
+        pins = torch.tensor(xyz, dtype=torch.float32, device=self.device)
+        shape = self.rest.shapes[torch.as_tensor(vertex, device=self.device)]
+        shape = _turn_about_z(shape, torch.tensor(np.radians(yaw), device=self.device))
+        shape = shape + pins[:, None]
+        pending = _Pending(
+            batch_id, key, seeds, vertex, xyz, yaw, shape,
+            self.rest.settle_s[vertex].astype(np.float64), self.rest.settled[vertex].copy(),
+        )  # fmt: skip
+        lift = first_contact_lift(
+            shape, self.world, self.cfg.material.thickness_m, self.garment.max_edge_length
+        )
+        touching = np.flatnonzero(np.isfinite(lift))
+        if len(touching):
+            step = p.lower_speed_m_s * p.frame_dt_s
+            # Start above first contact, a whole number of frames of lowering away.
+            n_lower = np.floor(lift[touching] / step).astype(np.int64) + 1
+            settling.add(batch_id, touching, shape[touching], vertex[touching], pins[touching],
+                         n_lower)  # fmt: skip
+            pending.unsettled = len(touching)
+        return pending
+
+    def _finish(self, pending: _Pending, record_frames: bool, clock) -> TrialBatch:
+        """Photograph the settled garments, release them, label."""
+        status = np.full(len(pending.seeds), STATUS_OK, dtype=np.uint8)
+        status[~pending.settled] = STATUS_FAILED
+        released = pending.shape
         with clock("depth"):
             depth = self.camera.depth_mm(released, self.garment.triangles, self.scene_depth)
         with clock("drop"):
@@ -189,12 +273,12 @@ class Simulator:
             depth_mm=depth,
             com=com.astype(np.float32),
             floor=floor,
-            pin_vertex=vertex.astype(np.int32),
-            pin_xyz=xyz.astype(np.float32),
-            pin_yaw_deg=yaw.astype(np.float32),
-            seed=seeds.astype(np.uint64),
+            pin_vertex=pending.vertex.astype(np.int32),
+            pin_xyz=pending.xyz.astype(np.float32),
+            pin_yaw_deg=pending.yaw.astype(np.float32),
+            seed=pending.seeds.astype(np.uint64),
             status=status,
-            settle_s=settle_s.astype(np.float32),
+            settle_s=pending.settle_s.astype(np.float32),
             verts_release=_half(released),
             verts_final=_half(final),
         )
@@ -206,77 +290,18 @@ class Simulator:
         """Release positions [B, V, 3] of garments lowered onto their pins and held still.
 
         Each free-hanging shape is turned by `yaw_deg` about the vertical
-        through its pin (a turn keeps a free-hanging garment static).
-        Returns (positions, seconds simulated until static, settled mask).
+        through its pin. Returns (positions, seconds simulated until static,
+        settled mask).
         """
-        p = self.cfg.protocol
-        pins = torch.tensor(xyz, dtype=torch.float32, device=self.device)
-        shape = self.rest.shapes[torch.as_tensor(vertex, device=self.device)]
-        if yaw_deg is not None:
-            shape = _turn_about_z(shape, torch.tensor(np.radians(yaw_deg), device=self.device))
-        shape = shape + pins[:, None]
-        settle_s = self.rest.settle_s[vertex].astype(np.float64)
-        settled = self.rest.settled[vertex].copy()
-        lift = first_contact_lift(
-            shape, self.world, self.cfg.material.thickness_m, self.garment.max_edge_length
-        )
-        touching = np.flatnonzero(np.isfinite(lift))
-        if len(touching):
-            step = p.lower_speed_m_s * p.frame_dt_s
-            # Start above first contact, a whole number of frames of lowering away.
-            n_lower = np.floor(lift[touching] / step).astype(np.int64) + 1
-            x, secs, ok = self._lower_and_hold(
-                shape[touching], vertex[touching], pins[touching], n_lower
-            )
-            shape[touching] = x
-            settle_s[touching] = secs
-            settled[touching] = ok
-        return shape, settle_s, settled
-
-    def _lower_and_hold(self, rest_at_pin, vertex, pins, n_lower):
-        p = self.cfg.protocol
-        down = torch.tensor([0.0, 0.0, -p.lower_speed_m_s], device=self.device)
-        start_lift = torch.tensor(
-            n_lower * p.lower_speed_m_s * p.frame_dt_s, dtype=torch.float32, device=self.device
-        )
-        offset = torch.zeros_like(pins)
-        offset[:, 2] = start_lift
-        state = ClothState.from_positions(
-            rest_at_pin + offset[:, None], down.expand_as(rest_at_pin)
-        )
-        pin = self.held_solver.pin(
-            torch.as_tensor(vertex, device=self.device), pins + offset, down.expand_as(pins)
-        )
-        lowering = torch.as_tensor(n_lower, device=self.device)
-        result = state.positions().clone()
-        secs = np.full(len(vertex), math.inf)
-        # Trials still moving, as rows of the original batch. A trial that gets
-        # static leaves the batch, so the rest run on smaller tensors.
-        active = np.arange(len(vertex))
-        max_frames = int(math.ceil(p.settle_max_s / p.frame_dt_s))
-        for frame in range(max_frames):
-            arrived = lowering <= frame
-            pin.velocity = torch.where(arrived[None], 0.0, pin.velocity)
-            pin.target = torch.where(arrived[None], pins.T, pin.target)
-            speed = self.held_solver.step_frame(state, pin, p.pinned_damping_per_s).cpu().numpy()
-            now_static = (speed < p.settle_speed_m_s) & (lowering <= frame + 1).cpu().numpy()
-            # A diverged trial leaves too, unsettled (failed): it would only get worse.
-            diverged = ~np.isfinite(speed) | (speed > self.cfg.solver.max_speed_m_s)
-            leaving = now_static | diverged
-            if not leaving.any():
-                continue
-            rows = torch.as_tensor(active[leaving], device=self.device)
-            result[rows] = state.positions()[torch.as_tensor(leaving, device=self.device)]
-            secs[active[now_static]] = (frame + 1) * p.frame_dt_s
-            moving = torch.as_tensor(np.flatnonzero(~leaving), device=self.device)
-            active = active[~leaving]
-            if len(active) == 0:
-                break
-            state, pin = state.select(moving), pin.select(moving)
-            pins, lowering = pins[moving], lowering[moving]
-        if len(active):  # never static: keep the last state, for inspection
-            result[torch.as_tensor(active, device=self.device)] = state.positions()
-        return result, secs, np.isfinite(secs)
+        seeds = np.zeros(len(vertex), np.uint64)
+        yaw = np.zeros(len(vertex)) if yaw_deg is None else np.asarray(yaw_deg, np.float64)
+        pins = (np.asarray(vertex), np.asarray(xyz, np.float64), yaw)
+        settling = _Settling(self)
+        pending = self._start(None, seeds, settling, 0, pins=pins)
+        while settling.size:
+            for _, row, positions, secs in settling.step():
+                pending.arrive(row, positions, secs)
+        return pending.shape, pending.settle_s, pending.settled
 
     def drop(self, released: torch.Tensor, record_frames: bool = False):
         """Release and track the centre of mass; frame 0 is the release instant."""
@@ -295,6 +320,102 @@ class Simulator:
         final = state.positions()
         frames = torch.stack(frames).cpu().numpy() if record_frames else None
         return com, final, exploded.cpu().numpy(), frames
+
+
+@dataclass
+class _Pending:
+    """A batch from its pins' draw to its drop: garments arrive as they get static."""
+
+    id: int
+    key: object
+    seeds: np.ndarray
+    vertex: np.ndarray
+    xyz: np.ndarray
+    yaw: np.ndarray
+    shape: torch.Tensor  # [B, V, 3] release positions, filled in as garments settle
+    settle_s: np.ndarray  # [B] seconds until static (inf: never)
+    settled: np.ndarray  # [B] bool
+    unsettled: int = 0  # garments still in the pool
+
+    def arrive(self, row: int, positions: torch.Tensor, secs: float) -> None:
+        self.shape[row] = positions
+        self.settle_s[row] = secs
+        self.settled[row] = math.isfinite(secs)
+        self.unsettled -= 1
+
+
+class _Settling:
+    """Garments being lowered onto their pins and held until static, from any batches.
+
+    Each garment keeps its own clock (frames since it joined), so when it
+    joined and who shares its block change nothing.
+    """
+
+    def __init__(self, sim: Simulator):
+        self.sim = sim
+        p = sim.cfg.protocol
+        self.down = torch.tensor([0.0, 0.0, -p.lower_speed_m_s], device=sim.device)
+        self.max_frames = int(math.ceil(p.settle_max_s / p.frame_dt_s))
+        self.state: ClothState | None = None
+        self.pin = None
+        self.targets = torch.zeros(0, 3, device=sim.device)  # [K, 3] where each pin ends
+        self.lowering = torch.zeros(0, dtype=torch.long, device=sim.device)  # frames of lowering
+        self.age = np.zeros(0, np.int64)  # frames simulated
+        self.owner = np.zeros((0, 2), np.int64)  # (batch id, row) of each garment
+
+    @property
+    def size(self) -> int:
+        return len(self.age)
+
+    def add(self, batch_id, rows, rest_at_pin, vertex, targets, n_lower) -> None:
+        """Garments [K] start `n_lower` frames of lowering above their pins `targets` [K, 3]."""
+        p, dev = self.sim.cfg.protocol, self.sim.device
+        offset = torch.zeros_like(targets)
+        offset[:, 2] = torch.tensor(n_lower * p.lower_speed_m_s * p.frame_dt_s, device=dev)
+        down = self.down.expand_as(rest_at_pin)
+        state = ClothState.from_positions(rest_at_pin + offset[:, None], down)
+        vertex = torch.as_tensor(vertex, device=dev)
+        pin = self.sim.held_solver.pin(vertex, targets + offset, self.down.expand_as(targets))
+        if self.state is None:
+            self.state, self.pin = state, pin
+        else:
+            self.state, self.pin = self.state.concat(state), self.pin.concat(pin)
+        self.targets = torch.cat([self.targets, targets])
+        self.lowering = torch.cat([self.lowering, torch.as_tensor(n_lower, device=dev)])
+        self.age = np.concatenate([self.age, np.zeros(len(rows), np.int64)])
+        self.owner = np.concatenate([self.owner, np.stack([np.full(len(rows), batch_id), rows], 1)])
+
+    def step(self) -> list[tuple[int, int, torch.Tensor, float]]:
+        """One frame; returns (batch id, row, positions, settle seconds) of garments that leave.
+
+        A garment leaves when static, settled; or unsettled (inf seconds, failed)
+        when it diverges, which would only get worse, or reaches the cap.
+        """
+        p, dev = self.sim.cfg.protocol, self.sim.device
+        age = torch.as_tensor(self.age, device=dev)
+        arrived = self.lowering <= age
+        self.pin.velocity = torch.where(arrived[None], 0.0, self.pin.velocity)
+        self.pin.target = torch.where(arrived[None], self.targets.T, self.pin.target)
+        solver = self.sim.held_solver
+        speed = solver.step_frame(self.state, self.pin, p.pinned_damping_per_s).cpu().numpy()
+        self.age += 1
+        lowered = (self.lowering <= age + 1).cpu().numpy()
+        static = (speed < p.settle_speed_m_s) & lowered
+        diverged = ~np.isfinite(speed) | (speed > self.sim.cfg.solver.max_speed_m_s)
+        leaving = static | diverged | (self.age >= self.max_frames)
+        if not leaving.any():
+            return []
+        positions = self.state.positions()
+        secs = np.where(static, self.age * p.frame_dt_s, math.inf)
+        out = [(*self.owner[k], positions[k].clone(), secs[k]) for k in np.flatnonzero(leaving)]
+        self._keep(np.flatnonzero(~leaving))
+        return out
+
+    def _keep(self, rows: np.ndarray) -> None:
+        index = torch.as_tensor(rows, device=self.sim.device)
+        self.state, self.pin = self.state.select(index), self.pin.select(index)
+        self.targets, self.lowering = self.targets[index], self.lowering[index]
+        self.age, self.owner = self.age[rows], self.owner[rows]
 
 
 def _turn_about_z(points: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
