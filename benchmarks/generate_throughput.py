@@ -1,6 +1,6 @@
 """Generation throughput of the paper preset: trials/s and where the time goes.
 
-    .venv/bin/python benchmarks/generate_throughput.py [--batches 64 128 256] [--trials 256]
+    .venv/bin/python benchmarks/generate_throughput.py [--batches 64 128 256] [--trials 1024]
 
 For each batch size it times one worker on one thread (the generator runs one
 such worker per core), split into the phases of a trial: settle (lowering and
@@ -35,11 +35,13 @@ def bench(batch: int, trials: int, device: str, compile: bool, rest: RestShapes,
     sim = Simulator(cfg, device, compile, rest_shapes=rest, backend=backend)
     sim.run(sample_seeds(99, np.arange(batch)))  # warm-up: compilation and caches
     times: dict[str, float] = {}
+    # Batches go through run_batches, as in the generator's workers: one
+    # batch's slow settlers share blocks with the next batches' garments.
+    batches = [(s, sample_seeds(0, np.arange(s, s + batch))) for s in range(0, trials, batch)]
     with tempfile.TemporaryDirectory() as tmp:
         attrs = dataset_attrs(cfg, sim.camera.attrs())
         writer = DatasetWriter.open(f"{tmp}/b.zarr", cfg, trials, attrs, sim.garment.n_vertices)
-        for start in range(0, trials, batch):
-            out = sim.run(sample_seeds(0, np.arange(start, start + batch)), timings=times)
+        for start, out in sim.run_batches(batches, timings=times):
             t = time.perf_counter()
             writer.write(start, out)
             times["write"] = times.get("write", 0.0) + time.perf_counter() - t
@@ -72,7 +74,7 @@ def bench_blender(trials: int) -> float | None:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--batches", type=int, nargs="+", default=[64, 128, 256])
-    p.add_argument("--trials", type=int, default=256, help="per batch size; rounded up")
+    p.add_argument("--trials", type=int, default=1024, help="per batch size; rounded up")
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--no-compile", action="store_true", help="torch backend: no torch.compile")
     p.add_argument(
