@@ -81,6 +81,34 @@ def test_batches_that_settle_together_equal_batches_run_alone():
             assert np.array_equal(getattr(alone, name), getattr(together[key], name)), name
 
 
+def test_the_torch_solver_runs_the_protocol_one_batch_at_a_time():
+    """The GPU path, here on the CPU: with the torch solver trials are not
+    independent, so each batch settles alone, and batches come back in order."""
+    from conftest import tiny_config
+
+    from hangnet.sim.trial import Simulator, sample_seeds
+
+    cfg = tiny_config()
+    torch_sim = Simulator(cfg, backend="torch")
+    assert not torch_sim.trials_are_independent
+    assert Simulator(cfg).trials_are_independent
+    batches = [(k, sample_seeds(5, np.arange(8 * k, 8 * k + 8))) for k in range(3)]
+    pools = []
+    real = torch_sim.held_solver.step_frame
+
+    def spy(state, *args):
+        pools.append(state.batch)
+        return real(state, *args)
+
+    torch_sim.held_solver.step_frame = spy
+    done = list(torch_sim.run_batches(batches, refill_below=64))
+    assert [key for key, _ in done] == [0, 1, 2]
+    assert max(pools) <= 8, "a batch's garments settled beside another batch's"
+    status = np.concatenate([batch.status for _, batch in done])
+    assert (status > 0).all() and (status == 1).mean() > 0.7, status
+    assert all(np.isfinite(batch.com[batch.status == 1]).all() for _, batch in done)
+
+
 @pytest.mark.parametrize("scene", [SCENE, PAPER.scene], ids=["with a box", "paper"])
 def test_one_free_substep_matches_torch_to_rounding(scene):
     """(The paper's scene, one plane and no box, takes the kernels' floor-only path.)"""
