@@ -1,11 +1,13 @@
 """The dataset generator: shards of trials, run by local processes or Ray actors.
 
 Work is cut into shards of one batch each, aligned to the Zarr chunks, so
-every chunk has exactly one writer. Each shard is simulated in one batch with
-one CPU thread per worker, which makes a sample's arrays independent of how
-many workers ran: the same config and seed give bit-identical datasets.
-Finished shards survive a kill; running the same command again finishes only
-the missing ones.
+every chunk has exactly one writer. Workers, one CPU thread each, take shards
+from one shared queue; a worker's garments still settling from one shard
+share kernel blocks with its next shards' (`Simulator.run_batches`). On the
+CPU a trial's arrays are its own whatever its batch, so the same config and
+seed give bit-identical datasets whatever the worker count. Each shard is
+written once its last trial is done; finished shards survive a kill, and
+running the same command again finishes only the missing ones.
 """
 
 from __future__ import annotations
