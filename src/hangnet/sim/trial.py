@@ -227,16 +227,16 @@ class Simulator:
                 for batch_id, row, positions, secs in settling.step():
                     waiting[batch_id].arrive(row, positions, secs)
 
-    def _start(self, key, seeds, settling: _Settling, batch_id: int, pins=None) -> _Pending:
+    def _start(self, key, seeds, settling: _Settling, batch_id: int, drawn=None) -> _Pending:
         """Draw a batch's pins; garments that meet the hanger on their way down join `settling`.
 
         A garment that touches nothing while lowered arrives already static,
         in its cached rest shape turned by its yaw (a turn keeps a
-        free-hanging garment static). `pins` = (vertex, xyz, yaw) replaces the
-        seeds' draw.
+        free-hanging garment static). `drawn` = (vertex, xyz, yaw) replaces
+        the seeds' draw.
         """
         p = self.cfg.protocol
-        vertex, xyz, yaw = pins or sample_pins(self.cfg, seeds, self.garment.n_vertices)
+        vertex, xyz, yaw = drawn or sample_pins(self.cfg, seeds, self.garment.n_vertices)
         pins = torch.tensor(xyz, dtype=torch.float32, device=self.device)
         shape = self.rest.shapes[torch.as_tensor(vertex, device=self.device)]
         shape = _turn_about_z(shape, torch.tensor(np.radians(yaw), device=self.device))
@@ -295,9 +295,9 @@ class Simulator:
         """
         seeds = np.zeros(len(vertex), np.uint64)
         yaw = np.zeros(len(vertex)) if yaw_deg is None else np.asarray(yaw_deg, np.float64)
-        pins = (np.asarray(vertex), np.asarray(xyz, np.float64), yaw)
+        drawn = (np.asarray(vertex), np.asarray(xyz, np.float64), yaw)
         settling = _Settling(self)
-        pending = self._start(None, seeds, settling, 0, pins=pins)
+        pending = self._start(None, seeds, settling, 0, drawn=drawn)
         while settling.size:
             for _, row, positions, secs in settling.step():
                 pending.arrive(row, positions, secs)
