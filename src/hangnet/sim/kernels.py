@@ -85,6 +85,9 @@ jit = numba.njit(fastmath=FAST, error_model="numpy", cache=True, nogil=True)
 
 
 # --- explicit SIMD: a row's lanes as one LLVM vector ------------------------------------
+# Here, not in a module of their own: Numba's on-disk cache checks only the
+# file of the kernel it compiled, so an edit to a helper elsewhere would leave
+# stale kernels in the cache.
 
 W_ROW = 3  # the inverse mass's place in a loaded row: [x, y, z, w]
 _FLAGS = tuple(sorted(FAST))  # `jit`'s fastmath flags, on every vector instruction
