@@ -58,10 +58,10 @@ from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-# Trials per block. Each constraint costs LLVM's run-time aliasing checks
-# (about 40 compares and branches) besides its arithmetic; 32 lanes share them
-# out over twice the trials of 16 (measured: 8-20 % faster a drop frame; 8
-# lanes ran at half the speed of 16).
+# Trials per block. The lane loops' run-time aliasing checks are shared by a
+# block's trials, so wide blocks pay: 32 ran 8-20 % faster a drop frame than 16
+# while the constraint pass still had them (session 8). Without them (the
+# intrinsic below) 16 and 32 run within noise, and 8 runs 1.6-1.9x slower.
 LANES = 32
 X, Y, Z, W = 0, LANES, 2 * LANES, 3 * LANES  # offsets in a vertex's row
 
