@@ -35,6 +35,10 @@ def generate(
     engine: str = typer.Option(
         None, "--engine", help="hangnet (default) or blender (needs `make install-blender`)"
     ),
+    resim: int = typer.Option(
+        0, "--resim", help="Also drop K perturbed copies of each garment (as `hangnet resim`)"
+    ),
+    sigma_mm: float = typer.Option(1.0, "--sigma-mm", help="With --resim: noise per vertex, mm"),
 ) -> None:
     """Simulate trials and write (or finish) a dataset."""
     from hangnet.config import GenerationConfig, load_config
@@ -57,8 +61,27 @@ def generate(
         cfg = cfg.model_copy(update={"generation": gen})
     if seed < 0:
         raise HangnetError(f"--seed must be non-negative (got {seed})")
-    summary = run(cfg.with_seed(seed), n, out, workers, device, executor, address, compile)
+    from hangnet.data.resim import ResimSpec
+
+    spec = ResimSpec(resim, sigma_mm).check() if resim else None
+    summary = run(cfg.with_seed(seed), n, out, workers, device, executor, address, compile,
+                  resim=spec)  # fmt: skip
     typer.echo(f"{out}: {summary}")
+
+
+@app.command("resim")
+def resim_command(
+    dataset: Path,
+    k: int = typer.Option(8, "--k", help="Perturbed copies dropped per sample"),
+    sigma_mm: float = typer.Option(1.0, "--sigma-mm", help="Gaussian noise on every vertex, mm"),
+    workers: int = typer.Option(1, "--workers", help="Worker processes (one CPU thread each)"),
+    executor: str = typer.Option("local", "--executor", help="local or ray"),
+    address: str = typer.Option(None, "--address", help="Ray cluster address"),
+) -> None:
+    """Drop each garment again K times with noise: the outcome's probability, p_floor_sim."""
+    from hangnet.data.resim import resim as run
+
+    typer.echo(f"{dataset}: {run(dataset, k, sigma_mm, workers, executor, address)}")
 
 
 @app.command()

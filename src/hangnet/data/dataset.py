@@ -83,17 +83,31 @@ class DatasetWriter:
         """Indices of samples not yet written (status 0)."""
         return np.flatnonzero(self.group["status"][:] == STATUS_EMPTY)
 
-    def write(self, start: int, batch: TrialBatch) -> None:
+    @property
+    def path(self) -> str:
+        return str(self.group.store_path)
+
+    def write(self, start: int, batch: TrialBatch, outcomes=None) -> None:
         """Write samples start.. of a shard: data first, `status` last.
 
         A reader treats status 0 as absent, so a shard killed half way is
-        simply written again on resume.
+        simply written again on resume. `outcomes` (`sim.replicas.Outcomes`)
+        are the shard's re-drops, written before its status too.
         """
         stop = start + len(batch.status)
         for f in fields(batch):
             if f.name != "status":
                 self.group[f.name][start:stop] = getattr(batch, f.name)
+        if outcomes is not None:
+            self.write_resim(start, outcomes)
         self.group["status"][start:stop] = batch.status
+
+    def write_resim(self, start: int, outcomes) -> None:
+        """Write a shard's re-drop outcomes: counts first, `resim_status` last."""
+        stop = start + len(outcomes.ok)
+        self.group["p_floor_sim"][start:stop] = outcomes.p_floor
+        self.group["resim_ok"][start:stop] = outcomes.ok.astype(np.uint8)
+        self.group["resim_status"][start:stop] = 1
 
 
 def _open_existing_for_resume(path: Path, cfg: Config, n: int) -> zarr.Group:
@@ -191,6 +205,16 @@ class Dataset:
         if "split" in self.group:
             counts = np.bincount(self["split"][self.status == STATUS_OK], minlength=3)
             lines.append(f"split     train {counts[0]}  val {counts[1]}  test {counts[2]}")
+        if "resim" in self.attrs and "resim_status" in self.group:
+            r, p = self.attrs["resim"], self["p_floor_sim"]
+            done = self["resim_status"] == 1
+            has = np.isfinite(p)
+            mixed = ((p[has] > 0) & (p[has] < 1)).mean() if has.any() else float("nan")
+            lines.append(
+                f"re-drops  {r['k']} per sample, {r['sigma_mm']} mm noise: {int(has.sum())} "
+                f"samples, {mixed:.1%} with mixed outcomes"
+                + ("" if done.all() else f" ({int((~done).sum())} samples to go)")
+            )
         if s["failed"]:
             failed = np.flatnonzero(self.status == STATUS_FAILED)
             lines.append(

@@ -54,6 +54,22 @@ class Summary:
         )
 
 
+@dataclass(frozen=True)
+class Job:
+    """What workers do with their shards: simulate them, drop their garments again, or both.
+
+    `simulate`: run the trials and write them. `resim` (a `data.resim.ResimSpec`):
+    drop K perturbed copies of each ok garment and write the outcomes; without
+    `simulate`, the trials are first re-run up to the release.
+    """
+
+    simulate: bool = True
+    resim: object | None = None
+
+
+SIMULATE = Job()
+
+
 # --- the worker: one per process or Ray actor ----------------------------------
 
 
@@ -71,42 +87,85 @@ class ShardWorker:
         shapes, secs = RestShapes.compute_group(self.cfg, rows, self.device, self.compile)
         return rows, shapes, secs
 
-    def shards(self, out: str, tasks, rest):
-        """Simulate and write the shards (start, stop) taken from the queue `tasks`
-        until it is empty; yields each one's (ok, failed) counts once written.
+    def shards(self, out: str, tasks, rest, job: Job = SIMULATE):
+        """Run the shards (start, stop) taken from the queue `tasks` until it is empty;
+        yields each one's (ok, failed) counts once written.
 
         The hangnet engine takes a shard only when its settling pool runs low
         (`Simulator.run_batches`), so several shards can be in flight at once.
         """
         writer = DatasetWriter(_open_group(out), self.cfg)
+        if not job.simulate:
+            yield from self._resim_shards(writer, _drain(tasks), rest, job.resim)
+            return
         for (start, stop), batch in self._simulate(_drain(tasks), rest):
-            batch = _take(batch, stop - start)
-            writer.write(start, batch)
+            n = stop - start
+            outcomes = None
+            if job.resim is not None:
+                outcomes = self._replicate(batch.released[:n], batch.seed[:n],
+                                           batch.status[:n] == 1, job.resim)  # fmt: skip
+            batch = _take(batch, n)
+            if outcomes is None:
+                writer.write(start, batch)
+            else:
+                writer.write(start, batch, outcomes)
             yield int((batch.status == 1).sum()), int((batch.status == 2).sum())
 
-    def run_shards(self, out: str, tasks, done, rest) -> None:
+    def run_shards(self, out: str, tasks, done, rest, job: Job = SIMULATE) -> None:
         """`shards`, for another process: each shard's counts go to the queue `done`."""
-        for counts in self.shards(out, tasks, rest):
+        for counts in self.shards(out, tasks, rest, job):
             done.put(counts)
 
-    def _simulate(self, shards, rest):
-        """(shard, TrialBatch) for each shard, in the order they finish."""
-        seeds = ((shard, sample_seeds(self.cfg.seed, np.arange(*shard))) for shard in shards)
-        if self.cfg.engine.name == "blender":
-            from hangnet.sim.blender import BlenderSimulator
-
-            self.sim = self.sim or BlenderSimulator(self.cfg)
-            yield from ((shard, self.sim.run(s)) for shard, s in seeds)  # trial by trial
-            return
+    def _simulator(self, rest) -> Simulator:
         if self.sim is None:
             shapes, secs = _load_rest(rest) if isinstance(rest, str) else rest
             rest_shapes = RestShapes.from_arrays(shapes, secs, self.device)
             self.sim = Simulator(self.cfg, self.device, self.compile, rest_shapes=rest_shapes)
-        if not self.sim.trials_are_independent:
-            # Always simulate a full batch, so every shard runs the same kernels.
-            size = self.cfg.generation.batch_size
-            seeds = ((shard, np.resize(s, size)) for shard, s in seeds)
-        yield from self.sim.run_batches(seeds)
+        return self.sim
+
+    def _shard_seeds(self, shards):
+        """(shard, seeds) per shard; padded to a full batch where trials are not independent,
+        so that every shard runs the same kernels."""
+        for shard in shards:
+            seeds = sample_seeds(self.cfg.seed, np.arange(*shard))
+            if self.cfg.engine.name == "hangnet" and not self.sim.trials_are_independent:
+                seeds = np.resize(seeds, self.cfg.generation.batch_size)
+            yield shard, seeds
+
+    def _simulate(self, shards, rest):
+        """(shard, TrialBatch) for each shard, in the order they finish."""
+        if self.cfg.engine.name == "blender":
+            from hangnet.sim.blender import BlenderSimulator
+
+            self.sim = self.sim or BlenderSimulator(self.cfg)
+            seeds = ((shard, sample_seeds(self.cfg.seed, np.arange(*shard))) for shard in shards)
+            yield from ((shard, self.sim.run(s)) for shard, s in seeds)  # trial by trial
+            return
+        sim = self._simulator(rest)
+        yield from sim.run_batches(self._shard_seeds(shards))
+
+    def _replicate(self, released, seeds, ok, spec):
+        from hangnet.sim.replicas import replicate_outcomes
+
+        return replicate_outcomes(self.sim, released, seeds, spec.k, spec.sigma_mm / 1000, ok)
+
+    def _resim_shards(self, writer: DatasetWriter, shards, rest, spec):
+        """Re-run each shard's trials up to the release, check them, and drop copies."""
+        from hangnet.data.resim import check_release
+
+        sim = self._simulator(rest)
+        group = writer.group
+        for pending in sim.settle_batches(self._shard_seeds(shards)):
+            start, stop = pending.key
+            n = stop - start
+            stored = {name: group[name][start:stop] for name in
+                      ("status", "pin_vertex", "pin_xyz", "verts_release")}  # fmt: skip
+            stored["version"] = group.attrs.get("hangnet_version")
+            check_release(stored, pending, slice(0, n), writer.path)
+            ok = stored["status"] == 1
+            outcomes = self._replicate(pending.shape[:n], pending.seeds[:n], ok, spec)
+            writer.write_resim(start, outcomes)
+            yield int(ok.sum()), int((~ok).sum())
 
 
 def _drain(tasks):
@@ -167,15 +226,15 @@ class LocalExecutor:
         for fut in as_completed(futures):
             yield fut.result()
 
-    def run_shards(self, out: str, shards, rest):
+    def run_shards(self, out: str, shards, rest, job: Job = SIMULATE):
         """Every worker takes shards from one shared queue; yields (ok, failed) per shard."""
         if self.pool is None:
-            yield from _WORKER.shards(out, _queue_of(queue.Queue(), shards), rest)
+            yield from _WORKER.shards(out, _queue_of(queue.Queue(), shards), rest, job)
             return
         with self.ctx.Manager() as manager:  # queues the pool's processes share
             tasks, done = _queue_of(manager.Queue(), shards), manager.Queue()
             futures = [
-                self.pool.submit(_call, "run_shards", out, tasks, done, rest)
+                self.pool.submit(_call, "run_shards", out, tasks, done, rest, job)
                 for _ in range(self.workers)
             ]
 
@@ -215,11 +274,11 @@ class RayExecutor:
             lambda a, args: getattr(a, method).remote(*args), list(arg_list)
         )
 
-    def run_shards(self, out: str, shards, rest):
+    def run_shards(self, out: str, shards, rest, job: Job = SIMULATE):
         from ray.util.queue import Queue
 
         tasks, done = _queue_of(Queue(), shards), Queue()
-        refs = [a.run_shards.remote(out, tasks, done, rest) for a in self.actors]
+        refs = [a.run_shards.remote(out, tasks, done, rest, job) for a in self.actors]
 
         def check():  # a worker's exception, raised here
             ready, _ = self.ray.wait(refs, num_returns=len(refs), timeout=0)
@@ -324,8 +383,18 @@ def generate(
     address: str | None = None,
     compile: bool = False,
     progress: bool = True,
+    resim=None,
 ) -> Summary:
-    """Generate (or finish) the dataset of `n` samples at `out`; returns its summary."""
+    """Generate (or finish) the dataset of `n` samples at `out`; returns its summary.
+
+    `resim` (a `data.resim.ResimSpec`) also drops K perturbed copies of each
+    garment in the same pass (`hangnet generate --resim K`), and of samples
+    written before without them.
+    """
+    if resim is not None:
+        resim.check()
+        if cfg.engine.name != "hangnet":
+            raise HangnetError("--resim re-drops garments in hangnet's own engine only")
     if n <= 0:
         raise HangnetError(f"--n must be positive (got {n})")
     if workers <= 0:
@@ -339,20 +408,25 @@ def generate(
     n_vertices = build_garment(cfg.garment, cfg.material).n_vertices
     try:
         writer = DatasetWriter.open(out, cfg, n, dataset_attrs(cfg, camera.attrs()), n_vertices)
+        if resim is not None:
+            from hangnet.data.resim import prepare
+
+            prepare(writer.group, resim, out)
         missing = writer.missing()
         size = cfg.generation.batch_size
         shard_starts = np.unique(missing // size * size)
         shards = [(s, min(n, s + size)) for s in shard_starts]
         todo = sum(b - a for a, b in shards)
         if shards:
-            run = _make_executor(cfg, min(workers, len(shards)), device, compile, executor, address)
+            run = make_executor(cfg, min(workers, len(shards)), device, compile, executor, address)
             try:
                 rest_arg = None
                 if cfg.engine.name == "hangnet":
                     rest = ensure_rest_shapes(cfg, run, progress, device)
-                    rest_arg = str(rest) if executor == "local" else _load_rest(str(rest))
+                    rest_arg = rest_argument(rest, executor)
                 bar = tqdm(total=todo, desc="trials", unit="trial", disable=not progress)
-                for ok, failed in run.run_shards(out, shards, rest_arg):
+                job = Job(simulate=True, resim=resim)
+                for ok, failed in run.run_shards(out, shards, rest_arg, job):
                     bar.update(ok + failed)
                 bar.close()
             finally:
@@ -365,6 +439,10 @@ def generate(
                 "free space and rerun the same command to finish"
             ) from None
         raise
+    if resim is not None:  # samples written earlier without their copies
+        from hangnet.data.resim import resim as finish_resim
+
+        finish_resim(out, resim.k, resim.sigma_mm, workers, executor, address, progress)
     s = Dataset(out).summary()
     return Summary(s["n"], s["ok"], s["failed"], s["hang_rate"], time.perf_counter() - t0, todo)
 
@@ -385,7 +463,12 @@ def with_engine_version(cfg: Config) -> Config:
     return cfg.model_copy(update={"engine": engine})
 
 
-def _make_executor(cfg, workers, device, compile, kind, address):
+def rest_argument(rest: Path, executor: str):
+    """How workers get the rest shapes: a path on this machine, or the arrays for Ray."""
+    return str(rest) if executor == "local" else _load_rest(str(rest))
+
+
+def make_executor(cfg, workers, device, compile, kind, address):
     if kind == "local":
         return LocalExecutor(cfg, workers, device, compile)
     if kind == "ray":

@@ -40,9 +40,31 @@ def classification_metrics(floor: np.ndarray, p_floor: np.ndarray, n_bins: int =
         "accuracy": float((pred == floor).mean()) if len(floor) else None,
         "balanced_accuracy": float(np.mean([recall[c] for c in present])) if present else None,
         "confusion": confusion_matrix(floor, pred, labels=[0, 1]).tolist(),  # rows: truth
+        "brier": brier(floor, p_floor),
         **ranking_metrics(floor, p_floor),
         **calibration(floor, p_floor, n_bins),
     }
+
+
+def brier(target: np.ndarray, p_floor: np.ndarray) -> float | None:
+    """Mean squared difference between P(floor) and a target: the label, or a probability."""
+    if not len(p_floor):
+        return None
+    diff = np.asarray(p_floor, np.float64) - np.asarray(target, np.float64)
+    return float((diff * diff).mean())
+
+
+def physics_ceiling(floor: np.ndarray, p_floor_sim: np.ndarray) -> dict | None:
+    """Table 1 and the rest for the majority of each sample's perturbed re-drops.
+
+    Its score is p_floor_sim itself (floor when above 0.5, as for a model).
+    Samples whose copies all failed (NaN) are left out and counted.
+    """
+    has = np.isfinite(p_floor_sim)
+    if not has.any():
+        return None
+    m = classification_metrics(np.asarray(floor)[has], p_floor_sim[has])
+    return m | {"left_out": int((~has).sum())}
 
 
 def ranking_metrics(floor: np.ndarray, p_floor: np.ndarray) -> dict:

@@ -22,9 +22,11 @@ from hangnet.errors import HangnetError
 from hangnet.eval import plots
 from hangnet.eval.metrics import (
     CLASS_NAMES,
+    brier,
     classification_metrics,
     logistic_baseline,
     majority_baseline,
+    physics_ceiling,
     regression_errors,
 )
 from hangnet.models.files import META, Model, load_model, update_metrics
@@ -68,6 +70,7 @@ def evaluate(dataset: str | Path, model_dirs: list[Path], out: str | Path) -> Pa
                 f"{data.input_hw[0]}x{data.input_hw[1]}"
             )
     out.mkdir(parents=True, exist_ok=True)
+    p_sim = ds["p_floor_sim"][test.index] if "p_floor_sim" in ds.group else None
 
     classifiers, scores, sweep, multi_rows, notes = {}, {}, [], {}, []
     for path, model in models:
@@ -79,6 +82,9 @@ def evaluate(dataset: str | Path, model_dirs: list[Path], out: str | Path) -> Pa
         test_metrics = {}
         if "p_floor" in pred:
             m = classification_metrics(test.floor, pred["p_floor"])
+            if p_sim is not None:
+                has = np.isfinite(p_sim)
+                m["brier_sim"] = brier(p_sim[has], pred["p_floor"][has])
             notes += small_support_notes(name, m)
             classifiers[name], scores[name] = m, (test.floor, pred["p_floor"])
             test_metrics["classification"] = m
@@ -95,12 +101,19 @@ def evaluate(dataset: str | Path, model_dirs: list[Path], out: str | Path) -> Pa
     sweep.sort(key=lambda r: r["t"])
 
     baselines = baseline_metrics(ds, train_idx, test)
-    figures = write_figures(out, classifiers, scores, baselines, sweep, multi_rows)
+    ceiling = None
+    if p_sim is not None:
+        ceiling = physics_ceiling(test.floor, p_sim)
+        if ceiling is not None:
+            ceiling["resim"] = {k: ds.attrs["resim"][k] for k in ("k", "sigma_mm")}
+            scores[CEILING] = (test.floor[np.isfinite(p_sim)], p_sim[np.isfinite(p_sim)])
+    figures = write_figures(out, classifiers, scores, baselines, sweep, multi_rows, ceiling)
     summary = {
         "dataset": data.describe(),
         "models": {model_name(p, m): model_summary(p, m) for p, m in models},
         "classifiers": classifiers,
         "baselines": {k: v["metrics"] for k, v in baselines.items()},
+        "physics_ceiling": ceiling,
         "time_sweep": sweep,
         "multi_trajectory": multi_rows,
         "figures": [f.name for f in figures],
@@ -158,12 +171,18 @@ def baseline_metrics(ds: Dataset, train_idx: np.ndarray, test) -> dict:
             for name, p in out.items()}  # fmt: skip
 
 
-def write_figures(out, classifiers, scores, baselines, sweep, multi_rows) -> list[Path]:
+CEILING = "physics ceiling"
+
+
+def write_figures(out, classifiers, scores, baselines, sweep, multi_rows, ceiling) -> list[Path]:
     figures = []
     with_baselines = classifiers | {f"baseline: {k}": v["metrics"] for k, v in baselines.items()}
+    if ceiling is not None:
+        with_baselines[CEILING] = ceiling
     if classifiers:
         figures.append(plots.confusion_matrices(with_baselines, out / "fig6_confusion.png"))
-        curves = scores | {f"baseline: {k}": (next(iter(scores.values()))[0], v["p_floor"])
+        floor = next(s for name, s in scores.items() if name != CEILING)[0]
+        curves = scores | {f"baseline: {k}": (floor, v["p_floor"])
                            for k, v in baselines.items() if k != "majority class"}  # fmt: skip
         figures.append(plots.roc_pr_curves(curves, out / "roc_pr.png"))
         figures.append(plots.reliability(classifiers, out / "reliability.png"))
@@ -232,20 +251,28 @@ def classification_section(s: dict) -> list[str]:
     lines += ["## Baselines (fitted on the train split)", ""]
     for name, m in s["baselines"].items():
         lines += [f"### {name}", "", *table_1(m, with_paper=False), ""]
+    lines += ceiling_section(s["physics_ceiling"])
     lines += [
         "## Beyond the paper: ranking and calibration",
         "",
         "P(floor) > 0.5 means floor. PR-AUC is the average precision; 'hanged' takes the "
-        "minority class as positive. ECE: 10 equal-width bins of P(floor).",
+        "minority class as positive. ECE: 10 equal-width bins of P(floor). Brier: the mean "
+        "squared difference of P(floor) from the label, and (where the dataset has re-drops) "
+        "from p_floor_sim, the outcome's own probability: the honest calibration measure "
+        "when outcomes are random.",
         "",
-        "| model | accuracy | balanced acc. | ROC-AUC | PR-AUC floor | PR-AUC hanged | ECE |",
-        "|---|---|---|---|---|---|---|",
+        "| model | accuracy | balanced acc. | ROC-AUC | PR-AUC floor | PR-AUC hanged | ECE "
+        "| Brier | Brier vs p_floor_sim |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     rows = s["classifiers"] | {f"baseline: {k}": v for k, v in s["baselines"].items()}
+    if s["physics_ceiling"] is not None:
+        rows[CEILING] = s["physics_ceiling"]
     for name, m in rows.items():
         lines.append(
             f"| {name} | {_f(m['accuracy'])} | {_f(m['balanced_accuracy'])} | {_f(m['roc_auc'])} "
-            f"| {_f(m['pr_auc_floor'])} | {_f(m['pr_auc_hanged'])} | {_f(m['ece'])} |"
+            f"| {_f(m['pr_auc_floor'])} | {_f(m['pr_auc_hanged'])} | {_f(m['ece'])} "
+            f"| {_f(m['brier'])} | {_f(m.get('brier_sim'))} |"
         )
     lines += [
         "",
@@ -257,6 +284,25 @@ def classification_section(s: dict) -> list[str]:
         "",
     ]
     return lines
+
+
+def ceiling_section(ceiling: dict | None) -> list[str]:
+    if ceiling is None:
+        return []
+    r = ceiling["resim"]
+    left = f" {ceiling['left_out']} samples whose copies all failed are left out." if ceiling[
+        "left_out"] else ""  # fmt: skip
+    return [
+        "## Physics ceiling",
+        "",
+        f"Each test garment was dropped again {r['k']} times with {r['sigma_mm']} mm of Gaussian "
+        "noise on every vertex (`hangnet resim`); the predictor is the majority of those "
+        "re-drops (p_floor_sim > 0.5 is floor). No model that knows the released garment only "
+        f"to within that noise can do better on average.{left}",
+        "",
+        *table_1(ceiling, with_paper=False),
+        "",
+    ]
 
 
 def regression_section(s: dict) -> list[str]:

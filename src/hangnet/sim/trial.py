@@ -192,15 +192,27 @@ class Simulator:
     ):
         """Run batches of trials; yields (key, TrialBatch) as each one is done.
 
-        `batches` is an iterable of (key, seeds), taken lazily. Garments still
-        settling from one batch share their blocks with the next batch's, so
-        lanes do not idle while a batch's last few slow garments settle (one
-        batch at a time, a third of the settle's lanes did). The next batch is
-        taken in once fewer than `refill_below` garments are settling, so
-        batches may finish out of order. Where trials are not independent,
-        each batch settles alone.
+        `batches` is an iterable of (key, seeds), taken lazily; see
+        `settle_batches` for how they share the solver's blocks. Each batch's
+        TrialBatch also carries `released`, its garments' float32 positions
+        at release [B, V, 3] (the stored `verts_release` is float16), so that
+        they can be dropped again (`sim.replicas`).
         """
         clock = _PhaseClock(timings)
+        for pending in self.settle_batches(batches, clock, refill_below):
+            yield pending.key, self._finish(pending, record_frames, clock)
+
+    def settle_batches(self, batches, clock=None, refill_below=4 * kernels.LANES):
+        """Lower and settle batches of trials; yields each batch's `_Pending` once static.
+
+        Garments still settling from one batch share their blocks with the
+        next batch's, so lanes do not idle while a batch's last few slow
+        garments settle (one batch at a time, a third of the settle's lanes
+        did). The next batch is taken in once fewer than `refill_below`
+        garments are settling, so batches may finish out of order. Where
+        trials are not independent, each batch settles alone.
+        """
+        clock = clock or _PhaseClock(None)
         settling = _Settling(self)
         if not self.trials_are_independent:
             refill_below = 1  # take the next batch only once the pool is empty
@@ -218,7 +230,7 @@ class Simulator:
                     waiting[pending.id] = pending
             for done in [p for p in waiting.values() if p.unsettled == 0]:
                 del waiting[done.id]
-                yield done.key, self._finish(done, record_frames, clock)
+                yield done
             if settling.size == 0:  # so every batch taken in is done
                 if exhausted:
                     return
@@ -282,6 +294,7 @@ class Simulator:
             verts_release=_half(released),
             verts_final=_half(final),
         )
+        batch.released = released  # float32 [B, V, 3], not stored: for re-drops
         if record_frames:
             batch.frames = frames  # [T, B, V, 3] float32, for tests and debugging
         return batch

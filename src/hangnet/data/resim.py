@@ -1,0 +1,194 @@
+"""`hangnet resim`: each sample's outcome probability, from perturbed re-drops.
+
+For every ok sample of a dataset, the garment is brought to its release
+state again (the trial is re-run from its seed up to the release, and the
+state is checked against the stored `verts_release`), then dropped K times,
+each copy with its own Gaussian noise on every vertex (`sim/replicas.py`).
+The dataset gains (docs/dataset.md, "Re-simulated outcomes"):
+
+    p_floor_sim  float32 [N]  fraction of ok copies that ended on the floor (NaN: none)
+    resim_ok     uint8 [N]    copies that ran without failing
+    resim_status uint8 [N]    1 once the sample's copies are written (written last)
+
+and the attribute `resim` = {k, sigma_mm, ...}. Work goes out in the
+generator's shards, to the same workers (local processes or Ray), and a
+killed run resumes where it stopped. `hangnet generate --resim K` drops the
+copies of each new shard in the same pass, from the garments in memory.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import zarr
+
+from hangnet.data.dataset import Dataset, config_difference
+from hangnet.errors import HangnetError
+
+ARRAYS = {  # name -> (dtype, fill value)
+    "p_floor_sim": ("float32", float("nan")),
+    "resim_ok": ("uint8", 0),
+    "resim_status": ("uint8", 0),
+}
+MAX_K = 255  # resim_ok is uint8
+
+
+@dataclass(frozen=True)
+class ResimSpec:
+    """What a dataset's re-drops are: the copies per sample and the noise on each vertex."""
+
+    k: int
+    sigma_mm: float
+
+    def check(self) -> ResimSpec:
+        if not 1 <= self.k <= MAX_K:
+            raise HangnetError(f"--k must lie in 1..{MAX_K} (got {self.k})")
+        if not self.sigma_mm >= 0:  # also refuses NaN
+            raise HangnetError(f"--sigma-mm must be zero or positive (got {self.sigma_mm})")
+        return self
+
+    def attrs(self) -> dict:
+        from hangnet import __version__
+        from hangnet.sim.replicas import DECIDED_MARGIN_M
+
+        return {
+            "k": self.k,
+            "sigma_mm": self.sigma_mm,
+            "noise": "gaussian, independent per vertex and axis, on the released positions",
+            "stop_margin_m": DECIDED_MARGIN_M,
+            "hangnet_version": __version__,
+        }
+
+
+@dataclass
+class ResimSummary:
+    samples: int  # ok samples with copies
+    mixed: float  # fraction of them whose copies disagree
+    copies_run: int
+    wall_s: float
+
+    def __str__(self) -> str:
+        rate = self.copies_run / self.wall_s if self.wall_s > 0 else float("nan")
+        return (
+            f"{self.samples} samples with re-drops, {self.mixed:.1%} with mixed outcomes  "
+            f"wall {self.wall_s:.1f} s  ({self.copies_run} copies dropped, {rate:.1f} copies/s)"
+        )
+
+
+def prepare(group: zarr.Group, spec: ResimSpec, path) -> None:
+    """Create the re-drop arrays, or check that the ones there were made with `spec`.
+
+    Only re-drops already written bind the setting: arrays left empty by a
+    run that stopped at once take the new one.
+    """
+    existing = group.attrs.get("resim")
+    started = "resim_status" in group and bool((group["resim_status"][:] == 1).any())
+    if existing is not None and started:
+        asked = {"k": spec.k, "sigma_mm": spec.sigma_mm}
+        diff = config_difference({"k": existing["k"], "sigma_mm": existing["sigma_mm"]}, asked)
+        if diff:
+            raise HangnetError(
+                f"{path} holds re-drops made with another setting (resim.{diff}): "
+                f"pass --k {existing['k']} --sigma-mm {existing['sigma_mm']} to finish them"
+            )
+    n, chunk = group["status"].shape[0], group["status"].chunks[0]
+    for name, (dtype, fill) in ARRAYS.items():
+        if name not in group:
+            group.create_array(name, shape=(n,), chunks=(chunk,), dtype=dtype, fill_value=fill)
+    if not started:
+        group.attrs["resim"] = spec.attrs()
+
+
+def open_for_resim(path: str | Path, spec: ResimSpec) -> Dataset:
+    """The dataset at `path`, ready for re-drops; every reason it is not is one line."""
+    ds = Dataset(path)
+    cfg = ds.config
+    if cfg.engine.name != "hangnet":
+        raise HangnetError(
+            f"{path} was simulated by {cfg.engine.name}; resim re-runs trials in hangnet's "
+            "own engine only"
+        )
+    if "verts_release" not in ds.group:
+        raise HangnetError(f"{path} has no verts_release array to check the re-run against")
+    unwritten = int((ds.status == 0).sum())
+    if unwritten:
+        raise HangnetError(
+            f"{path} has {unwritten} unwritten samples: finish it (rerun the same "
+            "hangnet generate command) before resim"
+        )
+    prepare(zarr.open_group(str(path), mode="r+"), spec, path)
+    return Dataset(path)
+
+
+def pending_shards(ds: Dataset) -> list[tuple[int, int]]:
+    """The generator's shards (start, stop) that still lack their re-drops."""
+    n, size = len(ds), ds.config.generation.batch_size
+    todo = np.flatnonzero(ds["resim_status"] == 0)
+    return [(int(s), min(n, int(s) + size)) for s in np.unique(todo // size * size)]
+
+
+def resim(
+    path: str | Path,
+    k: int = 8,
+    sigma_mm: float = 1.0,
+    workers: int = 1,
+    executor: str = "local",
+    address: str | None = None,
+    progress: bool = True,
+) -> ResimSummary:
+    """Re-drop every ok sample of the dataset at `path` K times (or finish doing so)."""
+    from tqdm import tqdm
+
+    from hangnet.data.generate import Job, ensure_rest_shapes, make_executor, rest_argument
+
+    spec = ResimSpec(k, sigma_mm).check()
+    if workers <= 0:
+        raise HangnetError(f"--workers must be positive (got {workers})")
+    t0 = time.perf_counter()
+    ds = open_for_resim(path, spec)
+    shards = pending_shards(ds)
+    copies = 0
+    if shards:
+        cfg = ds.config
+        run = make_executor(cfg, min(workers, len(shards)), "cpu", False, executor, address)
+        try:
+            rest = ensure_rest_shapes(cfg, run, progress)
+            bar = tqdm(total=sum(b - a for a, b in shards), desc="re-drops", unit="sample",
+                       disable=not progress)  # fmt: skip
+            job = Job(simulate=False, resim=spec)
+            for ok, failed in run.run_shards(str(path), shards, rest_argument(rest, executor), job):
+                bar.update(ok + failed)
+            bar.close()
+        finally:
+            run.shutdown()
+        copies = int(Dataset(path)["resim_ok"].sum())
+    return summarise(Dataset(path), copies, time.perf_counter() - t0)
+
+
+def summarise(ds: Dataset, copies_run: int, wall_s: float) -> ResimSummary:
+    p = ds["p_floor_sim"]
+    has = np.isfinite(p)
+    mixed = float(((p[has] > 0) & (p[has] < 1)).mean()) if has.any() else float("nan")
+    return ResimSummary(int(has.sum()), mixed, copies_run, wall_s)
+
+
+def check_release(stored: dict, pending, rows: slice, path: str) -> None:
+    """Refuse re-drops of garments that are not the dataset's: the code or config changed.
+
+    The re-run must give the stored pins and, rounded as stored, the stored
+    release positions of every ok sample.
+    """
+    ok = stored["status"] == 1
+    same_pins = np.array_equal(
+        stored["pin_vertex"][ok], pending.vertex[rows][ok]
+    ) and np.array_equal(stored["pin_xyz"][ok], pending.xyz[rows][ok].astype(np.float32))
+    released = pending.shape[rows].cpu().numpy().astype(np.float16)
+    if not same_pins or not np.array_equal(stored["verts_release"][ok], released[ok]):
+        raise HangnetError(
+            f"{path}: re-running its trials does not give the stored release states, so this "
+            "hangnet's simulator differs from the one that wrote it: resim with the hangnet "
+            f"version that wrote it ({stored['version']})"
+        )

@@ -1,0 +1,165 @@
+"""Released garments dropped again, perturbed: how certain is each outcome?
+
+The drop is chaotic: moving every vertex of a released garment by a
+millimetre changes the label of some drops. `replicate_outcomes` drops K
+copies of each released garment, each with its own Gaussian noise of sigma
+on every vertex, and counts how many end on the floor. The fraction is the
+outcome's own probability (`p_floor_sim` in the dataset), and its majority
+is the best any predictor that knows the garment to within sigma can do.
+
+A copy stops as soon as its outcome is known, which makes a re-drop about
+twice as fast as the protocol's 51 frames (most garments land within half a
+second). Nothing but gravity puts energy into a dropped garment, and contact
+and damping only take it out, so its (mass-weighted) centre of mass can
+never rise above
+
+    h = z_com + kinetic energy / (M g).
+
+A copy is on the floor for good once every vertex is below the floor
+threshold (so the label's unweighted vertex mean is too, and nothing holds
+the garment up there) and h is below it by `DECIDED_MARGIN_M`. The margin
+covers what XPBD's projections may add and the gap between the weighted and
+unweighted means, both bounded on whole drops by tests. Otherwise a copy
+runs to the last frame and is labelled as the paper labels it (eq. 2).
+
+Copies of all garments share the solver's blocks: a pool of `capacity` lanes
+is refilled as copies leave. On the CPU trials are independent bit for bit
+(`Simulator.trials_are_independent`), so a copy's outcome depends only on
+its garment, its seed and its replica number, never on the pool.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from hangnet.sim.solver import ClothState
+
+# Independent of the streams a trial draws its pin from (sim/trial.py).
+NOISE_STREAM = 0x7265_7369
+# Energy the solver may add after release, as a height (tests: tests/test_replicas.py).
+DECIDED_MARGIN_M = 0.05
+FLOOR, HANGED, FAILED = 1, 0, 2
+
+
+def replica_noise(seed: int, replica: int, n_vertices: int, sigma_m: float) -> np.ndarray:
+    """The offset [V, 3] (float32, metres) of copy `replica` of the sample with `seed`."""
+    rng = np.random.default_rng([int(seed), NOISE_STREAM, int(replica)])
+    return (rng.standard_normal((n_vertices, 3)) * sigma_m).astype(np.float32)
+
+
+@dataclass
+class Outcomes:
+    """Per garment: copies that ended on the floor, and copies that ran without failing."""
+
+    floor: np.ndarray  # int64 [B]
+    ok: np.ndarray  # int64 [B]
+    lane_frames: int  # frames simulated, summed over copies (the cost)
+
+    @property
+    def p_floor(self) -> np.ndarray:
+        """float32 [B]: floor / ok, NaN where no copy ran."""
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(self.ok > 0, self.floor / self.ok, np.nan).astype(np.float32)
+
+
+def replicate_outcomes(
+    sim,
+    released: torch.Tensor,
+    seeds: np.ndarray,
+    k: int,
+    sigma_m: float,
+    which: np.ndarray | None = None,
+    capacity: int = 256,
+) -> Outcomes:
+    """Drop K perturbed copies of each released garment [B, V, 3]; count the outcomes.
+
+    `which` [B] bool picks the garments to drop (the others get no copies:
+    failed trials). Copy r of garment b starts at rest from released[b] plus
+    `replica_noise(seeds[b], r, V, sigma_m)`.
+    """
+    n, n_vertices = len(seeds), released.shape[1]
+    which = np.ones(n, bool) if which is None else np.asarray(which, bool)
+    floor, ok = np.zeros(n, np.int64), np.zeros(n, np.int64)
+    copies = iter([(b, r) for b in np.flatnonzero(which) for r in range(k)])
+    pool = _Dropping(sim)
+    lane_frames = 0
+    while True:
+        taken = list(itertools.islice(copies, max(capacity - pool.size, 0)))
+        if taken:
+            rows = np.array([b for b, _ in taken])
+            noise = np.stack([replica_noise(seeds[b], r, n_vertices, sigma_m) for b, r in taken])
+            pool.add(rows, released[rows] + torch.from_numpy(noise).to(released.device))
+        if pool.size == 0:
+            return Outcomes(floor, ok, lane_frames)
+        lane_frames += pool.size
+        for b, outcome in pool.step():
+            ok[b] += outcome != FAILED
+            floor[b] += outcome == FLOOR
+
+
+class _Dropping:
+    """Copies being dropped, each with its own clock (frames since release)."""
+
+    def __init__(self, sim):
+        self.sim = sim
+        p, solver = sim.cfg.protocol, sim.solver
+        self.last_frame = p.n_frames - 1
+        self.threshold = p.floor_threshold_m
+        self.mass = solver.mass.double()  # [V, 1]
+        self.weight = float(self.mass.sum()) * math.hypot(*sim.world.gravity)  # M g, newtons
+        self.max_speed = sim.cfg.solver.max_speed_m_s
+        self.state: ClothState | None = None
+        self.owner = np.zeros(0, np.int64)
+        self.age = np.zeros(0, np.int64)
+
+    @property
+    def size(self) -> int:
+        return len(self.owner)
+
+    def add(self, owners: np.ndarray, positions: torch.Tensor) -> None:
+        state = ClothState.from_positions(positions)
+        self.state = state if self.state is None else self.state.concat(state)
+        self.owner = np.concatenate([self.owner, owners])
+        self.age = np.concatenate([self.age, np.zeros(len(owners), np.int64)])
+
+    def step(self) -> list[tuple[int, int]]:
+        """One frame; returns (garment, outcome) for each copy whose outcome is now known."""
+        speed = self.sim.solver.step_frame(self.state).cpu().numpy()
+        self.age += 1
+        com_z = self.state.com()[:, 2].cpu().numpy()
+        failed = ~np.isfinite(speed) | (speed > self.max_speed)
+        landed = self.landed()
+        last = self.age >= self.last_frame
+        leaving = failed | landed | last
+        if not leaving.any():
+            return []
+        floor = landed | (com_z < self.threshold)  # eq. 2 at the last frame
+        outcome = np.where(failed, FAILED, np.where(floor, FLOOR, HANGED))
+        out = [(int(self.owner[i]), int(outcome[i])) for i in np.flatnonzero(leaving)]
+        keep = np.flatnonzero(~leaving)
+        self.state = self.state.select(torch.as_tensor(keep, device=self.state.x.device))
+        self.owner, self.age = self.owner[keep], self.age[keep]
+        return out
+
+    def landed(self) -> np.ndarray:
+        """[B] bool: copies that can no longer end above the floor threshold."""
+        below = (self.state.x[2].amax(0) < self.threshold).cpu().numpy()
+        return below & (
+            reachable_height(self.state, self.mass, self.weight) < self.threshold - DECIDED_MARGIN_M
+        )
+
+
+def reachable_height(state: ClothState, mass: torch.Tensor, weight: float) -> np.ndarray:
+    """[B] the highest the centre of mass could rise on its kinetic energy, metres.
+
+    `mass` [V, 1] float64; `weight` = M g in newtons.
+    """
+    x, v = state.x.double(), state.v.double()  # [3, V, B]
+    kinetic = 0.5 * (mass * (v * v).sum(0)).sum(0)
+    com_z = (mass * x[2]).sum(0) / mass.sum()
+    return (com_z + kinetic / weight).cpu().numpy()

@@ -1,0 +1,164 @@
+"""Re-drops (`hangnet resim`): reproducible, resumable, honest, and refusing bad input."""
+
+import signal
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import zarr
+from cli_helper import run_cli
+from conftest import tiny_config
+
+from hangnet.data.dataset import Dataset
+from hangnet.data.generate import generate
+from hangnet.data.resim import ResimSpec, resim
+from hangnet.errors import HangnetError
+
+N = 24  # three shards of eight
+K, SIGMA_MM = 3, 2.0
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    out = tmp_path_factory.mktemp("resim") / "base.zarr"
+    generate(tiny_config(seed=3), N, out, progress=False)
+    return out
+
+
+def copy_of(path, tmp_path, name="copy.zarr"):
+    target = tmp_path / name
+    subprocess.run(["cp", "-r", str(path), str(target)], check=True)
+    return target
+
+
+def redrops(path):
+    group = zarr.open_group(str(path), mode="r")
+    return {name: group[name][:] for name in ("p_floor_sim", "resim_ok", "resim_status")}
+
+
+@pytest.fixture(scope="module")
+def reference(dataset, tmp_path_factory):
+    out = copy_of(dataset, tmp_path_factory.mktemp("ref"))
+    resim(out, K, SIGMA_MM, progress=False)
+    return out
+
+
+def test_zero_noise_reproduces_every_stored_label_exactly(dataset, tmp_path):
+    out = copy_of(dataset, tmp_path)
+    resim(out, 2, 0.0, progress=False)
+    ds = Dataset(out)
+    ok = ds.status == 1
+    assert ok.sum() >= N - 2
+    np.testing.assert_array_equal(ds["p_floor_sim"][ok], ds["floor"][ok].astype(np.float32))
+    assert (ds["resim_ok"][ok] == 2).all() and (ds["resim_status"] == 1).all()
+
+
+def test_noise_makes_some_outcomes_uncertain_and_counts_are_consistent(reference):
+    ds = Dataset(reference)
+    ok = ds.status == 1
+    p, copies = ds["p_floor_sim"][ok], ds["resim_ok"][ok]
+    assert (copies == K).all(), "no copy of this tiny towel should fail"
+    # p is a count of K copies: a multiple of 1/K.
+    np.testing.assert_allclose(p * K, np.round(p * K), atol=1e-5)
+    assert ((p > 0) & (p < 1)).any(), "2 mm of noise should flip some of these 24 drops"
+    # Most copies keep their trial's label: the noise is small.
+    assert np.mean(np.abs(p - ds["floor"][ok])) < 0.5
+    assert ds.attrs["resim"]["k"] == K and ds.attrs["resim"]["sigma_mm"] == SIGMA_MM
+
+
+def test_two_workers_give_the_same_outcomes(dataset, reference, tmp_path):
+    out = copy_of(dataset, tmp_path)
+    resim(out, K, SIGMA_MM, workers=2, progress=False)
+    for name, values in redrops(reference).items():
+        np.testing.assert_array_equal(values, redrops(out)[name], err_msg=name)
+
+
+def test_generate_with_resim_equals_generate_then_resim(reference, tmp_path):
+    out = tmp_path / "onepass.zarr"
+    generate(tiny_config(seed=3), N, out, progress=False, resim=ResimSpec(K, SIGMA_MM))
+    for name, values in redrops(reference).items():
+        np.testing.assert_array_equal(values, redrops(out)[name], err_msg=name)
+
+
+KILL_IN_SECOND_SHARD = """
+import os, signal, sys
+from hangnet.cli import main
+from hangnet.data.dataset import DatasetWriter
+
+calls = []
+real = DatasetWriter.write_resim
+
+def write_then_die(self, start, outcomes):
+    calls.append(start)
+    if len(calls) < 2:
+        return real(self, start, outcomes)
+    self.group["p_floor_sim"][start : start + len(outcomes.ok)] = outcomes.p_floor
+    os.killpg(os.getpgid(0), signal.SIGKILL)
+
+DatasetWriter.write_resim = write_then_die
+sys.argv = ["hangnet", *sys.argv[1:]]
+main()
+"""
+
+
+def test_a_hard_killed_resim_resumes_to_the_uninterrupted_result(dataset, reference, tmp_path):
+    out = copy_of(dataset, tmp_path)
+    args = ["resim", str(out), "--k", str(K), "--sigma-mm", str(SIGMA_MM)]
+    killed = subprocess.run([sys.executable, "-c", KILL_IN_SECOND_SHARD, *args],
+                            start_new_session=True, capture_output=True)  # fmt: skip
+    assert killed.returncode == -signal.SIGKILL, killed.stderr.decode()[-2000:]
+    assert (redrops(out)["resim_status"] == 1).sum() == 8, "only the first shard should land"
+    res = subprocess.run([sys.executable, "-m", "hangnet.cli", *args], capture_output=True,
+                         text=True)  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    for name, values in redrops(reference).items():
+        np.testing.assert_array_equal(values, redrops(out)[name], err_msg=name)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--k", "0"], "--k must lie in 1..255"),
+        (["--sigma-mm", "-1"], "--sigma-mm must be zero or positive"),
+    ],
+)
+def test_bad_settings_are_one_line_errors(dataset, tmp_path, capsys, args, message):
+    out = copy_of(dataset, tmp_path)
+    code, _, err = run_cli(["resim", out, *args], capsys)
+    assert code == 1 and message in err and err.count("\n") == 1
+    assert "p_floor_sim" not in zarr.open_group(str(out), mode="r"), "nothing may be written"
+
+
+def test_a_resume_with_another_k_or_sigma_names_the_key(reference, tmp_path, capsys):
+    out = copy_of(reference, tmp_path)
+    code, _, err = run_cli(["resim", out, "--k", "5", "--sigma-mm", str(SIGMA_MM)], capsys)
+    assert code == 1 and "resim.k: 3 on disk vs 5 requested" in err
+    code, _, err = run_cli(["resim", out, "--k", str(K), "--sigma-mm", "0.5"], capsys)
+    assert code == 1 and "resim.sigma_mm: 2.0 on disk vs 0.5 requested" in err
+    np.testing.assert_array_equal(redrops(out)["resim_ok"], redrops(reference)["resim_ok"])
+
+
+def test_a_dataset_without_release_states_or_of_another_format_is_refused(dataset, tmp_path,
+                                                                         capsys):  # fmt: skip
+    no_verts = copy_of(dataset, tmp_path, "noverts.zarr")
+    subprocess.run(["rm", "-r", str(no_verts / "verts_release")], check=True)
+    code, _, err = run_cli(["resim", no_verts], capsys)
+    assert code == 1 and "no verts_release" in err
+    other = copy_of(dataset, tmp_path, "other.zarr")
+    zarr.open_group(str(other), mode="r+").attrs["hangnet_format"] = 99
+    code, _, err = run_cli(["resim", other], capsys)
+    assert code == 1 and "format 99" in err
+    for path in (no_verts, other):
+        assert "p_floor_sim" not in zarr.open_group(str(path), mode="r")
+
+
+def test_release_states_from_other_code_are_refused(dataset, tmp_path):
+    """A re-run that does not give the stored garment must not be dropped as if it did."""
+    out = copy_of(dataset, tmp_path)
+    group = zarr.open_group(str(out), mode="r+")
+    verts = group["verts_release"][:8]
+    group["verts_release"][:8] = verts + np.float16(0.01)
+    with pytest.raises(HangnetError, match="does not give the stored release states"):
+        resim(out, K, SIGMA_MM, progress=False)
+    assert (zarr.open_group(str(out), mode="r")["resim_status"][:] == 0).all()
