@@ -36,7 +36,7 @@ import torch
 
 from hangnet.models.nets import HANGnetClassify
 from hangnet.train.config import TrainConfig
-from hangnet.train.data import LoadedData, Split
+from hangnet.train.data import ArrayImages, LoadedData, Split
 from hangnet.train.trainer import Runner, batch_gradient, fit
 
 HW = (240, 240)
@@ -78,7 +78,7 @@ def train_images_per_s(
 
     def step():
         opt.zero_grad(set_to_none=True)
-        batch_gradient(run, split, cfg, (1.0, 1.0), idx)
+        batch_gradient(run, split, cfg, (1.0, 1.0), idx, split.images.read(idx))
         opt.step()
 
     step()  # warm-up (and compilation)
@@ -175,7 +175,7 @@ def random_split(n: int, rng: np.random.Generator) -> Split:
     floor = (rng.random(n) < 0.75).astype(np.uint8)  # the paper's class balance
     com = rng.random((n, 51, 3), dtype=np.float32)
     images = rng.random((n, *HW), dtype=np.float32)
-    return Split(np.arange(n), images, floor, com, com[:, 0])
+    return Split(np.arange(n), ArrayImages(images), floor, com, com[:, 0])
 
 
 def end_to_end(device: str, epochs: int) -> None:

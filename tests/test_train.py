@@ -41,9 +41,7 @@ def toy(tmp_path_factory):
 
 def test_overfits_32_samples_to_near_zero_loss(toy, tmp_path):
     data = load_splits(toy, ("train",))
-    few = data.splits["train"]
-    idx = np.arange(32)
-    few = type(few)(few.index[idx], few.images[idx], few.floor[idx], few.com[idx], few.pin_xyz[idx])
+    few = data.splits["train"].subset(np.arange(32))
     assert 0 < few.floor.sum() < 32  # both classes among the 32
     data.splits = {"train": few, "val": few}
     cfg = TrainConfig.for_task("classification", epochs=15, batch_size=4, lr=1e-3, l2=0.0)
@@ -63,7 +61,8 @@ def test_micro_batches_give_the_whole_batch_loss_and_gradient(toy, task):
         cfg = TrainConfig.for_task(task, batch_size=16, micro_batch=piece, bf16=False)
         torch.manual_seed(0)
         run = Runner(build(ARCHITECTURE_FOR_TASK[task], (32, 32)), cfg, torch.device("cpu"))
-        loss, sq = batch_gradient(run, split, cfg, balanced_class_weights(split.floor), idx)
+        weights = balanced_class_weights(split.floor)
+        loss, sq = batch_gradient(run, split, cfg, weights, idx, split.images.read(idx))
         results[piece] = loss, sq, [p.grad.clone() for p in run.net.parameters()]
     whole_loss, whole_sq, whole_grads = results[16]
     assert whole_loss > 0 and (whole_sq > 0) == (task == "regression")

@@ -30,7 +30,7 @@ from hangnet.eval.metrics import (
     regression_errors,
 )
 from hangnet.models.files import META, Model, load_model, update_metrics
-from hangnet.train.data import load_splits, require_nonempty
+from hangnet.train.data import in_order, load_splits, require_nonempty
 
 PAPER_TABLE_1 = {  # paper, Table 1: 3000 test items
     "hanged": {"precision": 0.51, "recall": 0.32, "f1": 0.39, "support": 819},
@@ -78,7 +78,7 @@ def evaluate(dataset: str | Path, model_dirs: list[Path], out: str | Path) -> Pa
         trained_on = model.meta.get("dataset", {}).get("content_hash")
         if trained_on != data.content_hash:
             notes.append(f"`{name}` was trained on another dataset (content hash differs).")
-        pred = model.predict_preprocessed(test.images)
+        pred = predict_split(model, test)
         test_metrics = {}
         if "p_floor" in pred:
             m = classification_metrics(test.floor, pred["p_floor"])
@@ -121,6 +121,15 @@ def evaluate(dataset: str | Path, model_dirs: list[Path], out: str | Path) -> Pa
     (out / "metrics.json").write_text(json.dumps(summary, indent=2) + "\n")
     (out / "report.md").write_text(markdown(summary, notes))
     return out
+
+
+def predict_split(model: Model, split) -> dict[str, np.ndarray]:
+    """A model's outputs for every sample of a split, reading the images block by block."""
+    parts: dict[str, list] = {}
+    for _, images in in_order(split):
+        for key, value in model.predict_preprocessed(images).items():
+            parts.setdefault(key, []).append(value)
+    return {key: np.concatenate(values) for key, values in parts.items()}
 
 
 def small_support_notes(name: str, m: dict, minimum: int = 30) -> list[str]:

@@ -1,15 +1,22 @@
-"""A dataset's splits, loaded into memory once and preprocessed.
+"""A dataset's splits for training and evaluation, streamed from Zarr.
 
-Training reads every image ten times or more; re-reading and decompressing
-Zarr chunks per batch would cost more than the network. 9,600 images of
-240 x 240 float32 take 2.2 GB, which fits. One pass over the arrays both
-extracts the splits and hashes the content, so a model can name exactly the
-data it was trained on.
+Labels (floor, CoM trajectories, pins, re-drop probabilities) are small and
+held in memory; images are read from the Zarr array as they are needed, a
+block of chunks at a time, so memory stays flat whatever the dataset's size
+(100,000 images of 240 x 240 would be 23 GB as float32). An epoch visits the
+samples in a chunk-local random order (`epoch_order`): Zarr decompresses
+whole chunks, so a fully random order would decompress a chunk per image.
+The next block is read in a background thread while the current one trains.
+
+Loading a split also hashes the arrays a model's result depends on, in one
+streamed pass, so a model can name exactly the data it was trained on.
 """
 
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,21 +28,125 @@ from hangnet.data.split import SPLIT_NAMES, split_indices
 from hangnet.errors import HangnetError
 
 HASHED = ("depth_mm", "com", "floor", "status", "split")  # what a model's result depends on
-BLOCK = 512  # samples per read: a multiple of any chunk length the generator writes
+HASH_BLOCK = 1024  # samples per read while hashing
+# Chunks whose samples are shuffled together in an epoch: 16 chunks of 64 are
+# 1,024 images (118 MB of uint16 at 240 x 240) in memory at a time, twice
+# that with the next block being read.
+BLOCK_CHUNKS = 16
+
+
+class ArrayImages:
+    """Images already in memory: float32 [N, H, W] in [0, 1], one per split position."""
+
+    def __init__(self, images: np.ndarray, chunk: int = 64):
+        self.images, self.chunk = images, chunk
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+    def chunk_ids(self) -> np.ndarray:
+        return np.arange(len(self.images)) // self.chunk
+
+    def read(self, positions: np.ndarray) -> np.ndarray:
+        return self.images[positions]
+
+
+class ZarrImages:
+    """A split's images in a dataset's `depth_mm` array, preprocessed as they are read."""
+
+    def __init__(self, array, index: np.ndarray):
+        self.array, self.index = array, index
+        self.chunk = array.chunks[0]
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def chunk_ids(self) -> np.ndarray:
+        """The dataset chunk of each split position."""
+        return self.index // self.chunk
+
+    def read(self, positions: np.ndarray) -> np.ndarray:
+        """Preprocessed images of split positions (ascending), reading each chunk once."""
+        wanted = self.index[positions]
+        out = []
+        for chunk in np.unique(wanted // self.chunk):
+            start = int(chunk) * self.chunk
+            block = self.array[start : start + self.chunk]
+            inside = wanted[(wanted >= start) & (wanted < start + self.chunk)] - start
+            out.append(preprocess_depth(block[inside]))
+        return np.concatenate(out) if out else np.zeros((0, *self.array.shape[1:]), np.float32)
 
 
 @dataclass
 class Split:
-    """One split in memory: preprocessed images and the labels the tasks need."""
+    """One split: its labels in memory, its images read on demand."""
 
-    index: np.ndarray  # sample indices in the dataset
-    images: np.ndarray  # float32 [N, H, W] in [0, 1]
+    index: np.ndarray  # sample indices in the dataset, ascending
+    images: ArrayImages | ZarrImages
     floor: np.ndarray  # uint8 [N]
     com: np.ndarray  # float32 [N, 51, 3]
     pin_xyz: np.ndarray  # float32 [N, 3]
+    p_floor_sim: np.ndarray | None = None  # float32 [N], where the dataset has re-drops
 
     def __len__(self) -> int:
         return len(self.index)
+
+    def subset(self, positions: np.ndarray) -> Split:
+        """The split's samples at `positions`, images loaded into memory."""
+        positions = np.sort(np.asarray(positions))
+        sim = None if self.p_floor_sim is None else self.p_floor_sim[positions]
+        return Split(self.index[positions], ArrayImages(self.images.read(positions)),
+                     self.floor[positions], self.com[positions], self.pin_xyz[positions],
+                     sim)  # fmt: skip
+
+
+def epoch_order(split: Split, seed: int, epoch: int) -> np.ndarray:
+    """Split positions in epoch `epoch`'s order: chunk-local, random, reproducible.
+
+    The chunks are shuffled, then cut into blocks of BLOCK_CHUNKS; the
+    samples of each block are shuffled together. All draws come from
+    `default_rng([seed, epoch])`.
+    """
+    rng = np.random.default_rng([seed, epoch])
+    chunk_of = split.images.chunk_ids()
+    chunks = rng.permutation(np.unique(chunk_of))
+    order = []
+    for start in range(0, len(chunks), BLOCK_CHUNKS):
+        members = np.flatnonzero(np.isin(chunk_of, chunks[start : start + BLOCK_CHUNKS]))
+        order.append(rng.permutation(members))
+    return np.concatenate(order) if order else np.zeros(0, np.int64)
+
+
+def batches(split: Split, order: np.ndarray, batch_size: int) -> Iterator[tuple]:
+    """(positions, images) for consecutive batches of `order`, positions ascending.
+
+    Images are read a block of batches at a time (as many samples as
+    BLOCK_CHUNKS chunks hold), the next block in a background thread.
+    """
+    block = max(batch_size, BLOCK_CHUNKS * getattr(split.images, "chunk", 64))
+    block -= block % batch_size
+    starts = range(0, len(order), block)
+
+    def load(start):
+        positions = order[start : start + block]
+        ascending = np.sort(positions)
+        images = split.images.read(ascending)
+        return positions, dict(zip(ascending.tolist(), images))
+
+    with ThreadPoolExecutor(1) as reader:
+        pending = reader.submit(load, 0) if len(order) else None
+        for start in starts:
+            positions, images = pending.result()
+            if start + block < len(order):
+                pending = reader.submit(load, start + block)
+            for b in range(0, len(positions), batch_size):
+                idx = np.sort(positions[b : b + batch_size])
+                yield idx, np.stack([images[i] for i in idx.tolist()])
+
+
+def in_order(split: Split, size: int = 512) -> Iterator[tuple]:
+    """(positions, images) over the whole split in index order, `size` at a time."""
+    return batches(split, np.arange(len(split)), size)
 
 
 @dataclass
@@ -60,32 +171,39 @@ class LoadedData:
         }
 
 
-def load_splits(path: str | Path, names: tuple[str, ...] = ("train", "val", "test")) -> LoadedData:
-    """Read the named splits of a split dataset (refusing one without a split)."""
-    ds = Dataset(path)
-    indices = {name: split_indices(ds, name) for name in names}
-    group = ds.group
-    n = len(ds)
+def content_hash(ds: Dataset) -> str:
+    """SHA-256 of the arrays in HASHED, read HASH_BLOCK samples at a time."""
     digest = hashlib.sha256()
-    images = {name: [] for name in names}
-    for start in range(0, n, BLOCK):
-        stop = min(n, start + BLOCK)
-        block = {key: group[key][start:stop] for key in HASHED}
+    for start in range(0, len(ds), HASH_BLOCK):
         for key in HASHED:
             digest.update(key.encode())
-            digest.update(np.ascontiguousarray(block[key]).tobytes())
-        for name, idx in indices.items():
-            inside = idx[(idx >= start) & (idx < stop)] - start
-            images[name].append(preprocess_depth(block["depth_mm"][inside]))
+            block = ds.group[key][start : start + HASH_BLOCK]
+            digest.update(np.ascontiguousarray(block).tobytes())
+    return digest.hexdigest()
+
+
+def load_splits(path: str | Path, names: tuple[str, ...] = ("train", "val", "test")) -> LoadedData:
+    """The named splits of a split dataset (refusing one without a split)."""
+    ds = Dataset(path)
+    indices = {name: split_indices(ds, name) for name in names}
     com, floor, pin = ds["com"], ds["floor"], ds["pin_xyz"]
+    sim = ds["p_floor_sim"] if "p_floor_sim" in ds.group else None
+    depth = ds.group["depth_mm"]
     splits = {
-        name: Split(idx, np.concatenate(images[name]), floor[idx], com[idx], pin[idx])
+        name: Split(
+            idx,
+            ZarrImages(depth, idx),
+            floor[idx],
+            com[idx],
+            pin[idx],
+            None if sim is None else sim[idx],
+        )  # fmt: skip
         for name, idx in indices.items()
     }
-    h, w = group["depth_mm"].shape[1:]
+    h, w = depth.shape[1:]
     return LoadedData(
         path=Path(path).resolve(),
-        content_hash=digest.hexdigest(),
+        content_hash=content_hash(ds),
         input_hw=(int(h), int(w)),
         n_frames=int(ds.attrs["n_frames"]),
         frame_dt_s=float(ds.attrs["frame_dt_s"]),

@@ -26,7 +26,15 @@ from hangnet.errors import HangnetError
 from hangnet.models.files import save_model
 from hangnet.models.nets import ARCHITECTURE_FOR_TASK, build
 from hangnet.train.config import TrainConfig
-from hangnet.train.data import LoadedData, Split, load_splits, require_nonempty
+from hangnet.train.data import (
+    LoadedData,
+    Split,
+    batches,
+    epoch_order,
+    in_order,
+    load_splits,
+    require_nonempty,
+)
 from hangnet.train.losses import (
     balanced_class_weights,
     l2_penalty,
@@ -92,19 +100,20 @@ class Runner:
             return self.net(x)
 
     @torch.no_grad()
-    def outputs(self, images: np.ndarray) -> dict[str, torch.Tensor]:
+    def outputs(self, split: Split) -> dict[str, torch.Tensor]:
         """Raw outputs for a whole split, in eval batches, on the CPU in float32."""
         self.net.eval()
         parts: dict[str, list] = {}
-        for start in range(0, len(images), self.eval_batch):
-            for key, value in self(images[start : start + self.eval_batch]).items():
-                parts.setdefault(key, []).append(value.float().cpu())
+        for _, images in in_order(split):
+            for start in range(0, len(images), self.eval_batch):
+                for key, value in self(images[start : start + self.eval_batch]).items():
+                    parts.setdefault(key, []).append(value.float().cpu())
         self.net.train()
         return {key: torch.cat(values) for key, values in parts.items()}
 
 
 def validation_metrics(run: Runner, split: Split, cfg: TrainConfig, class_weights) -> dict:
-    out = run.outputs(split.images)
+    out = run.outputs(split)
     tgt = targets(split, cfg, slice(None))
     metrics = {"val_loss": float(data_loss(out, tgt, cfg, class_weights))}
     if "com" in out:
@@ -126,8 +135,9 @@ def validation_metrics(run: Runner, split: Split, cfg: TrainConfig, class_weight
     return metrics
 
 
-def batch_gradient(run, split, cfg, class_weights, idx: np.ndarray) -> tuple[float, float]:
-    """Backpropagate one batch's loss in pieces of `run.micro_batch` images.
+def batch_gradient(run, split, cfg, class_weights, idx, images) -> tuple[float, float]:
+    """Backpropagate one batch's loss (split positions `idx`, their `images`) in pieces
+    of `run.micro_batch` images.
 
     Every loss is a mean over the batch, so the pieces' means weighted by
     their share of the batch sum to the batch's loss, and their gradients to
@@ -138,7 +148,7 @@ def batch_gradient(run, split, cfg, class_weights, idx: np.ndarray) -> tuple[flo
     loss_sum, sq_sum = 0.0, 0.0
     for start in range(0, len(idx), run.micro_batch):
         piece = idx[start : start + run.micro_batch]
-        out = run(split.images[piece])
+        out = run(images[start : start + run.micro_batch])
         tgt = {k: v.to(run.device) for k, v in targets(split, cfg, piece).items()}
         share = len(piece) / len(idx)
         loss = data_loss(out, tgt, cfg, class_weights) * share
@@ -155,21 +165,21 @@ def batch_gradient(run, split, cfg, class_weights, idx: np.ndarray) -> tuple[flo
 
 def train_epoch(run, opt, split, cfg, class_weights, epoch, progress) -> dict:
     n = len(split)
-    order = np.random.default_rng([cfg.seed, epoch]).permutation(n)
     total = {"loss": 0.0, "sq": 0.0}
     t0 = time.perf_counter()
     bar = tqdm(total=n, unit="img", desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress,
                leave=False, dynamic_ncols=True)  # fmt: skip
-    for start in range(0, n, cfg.batch_size):
-        idx = np.sort(order[start : start + cfg.batch_size])
+    seen = 0
+    for idx, images in batches(split, epoch_order(split, cfg.seed, epoch), cfg.batch_size):
         opt.zero_grad(set_to_none=True)
-        loss, sq_err = batch_gradient(run, split, cfg, class_weights, idx)
+        loss, sq_err = batch_gradient(run, split, cfg, class_weights, idx, images)
         opt.step()
         total["loss"] += loss * len(idx)
         total["sq"] += sq_err * len(idx)
+        seen += len(idx)
         bar.update(len(idx))
         bar.set_postfix(loss=f"{loss:.4f}",
-                        img_s=f"{(start + len(idx)) / (time.perf_counter() - t0):.0f}")  # fmt: skip
+                        img_s=f"{seen / (time.perf_counter() - t0):.0f}")  # fmt: skip
     bar.close()
     seconds = time.perf_counter() - t0
     record = {"epoch": epoch + 1, "train_loss": total["loss"] / n, "seconds": seconds,
