@@ -80,7 +80,7 @@ def test_model_directory_records_what_made_it(toy, tmp_path):
     meta = json.loads((tmp_path / "m" / "model.json").read_text())
     assert meta["architecture"] == "HANGnet_classify" and meta["task"] == "classification"
     assert meta["input_hw"] == [32, 32] and meta["parameters"] == 18704 + (128 + 1) * 300 + 301
-    assert meta["training"]["l2"] == 0.01 and meta["training"]["lr"] == 1e-3
+    assert meta["training"]["l2"] == 0.001 and meta["training"]["lr"] == 1e-3
     assert meta["dataset"]["content_hash"] == load_splits(toy, ("val",)).content_hash
     assert meta["preprocessing"]["function"] == "hangnet.data.preprocess.preprocess_depth"
     assert len(meta["history"]) == 3 and 1 <= meta["selected_epoch"] <= 3

@@ -227,6 +227,15 @@ def train(
     dataset: Path,
     task: str = typer.Option(..., "--task", help="classification, regression or multi"),
     out: Path = typer.Option(..., "--out", help="Model directory (a sweep: a folder of t*/)"),
+    recipe: str = typer.Option(
+        "paper", "--recipe", help="paper (the paper's nets and training) or res (HANGres, multi)"
+    ),
+    soft_labels: bool = typer.Option(
+        None, "--soft-labels/--hard-labels", help="Train on p_floor_sim (needs hangnet resim)"
+    ),
+    mirror: str = typer.Option(
+        None, "--mirror", help="auto, on or off: flip images where the setup is mirror-symmetric"
+    ),
     epochs: int = typer.Option(None, "--epochs", help="Epochs (default 10, paper 4.1.1)"),
     batch_size: int = typer.Option(None, "--batch-size", help="Batch size (default 32)"),
     lr: float = typer.Option(None, "--lr", help="Adam learning rate (default 1e-4)"),
@@ -237,7 +246,7 @@ def train(
     time_step: int = typer.Option(None, "--time-step", help="Regression: frame (default 50)"),
     sweep: bool = typer.Option(False, "--sweep", help="Regression: one model per t=0,10,..,50"),
     all_steps: bool = typer.Option(False, "--all-steps", help="Regression: sweep all 51 steps"),
-    l2: float = typer.Option(None, "--l2", help="L2 strength (classification default 0.01)"),
+    l2: float = typer.Option(None, "--l2", help="L2 strength (classification default 0.001)"),
     channels_last: bool = typer.Option(
         True,
         "--channels-last/--no-channels-last",
@@ -250,7 +259,7 @@ def train(
     threads: int = typer.Option(0, "--threads", help="CPU threads (0: all cores)"),
 ) -> None:
     """Train HANGnet (regression), HANGnet_classify or the multi-head net; resumes if killed."""
-    from hangnet.models.nets import ARCHITECTURE_FOR_TASK, parameter_report
+    from hangnet.models.nets import parameter_report
     from hangnet.train.config import TrainConfig
     from hangnet.train.trainer import train as run
     from hangnet.train.trainer import train_sweep
@@ -259,13 +268,15 @@ def train(
         raise HangnetError("--sweep and --all-steps apply to --task regression only")
     if (sweep or all_steps) and time_step is not None:
         raise HangnetError("give --time-step or --sweep/--all-steps, not both")
-    cfg = TrainConfig.for_task(task, epochs=epochs, batch_size=batch_size, lr=lr, seed=seed,
-                               time_step=time_step, l2=l2, channels_last=channels_last,
-                               bf16=bf16, micro_batch=micro_batch)  # fmt: skip
+    cfg = TrainConfig.for_task(task, recipe, epochs=epochs, batch_size=batch_size, lr=lr,
+                               seed=seed, time_step=time_step, l2=l2, channels_last=channels_last,
+                               bf16=bf16, micro_batch=micro_batch, soft_labels=soft_labels,
+                               mirror=mirror)  # fmt: skip
     from hangnet.data.dataset import Dataset
 
     cam = Dataset(dataset).attrs["camera"]
-    typer.echo(parameter_report(ARCHITECTURE_FOR_TASK[task], (cam["height"], cam["width"])))
+    params = cfg.architecture_params(mirror=False)
+    typer.echo(parameter_report(cfg.architecture_name(), (cam["height"], cam["width"]), **params))
     if sweep or all_steps:
         steps = list(range(51)) if all_steps else [0, 10, 20, 30, 40, 50]
         dirs = train_sweep(dataset, out, steps, cfg, device, threads or None)

@@ -165,7 +165,9 @@ def load_model(directory: str | Path) -> Model:
         state = load_file(str(weights))
     except (SafetensorError, OSError) as exc:
         raise HangnetError(f"{weights}: unreadable ({exc})") from None
-    net = build(meta["architecture"], tuple(meta["input_hw"]))
+    net = build(
+        meta["architecture"], tuple(meta["input_hw"]), **meta.get("architecture_params", {})
+    )
     _check_state(net, state, directory)
     net.load_state_dict(state)
     return Model(net, meta, directory)

@@ -65,7 +65,14 @@ class Trunk(nn.Module):
         self.dense = nn.Sequential(nn.Linear(32 * (h // 16) * (w // 16), hidden), nn.ELU())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.dense(self.features(x))
+        # The first convolution runs in float32 even under bf16 autocast:
+        # bfloat16 would round a depth of 1-2 m to 7.8 mm steps (see HANGres).
+        first, *rest = self.features
+        with torch.autocast(x.device.type, enabled=False):
+            x = first(x.float())
+        for layer in rest:
+            x = layer(x)
+        return self.dense(x)
 
 
 class HANGnet(nn.Module):
@@ -119,20 +126,105 @@ class HANGnetMulti(nn.Module):
         }
 
 
+# --- beyond the paper -----------------------------------------------------------
+
+
+class ResBlock(nn.Module):
+    """Two 3x3 convolutions with batch norm; a 1x1 projection where the shape changes."""
+
+    def __init__(self, c_in: int, c_out: int, stride: int):
+        super().__init__()
+        self.conv1 = nn.Conv2d(c_in, c_out, 3, stride, 1, bias=False)
+        self.bn1 = nn.BatchNorm2d(c_out)
+        self.conv2 = nn.Conv2d(c_out, c_out, 3, 1, 1, bias=False)
+        self.bn2 = nn.BatchNorm2d(c_out)
+        self.shortcut = nn.Identity()
+        if stride != 1 or c_in != c_out:
+            self.shortcut = nn.Sequential(nn.Conv2d(c_in, c_out, 1, stride, bias=False),
+                                          nn.BatchNorm2d(c_out))  # fmt: skip
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = torch.relu(self.bn1(self.conv1(x)))
+        return torch.relu(self.bn2(self.conv2(y)) + self.shortcut(x))
+
+
+class HANGres(nn.Module):
+    """Beyond the paper: a residual CNN for the whole trajectory and P(floor) at once.
+
+        area downsample by `downsample` (an average over d x d pixels)
+        stem: conv 3x3 x w + batch norm, in float32
+        4 residual blocks of stride 2: 2w, 4w, 8w, 16w channels
+        1x1 conv to 32 channels, flatten (where things are matters), dense 256
+        heads: trajectory 51 x 3 (linear) and the logit of P(floor)
+
+    The stem runs in float32 even under bf16 autocast: bfloat16 has 8 bits
+    of mantissa, so a depth of 1-2 m (0.5-1 after preprocessing) would be
+    rounded to 7.8 mm steps, while the pin's offset across the bar, which
+    decides many drops, has a spread of 10 mm.
+
+    With `mirror`, evaluation averages each image's outputs with those of
+    its left-right flip, read back as the mirror trial's (Y negated). That is
+    exact only where the setup is mirror-symmetric as the camera sees it
+    (`sim.symmetry.image_mirror`); training then also flips images at random.
+    """
+
+    task = "multi"
+
+    def __init__(self, input_hw: tuple[int, int], width: int = 16, downsample: int = 2,
+                 mirror: bool = False):  # fmt: skip
+        super().__init__()
+        h, w = input_hw[0] // downsample, input_hw[1] // downsample
+        if h < 16 or w < 16:
+            raise ValueError(f"input {input_hw} downsampled by {downsample} is under 16x16")
+        self.mirror = mirror
+        self.downsample = nn.AvgPool2d(downsample) if downsample > 1 else nn.Identity()
+        self.stem = nn.Sequential(nn.Conv2d(1, width, 3, 1, 1, bias=False), nn.BatchNorm2d(width))
+        blocks, c = [], width
+        for _ in range(4):
+            blocks.append(ResBlock(c, 2 * c, 2))
+            c, h, w = 2 * c, (h + 1) // 2, (w + 1) // 2
+        self.blocks = nn.Sequential(*blocks)
+        self.reduce = nn.Sequential(nn.Conv2d(c, 32, 1, bias=False), nn.BatchNorm2d(32),
+                                    nn.ReLU(), nn.Flatten())  # fmt: skip
+        self.dense = nn.Sequential(nn.Linear(32 * h * w, 256), nn.ReLU(), nn.Dropout(0.2))
+        self.trajectory_head = nn.Linear(256, N_FRAMES * 3)
+        self.floor_head = nn.Linear(256, 1)
+
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        with torch.autocast(x.device.type, enabled=False):
+            x = torch.relu(self.stem(self.downsample(x.float())))
+        return self.dense(self.reduce(self.blocks(x)))
+
+    def heads(self, z: torch.Tensor) -> dict[str, torch.Tensor]:
+        return {"trajectory": self.trajectory_head(z).view(-1, N_FRAMES, 3),
+                "floor_logit": self.floor_head(z).squeeze(1)}  # fmt: skip
+
+    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        if self.training or not self.mirror:
+            return self.heads(self.features(x))
+        n = x.shape[0]
+        out = self.heads(self.features(torch.cat([x, x.flip(-1)])))
+        flipped = out["trajectory"][n:] * out["trajectory"].new_tensor([1.0, -1.0, 1.0])
+        return {"trajectory": (out["trajectory"][:n] + flipped) / 2,
+                "floor_logit": (out["floor_logit"][:n] + out["floor_logit"][n:]) / 2}  # fmt: skip
+
+
 ARCHITECTURES: dict[str, type[nn.Module]] = {
     "HANGnet": HANGnet,
     "HANGnet_classify": HANGnetClassify,
     "HANGnet_multi": HANGnetMulti,
+    "HANGres": HANGres,
 }
 ARCHITECTURE_FOR_TASK = {"regression": "HANGnet", "classification": "HANGnet_classify",
                          "multi": "HANGnet_multi"}  # fmt: skip
 
 
-def build(architecture: str, input_hw: tuple[int, int]) -> nn.Module:
+def build(architecture: str, input_hw: tuple[int, int], **params) -> nn.Module:
+    """The named network for images of `input_hw`; `params` are its own (HANGres: width, ...)."""
     if architecture not in ARCHITECTURES:
         known = ", ".join(ARCHITECTURES)
         raise ValueError(f"unknown architecture {architecture!r}: one of {known}")
-    return ARCHITECTURES[architecture](tuple(input_hw))
+    return ARCHITECTURES[architecture](tuple(input_hw), **params)
 
 
 def probabilities(outputs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -147,9 +239,9 @@ def count_parameters(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters() if p.requires_grad)
 
 
-def parameter_report(architecture: str, input_hw: tuple[int, int]) -> str:
+def parameter_report(architecture: str, input_hw: tuple[int, int], **params) -> str:
     """'HANGnet at 240x240: 2,179,907 parameters (paper: 2,100,707, +79,200)'."""
-    n = count_parameters(build(architecture, input_hw))
+    n = count_parameters(build(architecture, input_hw, **params))
     line = f"{architecture} at {input_hw[0]}x{input_hw[1]}: {n:,} parameters"
     paper = PAPER_PARAMETERS.get(architecture)
     if paper:

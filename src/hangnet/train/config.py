@@ -13,6 +13,7 @@ from hangnet.errors import HangnetError
 from hangnet.train.losses import L2_STRENGTH, REGRESSION_WEIGHTS
 
 TASKS = ("classification", "regression", "multi")
+RECIPES = ("paper", "res")
 
 
 @dataclass(frozen=True)
@@ -24,8 +25,30 @@ class TrainConfig:
     seed: int = 0
     time_step: int | None = None  # regression: the frame whose CoM is predicted
     loss_weights: tuple[float, float, float] = REGRESSION_WEIGHTS  # eq. 1
-    l2: float = 0.0  # classification: 0.01 (paper, 4.2.1)
+    # Classification: 0.001, the paper's published training code (its text says
+    # 0.01, which stops learning: docs/models.md).
+    l2: float = 0.0
     floor_loss_weight: float = 1.0  # multi: BCE weight beside the trajectory loss
+    trajectory_weight: float = 1.0  # multi: eq. 1's weight beside the BCE
+    # The network: None is the paper's for the task; "HANGres" with its width
+    # and downsampling (models/nets.py).
+    architecture: str | None = None
+    width: int = 16
+    downsample: int = 2
+    optimizer: str = "adam"  # the paper's Adam, or "adamw" (decoupled weight decay)
+    weight_decay: float = 0.0  # adamw only
+    # "constant" (the paper), or "onecycle": the rate rises for the first 20 %
+    # of the steps to `lr`, then falls along a cosine to nearly 0.
+    schedule: str = "constant"
+    # "balanced" (the paper: N / (2 N_c) per class), or "none": plain BCE,
+    # whose probabilities are calibrated.
+    class_weights: str = "balanced"
+    # "off", or "on": flip each training image left to right at random, its
+    # targets mirrored, and average each test image with its flip. Valid
+    # only where the setup is mirror-symmetric as the camera sees it
+    # (sim/symmetry.py); "auto" decides that from the dataset's config.
+    mirror: str = "off"
+    soft_labels: bool = False  # BCE against the dataset's p_floor_sim, not the label
     select: str = "last"  # "best_val": keep the epoch with the lowest validation loss
     # NHWC: the same float32 arithmetic, 2-2.5x faster on the CPU (docs/models.md).
     channels_last: bool = True
@@ -40,10 +63,17 @@ class TrainConfig:
     micro_batch: int = 0
 
     @staticmethod
-    def for_task(task: str, **overrides) -> TrainConfig:
-        """The paper's settings for a task, with `overrides` (None values ignored)."""
+    def for_task(task: str, recipe: str = "paper", **overrides) -> TrainConfig:
+        """A recipe's settings for a task, with `overrides` (None values ignored).
+
+        "paper": the paper's networks and training (sections 3 and 4).
+        "res": HANGres, trajectory and P(floor) together (task multi only),
+        trained as measured best on the 2-core CPU (docs/models.md).
+        """
         if task not in TASKS:
             raise HangnetError(f"unknown task {task!r}: use one of {', '.join(TASKS)}")
+        if recipe not in RECIPES:
+            raise HangnetError(f"unknown recipe {recipe!r}: use one of {', '.join(RECIPES)}")
         defaults: dict = {"task": task}
         if task == "regression":
             defaults["time_step"] = 50  # the last frame: hanged or floor
@@ -51,6 +81,10 @@ class TrainConfig:
             defaults |= {"l2": L2_STRENGTH, "select": "best_val"}  # paper, 4.2.1
         if task == "multi":
             defaults["select"] = "best_val"
+        if recipe == "res":
+            if task != "multi":
+                raise HangnetError("--recipe res trains the multi task: use --task multi")
+            defaults |= RES_RECIPE
         defaults |= {k: v for k, v in overrides.items() if v is not None}
         cfg = TrainConfig(**defaults)
         cfg.check()
@@ -65,6 +99,20 @@ class TrainConfig:
             raise HangnetError(f"--lr must be positive (got {self.lr})")
         if self.select not in ("last", "best_val"):
             raise HangnetError(f"select must be 'last' or 'best_val' (got {self.select!r})")
+        for key, allowed in (("optimizer", ("adam", "adamw")),
+                             ("schedule", ("constant", "onecycle")),
+                             ("class_weights", ("balanced", "none")),
+                             ("mirror", ("off", "on", "auto"))):  # fmt: skip
+            value = getattr(self, key)
+            if value not in allowed:
+                flag = key.replace("_", "-")
+                raise HangnetError(f"--{flag} must be one of {', '.join(allowed)} (got {value!r})")
+        if self.architecture is not None and self.architecture != "HANGres":
+            raise HangnetError(f"unknown architecture {self.architecture!r}: HANGres, or none")
+        if self.architecture == "HANGres" and self.task != "multi":
+            raise HangnetError("HANGres predicts the trajectory and P(floor): use --task multi")
+        if self.width <= 0 or self.downsample <= 0:
+            raise HangnetError("--width and --downsample must be positive")
         if self.task == "regression":
             if self.time_step is None or not 0 <= self.time_step < n_frames:
                 raise HangnetError(
@@ -72,6 +120,17 @@ class TrainConfig:
                 )
         elif self.time_step is not None:
             raise HangnetError(f"--time-step applies to regression only, not {self.task}")
+
+    def architecture_name(self) -> str:
+        from hangnet.models.nets import ARCHITECTURE_FOR_TASK
+
+        return self.architecture or ARCHITECTURE_FOR_TASK[self.task]
+
+    def architecture_params(self, mirror: bool) -> dict:
+        """What `models.nets.build` needs beyond the input size."""
+        if self.architecture_name() != "HANGres":
+            return {}
+        return {"width": self.width, "downsample": self.downsample, "mirror": mirror}
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -84,3 +143,21 @@ class TrainConfig:
         values = {k: v for k, v in d.items() if k in known}
         values["loss_weights"] = tuple(values.get("loss_weights", REGRESSION_WEIGHTS))
         return TrainConfig(**values)
+
+
+# The "res" recipe (docs/models.md, "HANGres"): batch norm over whole batches
+# of 64 (so no micro-batches), AdamW with a one-cycle schedule, calibrated
+# plain BCE, mirrored images where the setup allows them.
+RES_RECIPE = {
+    "architecture": "HANGres",
+    "epochs": 12,
+    "batch_size": 64,
+    "micro_batch": 64,
+    "lr": 2e-3,
+    "optimizer": "adamw",
+    "weight_decay": 0.05,
+    "schedule": "onecycle",
+    "class_weights": "none",
+    "mirror": "auto",
+    "trajectory_weight": 100.0,
+}

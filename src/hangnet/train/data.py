@@ -158,6 +158,8 @@ class LoadedData:
     frame_dt_s: float
     split_seed: int | None
     splits: dict[str, Split]
+    # Whether a flipped image is the image of the mirror trial (sim/symmetry.py).
+    mirror_symmetric: bool = False
 
     def describe(self) -> dict:
         return {
@@ -209,7 +211,16 @@ def load_splits(path: str | Path, names: tuple[str, ...] = ("train", "val", "tes
         frame_dt_s=float(ds.attrs["frame_dt_s"]),
         split_seed=ds.attrs.get("split_seed"),
         splits=splits,
+        mirror_symmetric=image_mirror_symmetric(ds),
     )
+
+
+def image_mirror_symmetric(ds: Dataset) -> bool:
+    from hangnet.sim.garment import build_garment
+    from hangnet.sim.symmetry import image_mirror
+
+    cfg = ds.config
+    return image_mirror(cfg, build_garment(cfg.garment, cfg.material))
 
 
 def require_nonempty(data: LoadedData, name: str) -> Split:

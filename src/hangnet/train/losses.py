@@ -9,10 +9,11 @@ sample's BCE is multiplied by its class's weight N / (2 N_c) (the 'balanced'
 weights: both classes then carry equal total weight), then averaged over the
 batch, which is what Keras' `class_weight` does.
 
-L2 of strength 0.01 (paper, 4.2.1) in Keras is `kernel_regularizer=l2(0.01)`:
-0.01 * sum(w^2) over every conv and dense kernel (not the biases), added to
+L2 of strength 0.001 (the paper's published training code; its text, 4.2.1,
+says 0.01, which stops learning) in Keras is `kernel_regularizer=l2(0.001)`:
+0.001 * sum(w^2) over every conv and dense kernel (not the biases), added to
 the loss. We add exactly that term. Through Adam this equals
-`torch.optim.Adam(weight_decay=0.02)` on the kernels only (Adam's weight_decay
+`torch.optim.Adam(weight_decay=0.002)` on the kernels only (Adam's weight_decay
 adds wd * w to the gradient, the gradient of wd/2 * w^2); AdamW's decoupled
 decay would be a different regulariser.
 """
@@ -25,7 +26,7 @@ import torch.nn.functional as F
 from torch import nn
 
 REGRESSION_WEIGHTS = (0.033, 0.033, 0.33)
-L2_STRENGTH = 0.01
+L2_STRENGTH = 0.001  # the paper's published code; its text says 0.01
 
 
 def weighted_squared_error(

@@ -19,12 +19,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from tqdm import tqdm
 
 from hangnet.data.dataset import config_difference
 from hangnet.errors import HangnetError
 from hangnet.models.files import save_model
-from hangnet.models.nets import ARCHITECTURE_FOR_TASK, build
+from hangnet.models.nets import build
 from hangnet.train.config import TrainConfig
 from hangnet.train.data import (
     LoadedData,
@@ -58,25 +59,41 @@ def pick_device(device: str) -> torch.device:
     return torch.device(device)
 
 
-def targets(split: Split, cfg: TrainConfig, idx: np.ndarray | slice) -> dict[str, torch.Tensor]:
-    """The tensors a task's loss compares the outputs with."""
+MIRROR_Y = torch.tensor([1.0, -1.0, 1.0])  # a trial reflected in the plane y = 0
+
+
+def targets(split: Split, cfg: TrainConfig, idx, mirrored=None) -> dict[str, torch.Tensor]:
+    """The tensors a task's loss compares the outputs with.
+
+    `mirrored` [len(idx)] marks samples whose image was flipped: their CoM is
+    the mirror trial's, with Y negated; the outcome is the same.
+    """
+    com = torch.from_numpy(split.com[idx])
+    if mirrored is not None and mirrored.any():
+        com = torch.where(torch.from_numpy(mirrored)[:, None, None], com * MIRROR_Y, com)
     if cfg.task == "regression":
-        return {"com": torch.from_numpy(split.com[idx, cfg.time_step])}
+        return {"com": com[:, cfg.time_step]}
     floor = {"floor": torch.from_numpy(split.floor[idx].astype(np.int64))}
+    if cfg.soft_labels:
+        floor["p_floor"] = torch.from_numpy(split.p_floor_sim[idx].astype(np.float32))
     if cfg.task == "classification":
         return floor
-    return floor | {"trajectory": torch.from_numpy(split.com[idx])}
+    return floor | {"trajectory": com}
 
 
 def data_loss(out: dict, tgt: dict, cfg: TrainConfig, class_weights) -> torch.Tensor:
     """The task's loss without the L2 term (what validation compares)."""
     if cfg.task == "regression":
         return weighted_squared_error(out["com"].float(), tgt["com"], cfg.loss_weights)
-    bce = weighted_bce(out["floor_logit"].float(), tgt["floor"], class_weights)
+    logit = out["floor_logit"].float()
+    if cfg.soft_labels:  # the outcome's own probability as the target
+        bce = F.binary_cross_entropy_with_logits(logit, tgt["p_floor"])
+    else:
+        bce = weighted_bce(logit, tgt["floor"], class_weights)
     if cfg.task == "classification":
         return bce
     traj = weighted_squared_error(out["trajectory"].float(), tgt["trajectory"], cfg.loss_weights)
-    return traj + cfg.floor_loss_weight * bce
+    return cfg.trajectory_weight * traj + cfg.floor_loss_weight * bce
 
 
 class Runner:
@@ -135,9 +152,9 @@ def validation_metrics(run: Runner, split: Split, cfg: TrainConfig, class_weight
     return metrics
 
 
-def batch_gradient(run, split, cfg, class_weights, idx, images) -> tuple[float, float]:
-    """Backpropagate one batch's loss (split positions `idx`, their `images`) in pieces
-    of `run.micro_batch` images.
+def batch_gradient(run, split, cfg, class_weights, idx, images, mirrored=None):
+    """Backpropagate one batch's loss (split positions `idx`, their `images`, flipped
+    where `mirrored`) in pieces of `run.micro_batch` images.
 
     Every loss is a mean over the batch, so the pieces' means weighted by
     their share of the batch sum to the batch's loss, and their gradients to
@@ -146,10 +163,13 @@ def batch_gradient(run, split, cfg, class_weights, idx, images) -> tuple[float, 
     Returns the batch's loss and, for regression, its mean squared CoM error.
     """
     loss_sum, sq_sum = 0.0, 0.0
+    if mirrored is not None:
+        images = np.where(mirrored[:, None, None], images[..., ::-1], images)
     for start in range(0, len(idx), run.micro_batch):
         piece = idx[start : start + run.micro_batch]
+        flips = None if mirrored is None else mirrored[start : start + run.micro_batch]
         out = run(images[start : start + run.micro_batch])
-        tgt = {k: v.to(run.device) for k, v in targets(split, cfg, piece).items()}
+        tgt = {k: v.to(run.device) for k, v in targets(split, cfg, piece, flips).items()}
         share = len(piece) / len(idx)
         loss = data_loss(out, tgt, cfg, class_weights) * share
         loss.backward()
@@ -163,17 +183,21 @@ def batch_gradient(run, split, cfg, class_weights, idx, images) -> tuple[float, 
     return loss_sum, sq_sum
 
 
-def train_epoch(run, opt, split, cfg, class_weights, epoch, progress) -> dict:
+def train_epoch(run, opt, split, cfg, class_weights, epoch, progress, sched=None, mirror=False):
     n = len(split)
     total = {"loss": 0.0, "sq": 0.0}
     t0 = time.perf_counter()
     bar = tqdm(total=n, unit="img", desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress,
                leave=False, dynamic_ncols=True)  # fmt: skip
     seen = 0
+    flips = np.random.default_rng([cfg.seed, epoch, 1])  # which images are mirrored
     for idx, images in batches(split, epoch_order(split, cfg.seed, epoch), cfg.batch_size):
         opt.zero_grad(set_to_none=True)
-        loss, sq_err = batch_gradient(run, split, cfg, class_weights, idx, images)
+        mirrored = flips.random(len(idx)) < 0.5 if mirror else None
+        loss, sq_err = batch_gradient(run, split, cfg, class_weights, idx, images, mirrored)
         opt.step()
+        if sched is not None:
+            sched.step()
         total["loss"] += loss * len(idx)
         total["sq"] += sq_err * len(idx)
         seen += len(idx)
@@ -247,31 +271,43 @@ def fit(
     expected = identity(cfg, data)
     ckpt = load_checkpoint(ckpt_path, expected)
 
+    mirror = resolve_mirror(cfg, data)
+    if cfg.soft_labels and (train_split.p_floor_sim is None or val_split.p_floor_sim is None):
+        raise HangnetError(
+            f"{data.path} has no p_floor_sim for --soft-labels: run `hangnet resim {data.path}` "
+            "first"
+        )
     torch.manual_seed(cfg.seed)
-    architecture = ARCHITECTURE_FOR_TASK[cfg.task]
-    net = build(architecture, data.input_hw)
+    architecture, params = cfg.architecture_name(), cfg.architecture_params(mirror)
+    net = build(architecture, data.input_hw, **params)
     if cfg.task == "multi":
         start_at_mean_trajectory(net, train_split)
     run = Runner(net, cfg, dev)
-    # fused: one kernel over all parameters, 9 ms less per step on the CPU than
-    # PyTorch's default per-tensor loop there; the same update rule.
-    opt = torch.optim.Adam(run.net.parameters(), lr=cfg.lr, fused=True)
+    opt = make_optimizer(run.net, cfg)
+    steps = cfg.epochs * -(-len(train_split) // cfg.batch_size)
+    sched = make_schedule(opt, cfg, steps)
     history, best = [], None
     if ckpt:
         run.net.load_state_dict(ckpt["net"])
         opt.load_state_dict(ckpt["opt"])
+        if sched is not None:
+            sched.load_state_dict(ckpt["sched"])
         history, best = ckpt["history"], ckpt["best"]
-    class_weights = balanced_class_weights(train_split.floor)
+    class_weights = (
+        balanced_class_weights(train_split.floor) if cfg.class_weights == "balanced" else (1.0, 1.0)
+    )
 
     for epoch in range(len(history), cfg.epochs):
-        record = train_epoch(run, opt, train_split, cfg, class_weights, epoch, progress)
+        record = train_epoch(run, opt, train_split, cfg, class_weights, epoch, progress, sched,
+                             mirror)  # fmt: skip
         record |= validation_metrics(run, val_split, cfg, class_weights)
         history.append(record)
         if best is None or record["val_loss"] < best["val_loss"]:
             state = {k: v.detach().cpu().clone() for k, v in run.net.state_dict().items()}
             best = {"epoch": record["epoch"], "val_loss": record["val_loss"], "state": state}
         progress_state = {"identity": expected, "net": run.net.state_dict(),
-                          "opt": opt.state_dict(), "history": history, "best": best}  # fmt: skip
+                          "opt": opt.state_dict(), "history": history, "best": best,
+                          "sched": None if sched is None else sched.state_dict()}  # fmt: skip
         save_checkpoint(ckpt_path, progress_state)
         if progress:
             tqdm.write(epoch_line(record))
@@ -279,13 +315,14 @@ def fit(
             on_epoch_end(record)
 
     chosen = best["epoch"] if cfg.select == "best_val" else history[-1]["epoch"]
-    final = build(architecture, data.input_hw)
+    final = build(architecture, data.input_hw, **params)
     if cfg.select == "best_val":
         final.load_state_dict(best["state"])
     else:
         final.load_state_dict({k: v.cpu() for k, v in run.net.state_dict().items()})
     meta = {
         "architecture": architecture,
+        "architecture_params": params,
         "input_hw": data.input_hw,
         "task": cfg.task,
         "time_step": cfg.time_step,
@@ -298,6 +335,42 @@ def fit(
     }
     save_model(out, final, meta)
     return out
+
+
+def resolve_mirror(cfg: TrainConfig, data: LoadedData) -> bool:
+    """Whether this run mirrors its images: "auto" where the dataset's setup allows it."""
+    if cfg.mirror == "off":
+        return False
+    if data.mirror_symmetric:
+        return True
+    if cfg.mirror == "on":
+        raise HangnetError(
+            f"--mirror on: {data.path}'s camera and scene are not mirror-symmetric, so a flipped "
+            "image is not the image of a trial; use --mirror off or auto"
+        )
+    return False
+
+
+def make_optimizer(net: torch.nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer:
+    """Adam (the paper), or AdamW with its decay on weights, not biases or norms.
+
+    Both fused: one kernel over all parameters, 9 ms less per step on the CPU
+    than PyTorch's default per-tensor loop there; the same update rule.
+    """
+    if cfg.optimizer == "adam":
+        return torch.optim.Adam(net.parameters(), lr=cfg.lr, fused=True)
+    decay = [p for p in net.parameters() if p.ndim > 1]
+    rest = [p for p in net.parameters() if p.ndim <= 1]
+    groups = [{"params": decay, "weight_decay": cfg.weight_decay},
+              {"params": rest, "weight_decay": 0.0}]  # fmt: skip
+    return torch.optim.AdamW(groups, lr=cfg.lr, fused=True)
+
+
+def make_schedule(opt, cfg: TrainConfig, steps: int):
+    """None for a constant rate; the one-cycle schedule, stepped once per batch."""
+    if cfg.schedule == "constant":
+        return None
+    return torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=steps, pct_start=0.2)
 
 
 def runtime(device: str, class_weights) -> dict:
