@@ -162,3 +162,39 @@ def test_release_states_from_other_code_are_refused(dataset, tmp_path):
     with pytest.raises(HangnetError, match="does not give the stored release states"):
         resim(out, K, SIGMA_MM, progress=False)
     assert (zarr.open_group(str(out), mode="r")["resim_status"][:] == 0).all()
+
+
+def test_the_early_stop_never_decides_a_drop_that_ends_hanged():
+    """Full paper drops: once the stop rule holds, the garment ends on the floor, and its
+    reachable height never rises by the margin (energy the solver adds)."""
+    import torch
+
+    from hangnet.config import preset
+    from hangnet.sim.replicas import DECIDED_MARGIN_M, reachable_height
+    from hangnet.sim.solver import ClothState
+    from hangnet.sim.trial import Simulator, sample_seeds
+
+    cfg = preset("paper")
+    sim = Simulator(cfg)
+    batch = sim.run(sample_seeds(11, np.arange(96)))
+    ok = np.flatnonzero(batch.status == 1)
+    state = ClothState.from_positions(batch.released[torch.as_tensor(ok)])
+    mass = sim.solver.mass.double()
+    weight = float(mass.sum()) * 9.81
+    threshold = cfg.protocol.floor_threshold_m
+    heights, below, com_z = [], [], []
+    for _ in range(cfg.protocol.n_frames - 1):
+        sim.solver.step_frame(state)
+        heights.append(reachable_height(state, mass, weight))
+        below.append((state.x[2].amax(0) < threshold).numpy())
+        com_z.append(state.com()[:, 2].numpy())
+    heights, below, com_z = map(np.array, (heights, below, com_z))  # [frames, trials]
+    fired = below & (heights < threshold - DECIDED_MARGIN_M)
+    hanged = batch.floor[ok] == 0
+    assert hanged.any() and fired.any(0).sum() > len(ok) // 2
+    assert not (fired.any(0) & hanged).any(), "the rule fired on a garment that ended hanged"
+    later_max = np.maximum.accumulate(heights[::-1], 0)[::-1]
+    rise = np.where(below, later_max - heights, 0.0).max()
+    assert rise < DECIDED_MARGIN_M, f"h rose by {rise:.3f} m after the garment was below"
+    later_com = np.maximum.accumulate(com_z[::-1], 0)[::-1]
+    assert np.where(fired, later_com, 0.0).max() < threshold - DECIDED_MARGIN_M

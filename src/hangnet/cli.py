@@ -77,11 +77,13 @@ def resim_command(
     workers: int = typer.Option(1, "--workers", help="Worker processes (one CPU thread each)"),
     executor: str = typer.Option("local", "--executor", help="local or ray"),
     address: str = typer.Option(None, "--address", help="Ray cluster address"),
+    split: str = typer.Option(None, "--split", help="Only this split's samples (train, val, test)"),
 ) -> None:
     """Drop each garment again K times with noise: the outcome's probability, p_floor_sim."""
     from hangnet.data.resim import resim as run
 
-    typer.echo(f"{dataset}: {run(dataset, k, sigma_mm, workers, executor, address)}")
+    summary = run(dataset, k, sigma_mm, workers, executor, address, split=split)
+    typer.echo(f"{dataset}: {summary}")
 
 
 @app.command()
@@ -225,7 +227,7 @@ def view(
 @app.command()
 def train(
     dataset: Path,
-    task: str = typer.Option(..., "--task", help="classification, regression or multi"),
+    task: str = typer.Option(..., "--task", help="classification, regression, multi or state"),
     out: Path = typer.Option(..., "--out", help="Model directory (a sweep: a folder of t*/)"),
     recipe: str = typer.Option(
         "paper", "--recipe", help="paper (the paper's nets and training) or res (HANGres, multi)"
@@ -272,6 +274,11 @@ def train(
                                seed=seed, time_step=time_step, l2=l2, channels_last=channels_last,
                                bf16=bf16, micro_batch=micro_batch, soft_labels=soft_labels,
                                mirror=mirror)  # fmt: skip
+    if task == "state":
+        from hangnet.train.state import train_state
+
+        typer.echo(f"wrote {train_state(dataset, out, cfg, threads or None)}")
+        return
     from hangnet.data.dataset import Dataset
 
     cam = Dataset(dataset).attrs["camera"]

@@ -85,7 +85,8 @@ class DatasetWriter:
 
     @property
     def path(self) -> str:
-        return str(self.group.store_path)
+        """The dataset's directory (a local store's root)."""
+        return str(self.group.store.root)
 
     def write(self, start: int, batch: TrialBatch, outcomes=None) -> None:
         """Write samples start.. of a shard: data first, `status` last.
@@ -102,12 +103,19 @@ class DatasetWriter:
             self.write_resim(start, outcomes)
         self.group["status"][start:stop] = batch.status
 
-    def write_resim(self, start: int, outcomes) -> None:
-        """Write a shard's re-drop outcomes: counts first, `resim_status` last."""
+    def write_resim(self, start: int, outcomes, chosen=None) -> None:
+        """Write a shard's re-drop outcomes: counts first, `resim_status` last.
+
+        Only the samples `chosen` ([n] bool, all by default) change; the
+        shard's other samples keep what they hold.
+        """
         stop = start + len(outcomes.ok)
-        self.group["p_floor_sim"][start:stop] = outcomes.p_floor
-        self.group["resim_ok"][start:stop] = outcomes.ok.astype(np.uint8)
-        self.group["resim_status"][start:stop] = 1
+        chosen = np.ones(stop - start, bool) if chosen is None else chosen
+        values = {"p_floor_sim": outcomes.p_floor, "resim_ok": outcomes.ok.astype(np.uint8),
+                  "resim_status": np.ones(stop - start, np.uint8)}  # fmt: skip
+        for name, new in values.items():  # resim_status last
+            old = self.group[name][start:stop]
+            self.group[name][start:stop] = np.where(chosen, new, old)
 
 
 def _open_existing_for_resume(path: Path, cfg: Config, n: int) -> zarr.Group:

@@ -151,10 +151,11 @@ class ShardWorker:
 
     def _resim_shards(self, writer: DatasetWriter, shards, rest, spec):
         """Re-run each shard's trials up to the release, check them, and drop copies."""
-        from hangnet.data.resim import check_release
+        from hangnet.data.resim import check_release, selected
 
         sim = self._simulator(rest)
         group = writer.group
+        ds = Dataset(writer.path)
         for pending in sim.settle_batches(self._shard_seeds(shards)):
             start, stop = pending.key
             n = stop - start
@@ -162,10 +163,11 @@ class ShardWorker:
                       ("status", "pin_vertex", "pin_xyz", "verts_release")}  # fmt: skip
             stored["version"] = group.attrs.get("hangnet_version")
             check_release(stored, pending, slice(0, n), writer.path)
-            ok = stored["status"] == 1
+            chosen = selected(ds, spec.split, start, stop)
+            ok = (stored["status"] == 1) & chosen
             outcomes = self._replicate(pending.shape[:n], pending.seeds[:n], ok, spec)
-            writer.write_resim(start, outcomes)
-            yield int(ok.sum()), int((~ok).sum())
+            writer.write_resim(start, outcomes, chosen)
+            yield int(ok.sum()), int((chosen & ~ok).sum())
 
 
 def _drain(tasks):

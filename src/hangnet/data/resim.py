@@ -38,10 +38,16 @@ MAX_K = 255  # resim_ok is uint8
 
 @dataclass(frozen=True)
 class ResimSpec:
-    """What a dataset's re-drops are: the copies per sample and the noise on each vertex."""
+    """What a dataset's re-drops are: the copies per sample and the noise on each vertex.
+
+    `split` ("train", "val" or "test") limits a run to one split's samples,
+    for example to measure the ceiling on a test split; the others are left
+    for a later run.
+    """
 
     k: int
     sigma_mm: float
+    split: str | None = None
 
     def check(self) -> ResimSpec:
         if not 1 <= self.k <= MAX_K:
@@ -123,10 +129,24 @@ def open_for_resim(path: str | Path, spec: ResimSpec) -> Dataset:
     return Dataset(path)
 
 
-def pending_shards(ds: Dataset) -> list[tuple[int, int]]:
-    """The generator's shards (start, stop) that still lack their re-drops."""
+def selected(ds: Dataset, split: str | None, start: int = 0, stop: int | None = None):
+    """[stop - start] bool: the samples a run with `split` re-drops."""
+    status = ds.group["status"][start:stop]
+    if split is None:
+        return np.ones(len(status), bool)
+    from hangnet.data.split import SPLIT_NAMES
+
+    if split not in SPLIT_NAMES:
+        raise HangnetError(f"unknown --split {split!r}: use one of {', '.join(SPLIT_NAMES)}")
+    if "split" not in ds.group:
+        raise HangnetError(f"{ds.path} has no split: run `hangnet split {ds.path}` first")
+    return ds.group["split"][start:stop] == SPLIT_NAMES[split]
+
+
+def pending_shards(ds: Dataset, split: str | None = None) -> list[tuple[int, int]]:
+    """The generator's shards (start, stop) that still lack (some of) their re-drops."""
     n, size = len(ds), ds.config.generation.batch_size
-    todo = np.flatnonzero(ds["resim_status"] == 0)
+    todo = np.flatnonzero((ds["resim_status"] == 0) & selected(ds, split))
     return [(int(s), min(n, int(s) + size)) for s in np.unique(todo // size * size)]
 
 
@@ -138,33 +158,36 @@ def resim(
     executor: str = "local",
     address: str | None = None,
     progress: bool = True,
+    split: str | None = None,
 ) -> ResimSummary:
-    """Re-drop every ok sample of the dataset at `path` K times (or finish doing so)."""
+    """Re-drop every ok sample of the dataset at `path` K times (or finish doing so);
+    with `split`, only that split's samples."""
     from tqdm import tqdm
 
     from hangnet.data.generate import Job, ensure_rest_shapes, make_executor, rest_argument
 
-    spec = ResimSpec(k, sigma_mm).check()
+    spec = ResimSpec(k, sigma_mm, split).check()
     if workers <= 0:
         raise HangnetError(f"--workers must be positive (got {workers})")
     t0 = time.perf_counter()
+    selected(Dataset(path), split)  # an unknown or missing split: before anything is written
     ds = open_for_resim(path, spec)
-    shards = pending_shards(ds)
+    shards = pending_shards(ds, split)
     copies = 0
     if shards:
         cfg = ds.config
         run = make_executor(cfg, min(workers, len(shards)), "cpu", False, executor, address)
         try:
             rest = ensure_rest_shapes(cfg, run, progress)
-            bar = tqdm(total=sum(b - a for a, b in shards), desc="re-drops", unit="sample",
-                       disable=not progress)  # fmt: skip
+            bar = tqdm(total=sum(int(selected(ds, split, a, b).sum()) for a, b in shards),
+                       desc="re-drops", unit="sample", disable=not progress)  # fmt: skip
             job = Job(simulate=False, resim=spec)
             for ok, failed in run.run_shards(str(path), shards, rest_argument(rest, executor), job):
                 bar.update(ok + failed)
             bar.close()
         finally:
             run.shutdown()
-        copies = int(Dataset(path)["resim_ok"].sum())
+        copies = int(Dataset(path)["resim_ok"][selected(ds, split)].sum())
     return summarise(Dataset(path), copies, time.perf_counter() - t0)
 
 

@@ -64,7 +64,7 @@ def evaluate(dataset: str | Path, model_dirs: list[Path], out: str | Path) -> Pa
     ds = Dataset(dataset)
     train_idx = split_indices(ds, "train")
     for path, model in models:
-        if model.input_hw != data.input_hw:
+        if model.task != "state" and model.input_hw != data.input_hw:
             raise HangnetError(
                 f"{path}: model input {model.input_hw[0]}x{model.input_hw[1]}, dataset images "
                 f"{data.input_hw[0]}x{data.input_hw[1]}"
@@ -124,7 +124,10 @@ def evaluate(dataset: str | Path, model_dirs: list[Path], out: str | Path) -> Pa
 
 
 def predict_split(model: Model, split) -> dict[str, np.ndarray]:
-    """A model's outputs for every sample of a split, reading the images block by block."""
+    """A model's outputs for every sample of a split, reading the images block by block
+    (a state model reads the pins instead)."""
+    if model.task == "state":
+        return model.predict(split.pin_vertex, split.pin_xyz)
     parts: dict[str, list] = {}
     for _, images in in_order(split):
         for key, value in model.predict_preprocessed(images).items():
@@ -158,6 +161,8 @@ def model_summary(path: Path, model: Model) -> dict:
 
 def model_name(path: Path, model: Model) -> str:
     label = model.meta["architecture"]
+    if model.task == "state":
+        label += " (state: pin vertex and location, no image)"
     if model.task == "regression":
         label += f" t={model.time_step}"
     return f"{label} ({path.name})"

@@ -139,13 +139,14 @@ def read_meta(directory: Path) -> dict:
     for key in ("architecture", "input_hw", "task", "weights_sha256"):
         if key not in meta:
             raise HangnetError(f"{meta_path}: missing key {key!r}")
-    if meta["architecture"] not in ARCHITECTURES:
+    if meta["architecture"] not in ARCHITECTURES and meta["architecture"] != "HANGstate":
         raise HangnetError(f"{meta_path}: unknown architecture {meta['architecture']!r}")
     return meta
 
 
-def load_model(directory: str | Path) -> Model:
-    """Load a model directory written by `hangnet train`."""
+def load_model(directory: str | Path):
+    """Load a model directory written by `hangnet train`: a `Model`, or for the
+    state task a `models.state.StateModel`."""
     from safetensors import SafetensorError
     from safetensors.torch import load_file
 
@@ -165,9 +166,15 @@ def load_model(directory: str | Path) -> Model:
         state = load_file(str(weights))
     except (SafetensorError, OSError) as exc:
         raise HangnetError(f"{weights}: unreadable ({exc})") from None
-    net = build(
-        meta["architecture"], tuple(meta["input_hw"]), **meta.get("architecture_params", {})
-    )
+    params = meta.get("architecture_params", {})
+    if meta["architecture"] == "HANGstate":
+        from hangnet.models.state import HANGstate, StateModel
+
+        net = HANGstate(**params)
+        _check_state(net, state, directory)
+        net.load_state_dict(state)
+        return StateModel(net, meta, directory)
+    net = build(meta["architecture"], tuple(meta["input_hw"]), **params)
     _check_state(net, state, directory)
     net.load_state_dict(state)
     return Model(net, meta, directory)

@@ -74,3 +74,26 @@ def canonical_inputs(net: HANGstate, vertex, xyz) -> tuple[torch.Tensor, torch.T
 
     v, p = canonical(np.asarray(vertex), np.asarray(xyz, np.float64), net.mirrors())
     return torch.from_numpy(v), torch.from_numpy(p.astype(np.float32))
+
+
+class StateModel:
+    """A trained state model, ready to predict P(floor) for (vertex, pin location) pairs."""
+
+    task = "state"
+
+    def __init__(self, net: HANGstate, meta: dict, directory):
+        self.net, self.meta, self.directory = net.eval(), meta, directory
+
+    def __repr__(self) -> str:
+        return f"StateModel({self.directory})"
+
+    @property
+    def n_vertices(self) -> int:
+        return self.net.embedding.num_embeddings
+
+    @torch.inference_mode()
+    def predict(self, vertex, xyz) -> dict[str, np.ndarray]:
+        """vertex [N] (garment vertex indices) and xyz [N, 3] (pin locations, metres)
+        -> {"p_floor": [N]}."""
+        v, p = canonical_inputs(self.net, np.atleast_1d(vertex), np.atleast_2d(xyz))
+        return {"p_floor": torch.sigmoid(self.net(v, p)["floor_logit"]).numpy()}

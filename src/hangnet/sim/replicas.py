@@ -41,8 +41,10 @@ from hangnet.sim.solver import ClothState
 
 # Independent of the streams a trial draws its pin from (sim/trial.py).
 NOISE_STREAM = 0x7265_7369
-# Energy the solver may add after release, as a height (tests: tests/test_replicas.py).
-DECIDED_MARGIN_M = 0.05
+# Energy the solver may add to a garment below the threshold, as a height: at
+# most 4.5 cm over 1,023 full paper drops (docs/simulator.md), twice that here.
+# Checked on whole drops by tests/test_resim.py.
+DECIDED_MARGIN_M = 0.10
 FLOOR, HANGED, FAILED = 1, 0, 2
 
 

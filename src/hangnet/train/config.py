@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass, fields
 from hangnet.errors import HangnetError
 from hangnet.train.losses import L2_STRENGTH, REGRESSION_WEIGHTS
 
-TASKS = ("classification", "regression", "multi")
+TASKS = ("classification", "regression", "multi", "state")
 RECIPES = ("paper", "res")
 
 
@@ -81,6 +81,8 @@ class TrainConfig:
             defaults |= {"l2": L2_STRENGTH, "select": "best_val"}  # paper, 4.2.1
         if task == "multi":
             defaults["select"] = "best_val"
+        if task == "state":
+            defaults |= STATE_RECIPE
         if recipe == "res":
             if task != "multi":
                 raise HangnetError("--recipe res trains the multi task: use --task multi")
@@ -124,6 +126,8 @@ class TrainConfig:
     def architecture_name(self) -> str:
         from hangnet.models.nets import ARCHITECTURE_FOR_TASK
 
+        if self.task == "state":
+            return "HANGstate"
         return self.architecture or ARCHITECTURE_FOR_TASK[self.task]
 
     def architecture_params(self, mirror: bool) -> dict:
@@ -160,4 +164,17 @@ RES_RECIPE = {
     "class_weights": "none",
     "mirror": "auto",
     "trajectory_weight": 100.0,
+}
+
+# The state model (models/state.py): a few numbers per sample, so large
+# batches and many epochs; measured on 85,000 paper trials (docs/models.md).
+STATE_RECIPE = {
+    "epochs": 30,
+    "batch_size": 512,
+    "lr": 2e-3,
+    "optimizer": "adamw",
+    "weight_decay": 0.05,
+    "schedule": "onecycle",
+    "class_weights": "none",
+    "select": "best_val",
 }

@@ -87,6 +87,7 @@ class Split:
     com: np.ndarray  # float32 [N, 51, 3]
     pin_xyz: np.ndarray  # float32 [N, 3]
     p_floor_sim: np.ndarray | None = None  # float32 [N], where the dataset has re-drops
+    pin_vertex: np.ndarray | None = None  # int32 [N]
 
     def __len__(self) -> int:
         return len(self.index)
@@ -94,10 +95,13 @@ class Split:
     def subset(self, positions: np.ndarray) -> Split:
         """The split's samples at `positions`, images loaded into memory."""
         positions = np.sort(np.asarray(positions))
-        sim = None if self.p_floor_sim is None else self.p_floor_sim[positions]
+
+        def pick(a):
+            return None if a is None else a[positions]
+
         return Split(self.index[positions], ArrayImages(self.images.read(positions)),
                      self.floor[positions], self.com[positions], self.pin_xyz[positions],
-                     sim)  # fmt: skip
+                     pick(self.p_floor_sim), pick(self.pin_vertex))  # fmt: skip
 
 
 def epoch_order(split: Split, seed: int, epoch: int) -> np.ndarray:
