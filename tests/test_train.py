@@ -210,3 +210,35 @@ def test_a_sigkilled_cli_run_resumes_to_the_uninterrupted_weights(toy, tmp_path)
     a, b = weights(tmp_path / "straight"), weights(out)
     for key in a:
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
+
+
+def test_the_res_recipe_trains_hangres_with_mirrored_images(toy, tmp_path):
+    """HANGres on the toy data: the mirror is on (the paper scene and camera are
+    symmetric), and evaluation averages each image with its flip."""
+    cfg = TrainConfig.for_task("multi", "res", epochs=2, batch_size=16, micro_batch=16)
+    assert cfg.architecture == "HANGres" and cfg.class_weights == "none"
+    train(toy, tmp_path / "res", cfg, threads=1, progress=False)
+    model = load_model(tmp_path / "res")
+    assert model.meta["architecture_params"]["mirror"] is True
+    assert model.meta["training"]["optimizer"] == "adamw"
+    images = np.random.default_rng(0).integers(500, 2000, (3, 32, 32)).astype(np.uint16)
+    out = model.predict_mm(images)
+    assert out["trajectory"].shape == (3, 51, 3) and out["p_floor"].shape == (3,)
+    # The flip of an image is the mirror trial: the same P(floor), Y negated.
+    flipped = model.predict_mm(images[..., ::-1].copy())
+    np.testing.assert_allclose(flipped["p_floor"], out["p_floor"], rtol=1e-5)
+    np.testing.assert_allclose(flipped["trajectory"][..., 1], -out["trajectory"][..., 1],
+                               atol=1e-5)  # fmt: skip
+
+
+def test_mirror_on_is_refused_where_the_camera_breaks_the_symmetry(tmp_path):
+    from hangnet.config import CameraConfig
+
+    off_plane = CameraConfig(width=32, height=32, position=(1.5, 0.3, 1.2))
+    oblique = write_toy_dataset(tmp_path / "oblique.zarr", n=32, hw=(32, 32), camera=off_plane)
+    cfg = TrainConfig.for_task("multi", "res", epochs=1, batch_size=16, micro_batch=16, mirror="on")
+    with pytest.raises(HangnetError, match="not mirror-symmetric"):
+        train(oblique, tmp_path / "m", cfg, threads=1, progress=False)
+    auto = replace(cfg, mirror="auto")
+    train(oblique, tmp_path / "m", auto, threads=1, progress=False)
+    assert load_model(tmp_path / "m").meta["architecture_params"]["mirror"] is False

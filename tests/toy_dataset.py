@@ -56,9 +56,11 @@ def toy_batch(n: int, hw: tuple[int, int], seed: int, n_failed: int = 0) -> Tria
     )  # fmt: skip
 
 
-def write_toy_dataset(path, n: int = 64, hw=(32, 32), seed: int = 0, n_failed: int = 1, split=True):
+def write_toy_dataset(path, n: int = 64, hw=(32, 32), seed: int = 0, n_failed: int = 1, split=True,
+                      camera=None):  # fmt: skip
     """Write (and by default split) a toy dataset of n samples at path."""
-    cfg = tiny_config(seed=seed, camera=CameraConfig(width=hw[1], height=hw[0]))
+    camera = camera or CameraConfig(width=hw[1], height=hw[0])
+    cfg = tiny_config(seed=seed, camera=camera)
     attrs = dataset_attrs(cfg, Camera.from_config(cfg.camera).attrs())
     writer = DatasetWriter.open(path, cfg, n, attrs, N_VERTICES)
     chunk = cfg.generation.chunk_size

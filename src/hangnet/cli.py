@@ -282,7 +282,7 @@ def train(
     from hangnet.data.dataset import Dataset
 
     cam = Dataset(dataset).attrs["camera"]
-    params = cfg.architecture_params(mirror=False)
+    params = cfg.architecture_params(mirror=False, camera=cam)
     typer.echo(parameter_report(cfg.architecture_name(), (cam["height"], cam["width"]), **params))
     if sweep or all_steps:
         steps = list(range(51)) if all_steps else [0, 10, 20, 30, 40, 50]

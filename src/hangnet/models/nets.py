@@ -151,49 +151,75 @@ class ResBlock(nn.Module):
 class HANGres(nn.Module):
     """Beyond the paper: a residual CNN for the whole trajectory and P(floor) at once.
 
-        area downsample by `downsample` (an average over d x d pixels)
+        depth -> point map: each pixel's world X, Y, Z (m) and whether it has a return
+        area downsample by `downsample` (the mean over d x d pixels)
         stem: conv 3x3 x w + batch norm, in float32
         4 residual blocks of stride 2: 2w, 4w, 8w, 16w channels
         1x1 conv to 32 channels, flatten (where things are matters), dense 256
+        + 16 keypoints after the second block: softmax-weighted means of the
+          point map, so that positions reach the heads at full precision
         heads: trajectory 51 x 3 (linear) and the logit of P(floor)
 
-    The stem runs in float32 even under bf16 autocast: bfloat16 has 8 bits
-    of mantissa, so a depth of 1-2 m (0.5-1 after preprocessing) would be
-    rounded to 7.8 mm steps, while the pin's offset across the bar, which
-    decides many drops, has a spread of 10 mm.
+    The point map needs the camera (`camera`: the dataset's camera attribute),
+    so the network sees the scene's geometry directly: the pin's offset
+    across the bar is a difference of X, not a depth seen at an angle. The
+    stem runs in float32 even under bf16 autocast: bfloat16 has 8 bits of
+    mantissa, so a depth of 1-2 m would be rounded to 7.8 mm steps, while the
+    pin's offset across the bar, which decides many drops, has a spread of 10 mm.
 
-    With `mirror`, evaluation averages each image's outputs with those of
-    its left-right flip, read back as the mirror trial's (Y negated). That is
-    exact only where the setup is mirror-symmetric as the camera sees it
+    With `mirror`, evaluation averages each image's outputs with those of its
+    left-right flip, read back as the mirror trial's (Y negated). That is exact
+    only where the setup is mirror-symmetric as the camera sees it
     (`sim.symmetry.image_mirror`); training then also flips images at random.
     """
 
     task = "multi"
+    KEYPOINTS = 16
 
-    def __init__(self, input_hw: tuple[int, int], width: int = 16, downsample: int = 2,
-                 mirror: bool = False):  # fmt: skip
+    def __init__(self, input_hw: tuple[int, int], camera: dict, width: int = 16,
+                 downsample: int = 2, mirror: bool = False):  # fmt: skip
         super().__init__()
         h, w = input_hw[0] // downsample, input_hw[1] // downsample
         if h < 16 or w < 16:
             raise ValueError(f"input {input_hw} downsampled by {downsample} is under 16x16")
         self.mirror = mirror
+        rays, eye = camera_rays(camera, input_hw)
+        self.register_buffer("rays", rays, persistent=False)  # [3, H, W], unit depth
+        self.register_buffer("eye", eye, persistent=False)  # [3]
         self.downsample = nn.AvgPool2d(downsample) if downsample > 1 else nn.Identity()
-        self.stem = nn.Sequential(nn.Conv2d(1, width, 3, 1, 1, bias=False), nn.BatchNorm2d(width))
-        blocks, c = [], width
+        self.stem = nn.Sequential(nn.Conv2d(4, width, 3, 1, 1, bias=False), nn.BatchNorm2d(width))
+        widths = [width * 2**k for k in range(5)]
+        self.early = nn.Sequential(ResBlock(widths[0], widths[1], 2),
+                                   ResBlock(widths[1], widths[2], 2))  # fmt: skip
+        self.late = nn.Sequential(ResBlock(widths[2], widths[3], 2),
+                                  ResBlock(widths[3], widths[4], 2))  # fmt: skip
         for _ in range(4):
-            blocks.append(ResBlock(c, 2 * c, 2))
-            c, h, w = 2 * c, (h + 1) // 2, (w + 1) // 2
-        self.blocks = nn.Sequential(*blocks)
-        self.reduce = nn.Sequential(nn.Conv2d(c, 32, 1, bias=False), nn.BatchNorm2d(32),
+            h, w = (h + 1) // 2, (w + 1) // 2
+        self.keypoints = nn.Conv2d(widths[2], self.KEYPOINTS, 1)
+        self.reduce = nn.Sequential(nn.Conv2d(widths[4], 32, 1, bias=False), nn.BatchNorm2d(32),
                                     nn.ReLU(), nn.Flatten())  # fmt: skip
         self.dense = nn.Sequential(nn.Linear(32 * h * w, 256), nn.ReLU(), nn.Dropout(0.2))
+        self.keypoint_dense = nn.Linear(3 * self.KEYPOINTS, 256)
         self.trajectory_head = nn.Linear(256, N_FRAMES * 3)
         self.floor_head = nn.Linear(256, 1)
 
+    def point_map(self, x: torch.Tensor) -> torch.Tensor:
+        """Preprocessed depth [N, 1, H, W] -> [N, 4, H, W]: world X, Y, Z (m) and returns."""
+        returned = (x < 1.0).to(x.dtype)  # preprocessing maps no return (and > 2 m) to 1
+        points = self.eye[None, :, None, None] + (2.0 * x) * self.rays[None]
+        return torch.cat([points, returned], 1)
+
     def features(self, x: torch.Tensor) -> torch.Tensor:
         with torch.autocast(x.device.type, enabled=False):
-            x = torch.relu(self.stem(self.downsample(x.float())))
-        return self.dense(self.reduce(self.blocks(x)))
+            points = self.downsample(self.point_map(x.float()))
+            y = torch.relu(self.stem(points))
+        mid = self.early(y)
+        z = self.dense(self.reduce(self.late(mid)))
+        with torch.autocast(x.device.type, enabled=False):
+            attention = torch.softmax(self.keypoints(mid.float()).flatten(2), -1)  # [N, K, P]
+            grid = nn.functional.adaptive_avg_pool2d(points[:, :3], mid.shape[-2:]).flatten(2)
+            keypoints = torch.einsum("nkp,ncp->nkc", attention, grid).flatten(1)
+        return z + self.keypoint_dense(keypoints)
 
     def heads(self, z: torch.Tensor) -> dict[str, torch.Tensor]:
         return {"trajectory": self.trajectory_head(z).view(-1, N_FRAMES, 3),
@@ -207,6 +233,23 @@ class HANGres(nn.Module):
         flipped = out["trajectory"][n:] * out["trajectory"].new_tensor([1.0, -1.0, 1.0])
         return {"trajectory": (out["trajectory"][:n] + flipped) / 2,
                 "floor_logit": (out["floor_logit"][:n] + out["floor_logit"][n:]) / 2}  # fmt: skip
+
+
+def camera_rays(camera: dict, input_hw: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
+    """World directions [3, H, W] through pixel centres at unit depth, and the eye [3].
+
+    `camera` is a dataset's camera attribute (docs/dataset.md): depth d along
+    the optical axis at pixel (u, v) is the world point eye + d * ray(u, v).
+    """
+    h, w = input_hw
+    if (camera["height"], camera["width"]) != (h, w):
+        raise ValueError(f"camera {camera['width']}x{camera['height']} for input {w}x{h}")
+    v, u = torch.meshgrid(torch.arange(h) + 0.5, torch.arange(w) + 0.5, indexing="ij")
+    cam = torch.stack([(u - camera["cx"]) / camera["fx"], (v - camera["cy"]) / camera["fy"],
+                       torch.ones_like(u)]).double()  # fmt: skip
+    pose = torch.tensor(camera["world_from_camera"], dtype=torch.float64)
+    rays = torch.einsum("ij,jhw->ihw", pose[:3, :3], cam)
+    return rays.float(), pose[:3, 3].float()
 
 
 ARCHITECTURES: dict[str, type[nn.Module]] = {

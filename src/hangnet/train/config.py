@@ -130,11 +130,12 @@ class TrainConfig:
             return "HANGstate"
         return self.architecture or ARCHITECTURE_FOR_TASK[self.task]
 
-    def architecture_params(self, mirror: bool) -> dict:
-        """What `models.nets.build` needs beyond the input size."""
+    def architecture_params(self, mirror: bool, camera: dict) -> dict:
+        """What `models.nets.build` needs beyond the input size (HANGres: the camera too)."""
         if self.architecture_name() != "HANGres":
             return {}
-        return {"width": self.width, "downsample": self.downsample, "mirror": mirror}
+        return {"camera": camera, "width": self.width, "downsample": self.downsample,
+                "mirror": mirror}  # fmt: skip
 
     def to_dict(self) -> dict:
         d = asdict(self)

@@ -164,6 +164,7 @@ class LoadedData:
     splits: dict[str, Split]
     # Whether a flipped image is the image of the mirror trial (sim/symmetry.py).
     mirror_symmetric: bool = False
+    camera: dict | None = None  # the dataset's camera attribute
 
     def describe(self) -> dict:
         return {
@@ -216,6 +217,7 @@ def load_splits(path: str | Path, names: tuple[str, ...] = ("train", "val", "tes
         split_seed=ds.attrs.get("split_seed"),
         splits=splits,
         mirror_symmetric=image_mirror_symmetric(ds),
+        camera=ds.attrs["camera"],
     )
 
 

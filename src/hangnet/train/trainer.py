@@ -278,7 +278,8 @@ def fit(
             "first"
         )
     torch.manual_seed(cfg.seed)
-    architecture, params = cfg.architecture_name(), cfg.architecture_params(mirror)
+    architecture = cfg.architecture_name()
+    params = cfg.architecture_params(mirror, data.camera)
     net = build(architecture, data.input_hw, **params)
     if cfg.task == "multi":
         start_at_mean_trajectory(net, train_split)
