@@ -111,3 +111,46 @@ def test_evaluate_refuses_a_dataset_of_another_size(report, tmp_path):
     other = write_toy_dataset(tmp_path / "big.zarr", n=16, hw=(48, 48))
     with pytest.raises(HangnetError, match="model input 32x32, dataset images 48x48"):
         evaluate(other, [root / "cls"], tmp_path / "r")
+
+
+def test_the_physics_ceiling_row_and_brier_scores_match_a_hand_count(report, tmp_path):
+    """p_floor_sim as `hangnet resim` writes it; the ceiling is its majority vote."""
+    import subprocess
+
+    import zarr
+
+    from hangnet.data.resim import ResimSpec, prepare
+
+    toy, root, _ = report
+    copy = tmp_path / "toy.zarr"
+    subprocess.run(["cp", "-r", str(toy), str(copy)], check=True)
+    group = zarr.open_group(str(copy), mode="r+")
+    prepare(group, ResimSpec(4, 1.0), copy)
+    floor = group["floor"][:]
+    rng = np.random.default_rng(0)
+    # Four copies per sample: mostly the label, sometimes not, one sample all failed.
+    p_sim = np.where(rng.random(len(floor)) < 0.8, floor, rng.integers(0, 5, len(floor)) / 4)
+    p_sim = p_sim.astype(np.float32)
+    test = split_indices(Dataset(copy), "test")
+    p_sim[test[0]] = np.nan
+    group["p_floor_sim"][:] = p_sim
+    group["resim_status"][:] = 1
+    out = evaluate(copy, [root / "cls"], tmp_path / "report")
+    metrics = json.loads((out / "metrics.json").read_text())
+    ceiling = metrics["physics_ceiling"]
+    truth, sim = floor[test[1:]], p_sim[test[1:]]
+    pred = sim > 0.5
+    for label, name in ((0, "hanged"), (1, "floor")):
+        tp = np.sum((pred == label) & (truth == label))
+        assert ceiling["per_class"][name]["precision"] == pytest.approx(tp / np.sum(pred == label))
+        assert ceiling["per_class"][name]["recall"] == pytest.approx(tp / np.sum(truth == label))
+    assert ceiling["left_out"] == 1 and ceiling["n"] == len(test) - 1
+    assert ceiling["resim"] == {"k": 4, "sigma_mm": 1.0}
+    p_model = load_model(root / "cls").predict_mm(Dataset(copy)["depth_mm"][test])["p_floor"]
+    m = metrics["classifiers"]["HANGnet_classify (cls)"]
+    assert m["brier"] == pytest.approx(np.mean((p_model - floor[test]) ** 2), rel=1e-5)
+    assert m["brier_sim"] == pytest.approx(np.mean((p_model[1:] - sim) ** 2), rel=1e-5)
+    text = (out / "report.md").read_text()
+    assert "## Physics ceiling" in text and "4 times with 1.0 mm" in text
+    hanged = ceiling["per_class"]["hanged"]
+    assert f"| hanged | {hanged['precision']:.2f} | {hanged['recall']:.2f} |" in text

@@ -242,3 +242,12 @@ def test_mirror_on_is_refused_where_the_camera_breaks_the_symmetry(tmp_path):
     auto = replace(cfg, mirror="auto")
     train(oblique, tmp_path / "m", auto, threads=1, progress=False)
     assert load_model(tmp_path / "m").meta["architecture_params"]["mirror"] is False
+
+
+def test_soft_labels_without_re_drops_are_a_one_line_error_and_write_nothing(toy, tmp_path,
+                                                                             capsys):  # fmt: skip
+    out = tmp_path / "soft"
+    args = ["train", toy, "--task", "classification", "--soft-labels", "--out", out]
+    code, _, err = run_cli(args, capsys)
+    assert code == 1 and "--soft-labels needs: run `hangnet resim" in err
+    assert err.count("\n") == 1 and not out.exists()

@@ -155,6 +155,7 @@ class TrainConfig:
 # plain BCE, mirrored images where the setup allows them.
 RES_RECIPE = {
     "architecture": "HANGres",
+    "downsample": 3,  # 80 x 80: as accurate as 120 x 120 on 9,600 images, 2.7x faster
     "epochs": 12,
     "batch_size": 64,
     "micro_batch": 64,

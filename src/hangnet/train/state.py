@@ -43,7 +43,16 @@ def split_inputs(ds: Dataset, net: HANGstate, name: str, soft: bool):
     if len(idx) == 0:
         raise HangnetError(f"{ds.path}: the {name} split is empty; re-split with other fractions")
     vertex, xyz = canonical_inputs(net, ds["pin_vertex"][idx], ds["pin_xyz"][idx])
-    target = ds["p_floor_sim"][idx] if soft else ds["floor"][idx]
+    if soft:
+        target = ds["p_floor_sim"][idx] if "p_floor_sim" in ds.group else np.full(len(idx), np.nan)
+        missing = int((~np.isfinite(target)).sum())
+        if missing:
+            raise HangnetError(
+                f"{ds.path} has no p_floor_sim for {missing} {name} samples, which "
+                f"--soft-labels needs: run `hangnet resim {ds.path}` first"
+            )
+    else:
+        target = ds["floor"][idx]
     return vertex, xyz, torch.from_numpy(target.astype(np.float32)), idx
 
 
@@ -57,10 +66,6 @@ def train_state(
     """Train HANGstate on a split dataset's train split, keeping the best val epoch."""
     set_threads(threads)
     ds = Dataset(dataset)
-    if cfg.soft_labels and "p_floor_sim" not in ds.group:
-        raise HangnetError(
-            f"{ds.path} has no p_floor_sim for --soft-labels: run `hangnet resim {ds.path}` first"
-        )
     torch.manual_seed(cfg.seed)
     net = state_net(ds)
     train = split_inputs(ds, net, "train", cfg.soft_labels)

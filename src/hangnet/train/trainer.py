@@ -265,18 +265,15 @@ def fit(
     dev = pick_device(device)
     if dev.type == "cuda":
         torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark = True, False
+    mirror = resolve_mirror(cfg, data)
+    if cfg.soft_labels:
+        require_soft_labels(data, (train_split, val_split))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / CHECKPOINT
     expected = identity(cfg, data)
     ckpt = load_checkpoint(ckpt_path, expected)
 
-    mirror = resolve_mirror(cfg, data)
-    if cfg.soft_labels and (train_split.p_floor_sim is None or val_split.p_floor_sim is None):
-        raise HangnetError(
-            f"{data.path} has no p_floor_sim for --soft-labels: run `hangnet resim {data.path}` "
-            "first"
-        )
     torch.manual_seed(cfg.seed)
     architecture = cfg.architecture_name()
     params = cfg.architecture_params(mirror, data.camera)
@@ -336,6 +333,17 @@ def fit(
     }
     save_model(out, final, meta)
     return out
+
+
+def require_soft_labels(data: LoadedData, splits) -> None:
+    """Soft labels need a finite p_floor_sim for every sample trained or validated on."""
+    missing = sum(len(s) if s.p_floor_sim is None else int((~np.isfinite(s.p_floor_sim)).sum())
+                  for s in splits)  # fmt: skip
+    if missing:
+        raise HangnetError(
+            f"{data.path} has no p_floor_sim for {missing} train or val samples, which "
+            f"--soft-labels needs: run `hangnet resim {data.path}` first"
+        )
 
 
 def resolve_mirror(cfg: TrainConfig, data: LoadedData) -> bool:

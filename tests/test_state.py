@@ -1,0 +1,127 @@
+"""Mirror symmetries of a setup, and the state model that reads trials through them."""
+
+import numpy as np
+import pytest
+from conftest import tiny_config
+
+from hangnet.config import CameraConfig, Capsule, SceneConfig, preset
+from hangnet.data.dataset import Dataset, DatasetWriter, dataset_attrs
+from hangnet.data.split import split_indices, write_split
+from hangnet.errors import HangnetError
+from hangnet.models.files import load_model
+from hangnet.sim.camera import Camera
+from hangnet.sim.garment import build_garment
+from hangnet.sim.symmetry import canonical, image_mirror, scene_mirrors, trial_mirrors
+from hangnet.sim.trial import STATUS_OK, TrialBatch
+from hangnet.train.config import TrainConfig
+from hangnet.train.state import train_state
+
+ALL = [(1, 1), (-1, 1), (1, -1), (-1, -1)]
+
+
+def towel(cfg):
+    return build_garment(cfg.garment, cfg.material)
+
+
+def test_the_paper_setup_has_all_four_mirrors_and_the_camera_sees_one():
+    cfg = preset("paper")
+    assert scene_mirrors(cfg.scene) == ALL
+    mirrors = trial_mirrors(cfg, towel(cfg))
+    assert list(mirrors) == ALL
+    # Vertex (row r, column c) of the 21 x 21 towel lies at x = col, y = row.
+    r, c = 3, 5
+    assert mirrors[(-1, 1)][21 * r + c] == 21 * r + (20 - c)
+    assert mirrors[(1, -1)][21 * r + c] == 21 * (20 - r) + c
+    assert image_mirror(cfg, towel(cfg))
+
+
+def test_a_bar_off_centre_or_a_camera_off_the_plane_breaks_the_mirror():
+    cfg = preset("paper")
+    shifted = [p.model_copy(update={"start": (0.0, -0.54, 1.0), "end": (0.0, 0.5, 1.0)})
+               if isinstance(p, Capsule) and p.start[2] == p.end[2] else p
+               for p in cfg.scene.primitives]  # fmt: skip
+    lopsided = cfg.model_copy(update={"scene": SceneConfig(primitives=shifted)})
+    assert scene_mirrors(lopsided.scene) == [(1, 1), (-1, 1)]
+    assert not image_mirror(lopsided, towel(lopsided))  # only the x = 0 mirror is left
+    off = cfg.model_copy(update={"camera": CameraConfig(position=(1.5, 0.2, 1.2))})
+    assert not image_mirror(off, towel(off))
+
+
+def test_canonical_maps_the_four_mirror_images_of_a_trial_onto_one():
+    cfg = preset("paper")
+    mirrors = trial_mirrors(cfg, towel(cfg))
+    rng = np.random.default_rng(0)
+    vertex = rng.integers(0, 441, 200)
+    xyz = rng.normal((0, 0, 1.5), (0.01, 0.4, 0.2), (200, 3))
+    first = canonical(vertex, xyz, mirrors)
+    for (sx, sy), perm in mirrors.items():
+        again = canonical(perm[vertex], xyz * [sx, sy, 1], mirrors)
+        np.testing.assert_array_equal(again[0], first[0])
+        np.testing.assert_allclose(again[1], first[1])
+    # A canonical vertex lies in one quadrant of the grid.
+    rows, cols = np.divmod(first[0], 21)
+    assert rows.max() <= 10 and cols.max() <= 10
+
+
+def synthetic_state_dataset(path, n=1600, seed=0):
+    """Pins of a 7 x 7 towel whose label is a mirror-invariant rule: hanged iff the
+    pinned vertex is in the middle column and the pin is within 0.3 m of y = 0."""
+    cfg = tiny_config(seed=seed, camera=CameraConfig(width=16, height=16))
+    rng = np.random.default_rng(seed)
+    vertex = rng.integers(0, 49, n).astype(np.int32)
+    xyz = rng.normal((0, 0, 1.5), (0.01, 0.4, 0.2), (n, 3)).astype(np.float32)
+    hanged = (vertex % 7 == 3) & (np.abs(xyz[:, 1]) < 0.3)
+    attrs = dataset_attrs(cfg, Camera.from_config(cfg.camera).attrs())
+    writer = DatasetWriter.open(path, cfg, n, attrs, 49)
+    com = np.zeros((n, 51, 3), np.float32)
+    com[:, -1, 2] = np.where(hanged, 0.9, 0.05)
+    batch = TrialBatch(
+        depth_mm=np.zeros((n, 16, 16), np.uint16), com=com, floor=(~hanged).astype(np.uint8),
+        pin_vertex=vertex, pin_xyz=xyz, pin_yaw_deg=np.zeros(n, np.float32),
+        seed=np.arange(n, dtype=np.uint64), status=np.full(n, STATUS_OK, np.uint8),
+        settle_s=np.ones(n, np.float32), verts_release=np.zeros((n, 49, 3), np.float16),
+        verts_final=np.zeros((n, 49, 3), np.float16),
+    )  # fmt: skip
+    for start in range(0, n, 8):
+        writer.write(start, TrialBatch(**{k: v[start : start + 8] for k, v in vars(batch).items()}))
+    write_split(path, seed)
+    return path
+
+
+@pytest.fixture(scope="module")
+def state_model(tmp_path_factory):
+    root = tmp_path_factory.mktemp("state")
+    data = synthetic_state_dataset(root / "pins.zarr")
+    cfg = TrainConfig.for_task("state", epochs=40, batch_size=64)
+    train_state(data, root / "state", cfg, threads=1, progress=False)
+    return data, load_model(root / "state")
+
+
+def test_the_state_model_learns_a_rule_of_vertex_and_location(state_model):
+    data, model = state_model
+    ds = Dataset(data)
+    test = split_indices(ds, "test")
+    p = model.predict(ds["pin_vertex"][test], ds["pin_xyz"][test])["p_floor"]
+    accuracy = ((p > 0.5) == ds["floor"][test].astype(bool)).mean()
+    assert accuracy > 0.95, accuracy
+    assert model.meta["task"] == "state" and model.meta["architecture"] == "HANGstate"
+
+
+def test_the_state_model_gives_mirror_trials_the_same_probability(state_model):
+    _, model = state_model
+    mirrors = model.net.mirrors()
+    assert len(mirrors) == 4
+    rng = np.random.default_rng(1)
+    vertex, xyz = rng.integers(0, 49, 50), rng.normal((0, 0, 1.5), (0.01, 0.4, 0.2), (50, 3))
+    base = model.predict(vertex, xyz)["p_floor"]
+    for (sx, sy), perm in mirrors.items():
+        np.testing.assert_array_equal(model.predict(perm[vertex], xyz * [sx, sy, 1])["p_floor"],
+                                      base)  # fmt: skip
+
+
+def test_soft_labels_need_re_drops(state_model, tmp_path):
+    data, _ = state_model
+    cfg = TrainConfig.for_task("state", epochs=1, soft_labels=True)
+    with pytest.raises(HangnetError, match="no p_floor_sim for .* --soft-labels needs"):
+        train_state(data, tmp_path / "soft", cfg, threads=1, progress=False)
+    assert not (tmp_path / "soft").exists()
