@@ -23,16 +23,19 @@ $(BLENDER_STAMP): requirements-blender.txt
 	.venv-blender/bin/python -m pip install --quiet -r requirements-blender.txt
 	touch $(BLENDER_STAMP)
 
-# Generate a small dataset with the paper preset, draw it, split it, train a
-# classifier for two epochs and write its evaluation report.
+# Generate 1,024 paper-preset trials with 4 perturbed re-drops each (the
+# outcome's own probability), draw them, split them, run the shipped models
+# (pretrained/) on example images and on the new test split beside the
+# physics ceiling, and train a state model on the new data.
 demo: $(VENV_STAMP)
-	.venv/bin/hangnet generate --preset paper --n 256 --seed 0 --out demo/paper-256.zarr --workers 2 --batch 128
-	.venv/bin/hangnet info demo/paper-256.zarr
-	.venv/bin/hangnet show demo/paper-256.zarr --n 16 --out demo/paper-256.png
-	.venv/bin/hangnet split demo/paper-256.zarr --seed 0
-	.venv/bin/hangnet train demo/paper-256.zarr --task classification --epochs 2 --out demo/classify
-	.venv/bin/hangnet evaluate demo/paper-256.zarr demo/classify --out demo/report
-	@echo "demo: wrote demo/paper-256.zarr, demo/paper-256.png, demo/classify and demo/report/report.md"
+	.venv/bin/hangnet generate --preset paper --n 1024 --seed 0 --out demo/paper-1k.zarr --workers 2 --resim 4
+	.venv/bin/hangnet info demo/paper-1k.zarr
+	.venv/bin/hangnet show demo/paper-1k.zarr --n 16 --out demo/paper-1k.png
+	.venv/bin/hangnet split demo/paper-1k.zarr --seed 0
+	.venv/bin/hangnet predict pretrained/paper-classify pretrained/examples/*.png
+	.venv/bin/hangnet train demo/paper-1k.zarr --task state --out demo/state
+	.venv/bin/hangnet evaluate demo/paper-1k.zarr pretrained/paper-classify pretrained/paper-state demo/state --out demo/report
+	@echo "demo: wrote demo/paper-1k.zarr, demo/paper-1k.png, demo/state and demo/report/report.md"
 
 # The Blender engine's tests run for real: a missing Blender fails them here.
 test: $(VENV_STAMP) $(BLENDER_STAMP)

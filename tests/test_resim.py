@@ -89,10 +89,10 @@ from hangnet.data.dataset import DatasetWriter
 calls = []
 real = DatasetWriter.write_resim
 
-def write_then_die(self, start, outcomes):
+def write_then_die(self, start, outcomes, chosen=None):
     calls.append(start)
     if len(calls) < 2:
-        return real(self, start, outcomes)
+        return real(self, start, outcomes, chosen)
     self.group["p_floor_sim"][start : start + len(outcomes.ok)] = outcomes.p_floor
     os.killpg(os.getpgid(0), signal.SIGKILL)
 
@@ -198,3 +198,27 @@ def test_the_early_stop_never_decides_a_drop_that_ends_hanged():
     assert rise < DECIDED_MARGIN_M, f"h rose by {rise:.3f} m after the garment was below"
     later_com = np.maximum.accumulate(com_z[::-1], 0)[::-1]
     assert np.where(fired, later_com, 0.0).max() < threshold - DECIDED_MARGIN_M
+
+
+def test_trajectories_keep_every_copy_to_the_end_with_the_same_outcomes(dataset, reference,
+                                                                        tmp_path):  # fmt: skip
+    """Without the early stop the outcomes are the same; zero noise has zero spread."""
+    out = copy_of(dataset, tmp_path)
+    resim(out, K, SIGMA_MM, progress=False, trajectories=True)
+    np.testing.assert_array_equal(redrops(out)["p_floor_sim"], redrops(reference)["p_floor_sim"])
+    group = zarr.open_group(str(out), mode="r")
+    ok = group["status"][:] == 1
+    mean, std = group["com_sim_mean"][:][ok], group["com_sim_std"][:][ok]
+    assert mean.shape[1:] == (51, 3) and np.isfinite(mean).all()
+    # The copies start within sigma of the stored release: their CoM's spread at
+    # release is that of a mean of V noisy vertices, sigma / sqrt(V) (here V = 49).
+    # std is over K copies (ddof 0), so its mean square is (K - 1) / K of the variance.
+    spread = np.sqrt((std[:, 0] ** 2).mean() * K / (K - 1))
+    assert spread == pytest.approx(SIGMA_MM / 1000 / 7, rel=0.2)
+    np.testing.assert_allclose(mean[:, 0], group["com"][:][ok, 0], atol=3 * SIGMA_MM / 1000 / 7)
+    assert (std[:, -1] > std[:, 0]).mean() > 0.5, "chaos: the copies spread as they fall"
+    zero = copy_of(dataset, tmp_path, "zero.zarr")
+    resim(zero, 2, 0.0, progress=False, trajectories=True)
+    z = zarr.open_group(str(zero), mode="r")
+    assert (z["com_sim_std"][:][ok] == 0).all()
+    np.testing.assert_array_equal(z["com_sim_mean"][:][ok], group["com"][:][ok])

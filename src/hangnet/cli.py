@@ -78,11 +78,15 @@ def resim_command(
     executor: str = typer.Option("local", "--executor", help="local or ray"),
     address: str = typer.Option(None, "--address", help="Ray cluster address"),
     split: str = typer.Option(None, "--split", help="Only this split's samples (train, val, test)"),
+    trajectories: bool = typer.Option(
+        False, "--trajectories", help="Run every copy to the end; keep their CoM's mean and spread"
+    ),
 ) -> None:
     """Drop each garment again K times with noise: the outcome's probability, p_floor_sim."""
     from hangnet.data.resim import resim as run
 
-    summary = run(dataset, k, sigma_mm, workers, executor, address, split=split)
+    summary = run(dataset, k, sigma_mm, workers, executor, address, split=split,
+                  trajectories=trajectories)  # fmt: skip
     typer.echo(f"{dataset}: {summary}")
 
 

@@ -111,11 +111,14 @@ class DatasetWriter:
         """
         stop = start + len(outcomes.ok)
         chosen = np.ones(stop - start, bool) if chosen is None else chosen
-        values = {"p_floor_sim": outcomes.p_floor, "resim_ok": outcomes.ok.astype(np.uint8),
-                  "resim_status": np.ones(stop - start, np.uint8)}  # fmt: skip
-        for name, new in values.items():  # resim_status last
+        values = {"p_floor_sim": outcomes.p_floor, "resim_ok": outcomes.ok.astype(np.uint8)}
+        if outcomes.com_mean is not None:
+            values |= {"com_sim_mean": outcomes.com_mean, "com_sim_std": outcomes.com_std}
+        values["resim_status"] = np.ones(stop - start, np.uint8)  # last
+        for name, new in values.items():
             old = self.group[name][start:stop]
-            self.group[name][start:stop] = np.where(chosen, new, old)
+            rows = chosen.reshape(-1, *[1] * (new.ndim - 1))
+            self.group[name][start:stop] = np.where(rows, new, old)
 
 
 def _open_existing_for_resume(path: Path, cfg: Config, n: int) -> zarr.Group:

@@ -147,7 +147,8 @@ class ShardWorker:
     def _replicate(self, released, seeds, ok, spec):
         from hangnet.sim.replicas import replicate_outcomes
 
-        return replicate_outcomes(self.sim, released, seeds, spec.k, spec.sigma_mm / 1000, ok)
+        return replicate_outcomes(self.sim, released, seeds, spec.k, spec.sigma_mm / 1000, ok,
+                                  trajectories=spec.trajectories)  # fmt: skip
 
     def _resim_shards(self, writer: DatasetWriter, shards, rest, spec):
         """Re-run each shard's trials up to the release, check them, and drop copies."""
@@ -444,7 +445,8 @@ def generate(
     if resim is not None:  # samples written earlier without their copies
         from hangnet.data.resim import resim as finish_resim
 
-        finish_resim(out, resim.k, resim.sigma_mm, workers, executor, address, progress)
+        finish_resim(out, resim.k, resim.sigma_mm, workers, executor, address, progress,
+                     trajectories=resim.trajectories)  # fmt: skip
     s = Dataset(out).summary()
     return Summary(s["n"], s["ok"], s["failed"], s["hang_rate"], time.perf_counter() - t0, todo)
 

@@ -33,6 +33,7 @@ ARRAYS = {  # name -> (dtype, fill value)
     "resim_ok": ("uint8", 0),
     "resim_status": ("uint8", 0),
 }
+TRAJECTORY_ARRAYS = ("com_sim_mean", "com_sim_std")  # float32 [N, T, 3], with trajectories
 MAX_K = 255  # resim_ok is uint8
 
 
@@ -42,12 +43,14 @@ class ResimSpec:
 
     `split` ("train", "val" or "test") limits a run to one split's samples,
     for example to measure the ceiling on a test split; the others are left
-    for a later run.
+    for a later run. `trajectories` runs every copy for all frames and keeps
+    the copies' CoM, mean and spread per frame (`com_sim_mean`, `com_sim_std`).
     """
 
     k: int
     sigma_mm: float
     split: str | None = None
+    trajectories: bool = False
 
     def check(self) -> ResimSpec:
         if not 1 <= self.k <= MAX_K:
@@ -64,9 +67,14 @@ class ResimSpec:
             "k": self.k,
             "sigma_mm": self.sigma_mm,
             "noise": "gaussian, independent per vertex and axis, on the released positions",
-            "stop_margin_m": DECIDED_MARGIN_M,
+            "stop_margin_m": None if self.trajectories else DECIDED_MARGIN_M,
+            "trajectories": self.trajectories,
             "hangnet_version": __version__,
         }
+
+    def key(self) -> dict:
+        """What binds a dataset's re-drops: a resumed run must match it."""
+        return {"k": self.k, "sigma_mm": self.sigma_mm, "trajectories": self.trajectories}
 
 
 @dataclass
@@ -93,17 +101,25 @@ def prepare(group: zarr.Group, spec: ResimSpec, path) -> None:
     existing = group.attrs.get("resim")
     started = "resim_status" in group and bool((group["resim_status"][:] == 1).any())
     if existing is not None and started:
-        asked = {"k": spec.k, "sigma_mm": spec.sigma_mm}
-        diff = config_difference({"k": existing["k"], "sigma_mm": existing["sigma_mm"]}, asked)
+        stored = {key: existing.get(key, False) for key in spec.key()}
+        diff = config_difference(stored, spec.key())
         if diff:
+            flags = f"--k {existing['k']} --sigma-mm {existing['sigma_mm']}"
+            flags += " --trajectories" if stored["trajectories"] else ""
             raise HangnetError(
                 f"{path} holds re-drops made with another setting (resim.{diff}): "
-                f"pass --k {existing['k']} --sigma-mm {existing['sigma_mm']} to finish them"
+                f"pass {flags} to finish them"
             )
     n, chunk = group["status"].shape[0], group["status"].chunks[0]
     for name, (dtype, fill) in ARRAYS.items():
         if name not in group:
             group.create_array(name, shape=(n,), chunks=(chunk,), dtype=dtype, fill_value=fill)
+    if spec.trajectories:
+        frames = group["com"].shape[1]
+        for name in TRAJECTORY_ARRAYS:
+            if name not in group:
+                group.create_array(name, shape=(n, frames, 3), chunks=(chunk, frames, 3),
+                                   dtype="float32", fill_value=float("nan"))  # fmt: skip
     if not started:
         group.attrs["resim"] = spec.attrs()
 
@@ -159,14 +175,15 @@ def resim(
     address: str | None = None,
     progress: bool = True,
     split: str | None = None,
+    trajectories: bool = False,
 ) -> ResimSummary:
     """Re-drop every ok sample of the dataset at `path` K times (or finish doing so);
-    with `split`, only that split's samples."""
+    with `split`, only that split's samples; with `trajectories`, keep the copies' CoM."""
     from tqdm import tqdm
 
     from hangnet.data.generate import Job, ensure_rest_shapes, make_executor, rest_argument
 
-    spec = ResimSpec(k, sigma_mm, split).check()
+    spec = ResimSpec(k, sigma_mm, split, trajectories).check()
     if workers <= 0:
         raise HangnetError(f"--workers must be positive (got {workers})")
     t0 = time.perf_counter()

@@ -97,7 +97,8 @@ def evaluate(dataset: str | Path, model_dirs: list[Path], out: str | Path) -> Pa
                     for t in range(test.com.shape[1])]  # fmt: skip
             multi_rows[name] = rows
             test_metrics["trajectory_mse_per_t"] = [r["test"]["mse"] for r in rows]
-        update_metrics(path, "test", test_metrics)
+        if trained_on == data.content_hash:  # a model's own test split, not another dataset's
+            update_metrics(path, "test", test_metrics)
     sweep.sort(key=lambda r: r["t"])
 
     baselines = baseline_metrics(ds, train_idx, test)

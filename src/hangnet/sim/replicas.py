@@ -61,6 +61,9 @@ class Outcomes:
     floor: np.ndarray  # int64 [B]
     ok: np.ndarray  # int64 [B]
     lane_frames: int  # frames simulated, summed over copies (the cost)
+    # With trajectories: the ok copies' CoM, mean and spread (std) per frame [B, T, 3].
+    com_mean: np.ndarray | None = None
+    com_std: np.ndarray | None = None
 
     @property
     def p_floor(self) -> np.ndarray:
@@ -77,18 +80,22 @@ def replicate_outcomes(
     sigma_m: float,
     which: np.ndarray | None = None,
     capacity: int = 256,
+    trajectories: bool = False,
 ) -> Outcomes:
     """Drop K perturbed copies of each released garment [B, V, 3]; count the outcomes.
 
     `which` [B] bool picks the garments to drop (the others get no copies:
     failed trials). Copy r of garment b starts at rest from released[b] plus
-    `replica_noise(seeds[b], r, V, sigma_m)`.
+    `replica_noise(seeds[b], r, V, sigma_m)`. With `trajectories`, every copy
+    runs all frames and the mean and spread of the copies' CoM are kept.
     """
     n, n_vertices = len(seeds), released.shape[1]
     which = np.ones(n, bool) if which is None else np.asarray(which, bool)
     floor, ok = np.zeros(n, np.int64), np.zeros(n, np.int64)
+    frames = sim.cfg.protocol.n_frames
+    sums = np.zeros((2, n, frames, 3)) if trajectories else None  # sum, sum of squares
     copies = iter([(b, r) for b in np.flatnonzero(which) for r in range(k)])
-    pool = _Dropping(sim)
+    pool = _Dropping(sim, stop_early=not trajectories)
     lane_frames = 0
     while True:
         taken = list(itertools.islice(copies, max(capacity - pool.size, 0)))
@@ -97,18 +104,31 @@ def replicate_outcomes(
             noise = np.stack([replica_noise(seeds[b], r, n_vertices, sigma_m) for b, r in taken])
             pool.add(rows, released[rows] + torch.from_numpy(noise).to(released.device))
         if pool.size == 0:
-            return Outcomes(floor, ok, lane_frames)
+            return _outcomes(floor, ok, lane_frames, sums)
         lane_frames += pool.size
-        for b, outcome in pool.step():
+        for b, outcome, track in pool.step():
             ok[b] += outcome != FAILED
             floor[b] += outcome == FLOOR
+            if sums is not None and outcome != FAILED:
+                sums[0, b] += track
+                sums[1, b] += track * track
+
+
+def _outcomes(floor, ok, lane_frames, sums) -> Outcomes:
+    if sums is None:
+        return Outcomes(floor, ok, lane_frames)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        count = ok[:, None, None].astype(np.float64)
+        mean = sums[0] / count
+        std = np.sqrt(np.maximum(sums[1] / count - mean * mean, 0.0))
+    return Outcomes(floor, ok, lane_frames, mean.astype(np.float32), std.astype(np.float32))
 
 
 class _Dropping:
     """Copies being dropped, each with its own clock (frames since release)."""
 
-    def __init__(self, sim):
-        self.sim = sim
+    def __init__(self, sim, stop_early: bool = True):
+        self.sim, self.stop_early = sim, stop_early
         p, solver = sim.cfg.protocol, sim.solver
         self.last_frame = p.n_frames - 1
         self.threshold = p.floor_threshold_m
@@ -118,6 +138,7 @@ class _Dropping:
         self.state: ClothState | None = None
         self.owner = np.zeros(0, np.int64)
         self.age = np.zeros(0, np.int64)
+        self.track = np.zeros((0, p.n_frames, 3))  # each copy's CoM per frame
 
     @property
     def size(self) -> int:
@@ -128,24 +149,31 @@ class _Dropping:
         self.state = state if self.state is None else self.state.concat(state)
         self.owner = np.concatenate([self.owner, owners])
         self.age = np.concatenate([self.age, np.zeros(len(owners), np.int64)])
+        track = np.zeros((len(owners), *self.track.shape[1:]))
+        track[:, 0] = state.com().cpu().numpy()
+        self.track = np.concatenate([self.track, track])
 
-    def step(self) -> list[tuple[int, int]]:
-        """One frame; returns (garment, outcome) for each copy whose outcome is now known."""
+    def step(self) -> list[tuple[int, int, np.ndarray]]:
+        """One frame; returns (garment, outcome, CoM per frame) for each copy whose
+        outcome is now known."""
         speed = self.sim.solver.step_frame(self.state).cpu().numpy()
         self.age += 1
-        com_z = self.state.com()[:, 2].cpu().numpy()
+        com = self.state.com().cpu().numpy()
+        self.track[np.arange(self.size), self.age] = com
         failed = ~np.isfinite(speed) | (speed > self.max_speed)
-        landed = self.landed()
+        landed = self.landed() if self.stop_early else np.zeros(self.size, bool)
         last = self.age >= self.last_frame
         leaving = failed | landed | last
         if not leaving.any():
             return []
-        floor = landed | (com_z < self.threshold)  # eq. 2 at the last frame
+        floor = landed | (com[:, 2] < self.threshold)  # eq. 2 at the last frame
         outcome = np.where(failed, FAILED, np.where(floor, FLOOR, HANGED))
-        out = [(int(self.owner[i]), int(outcome[i])) for i in np.flatnonzero(leaving)]
+        out = [
+            (int(self.owner[i]), int(outcome[i]), self.track[i]) for i in np.flatnonzero(leaving)
+        ]
         keep = np.flatnonzero(~leaving)
         self.state = self.state.select(torch.as_tensor(keep, device=self.state.x.device))
-        self.owner, self.age = self.owner[keep], self.age[keep]
+        self.owner, self.age, self.track = self.owner[keep], self.age[keep], self.track[keep]
         return out
 
     def landed(self) -> np.ndarray:

@@ -165,10 +165,12 @@ class LoadedData:
     # Whether a flipped image is the image of the mirror trial (sim/symmetry.py).
     mirror_symmetric: bool = False
     camera: dict | None = None  # the dataset's camera attribute
+    config: dict | None = None  # the dataset's generation config
 
     def describe(self) -> dict:
         return {
             "path": str(self.path),
+            "config": self.config,
             "content_hash": self.content_hash,
             "split_seed": self.split_seed,
             "sizes": {name: len(s) for name, s in self.splits.items()},
@@ -218,6 +220,7 @@ def load_splits(path: str | Path, names: tuple[str, ...] = ("train", "val", "tes
         splits=splits,
         mirror_symmetric=image_mirror_symmetric(ds),
         camera=ds.attrs["camera"],
+        config=ds.attrs["config"],
     )
 
 

@@ -98,6 +98,7 @@ def train_state(
         "training": cfg.to_dict() | {"device": "cpu", "threads": torch.get_num_threads()},
         "dataset": {
             "path": str(Path(dataset).resolve()),
+            "config": ds.attrs["config"],
             "content_hash": content_hash(ds),
             "split_seed": ds.attrs.get("split_seed"),
             "sizes": {"train": len(train[0]), "val": len(val[0])},
