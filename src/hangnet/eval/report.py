@@ -71,6 +71,7 @@ def evaluate(dataset: str | Path, model_dirs: list[Path], out: str | Path) -> Pa
             )
     out.mkdir(parents=True, exist_ok=True)
     p_sim = ds["p_floor_sim"][test.index] if "p_floor_sim" in ds.group else None
+    visible = in_view(ds, test.index)
 
     classifiers, scores, sweep, multi_rows, notes = {}, {}, [], {}, []
     for path, model in models:
@@ -95,6 +96,11 @@ def evaluate(dataset: str | Path, model_dirs: list[Path], out: str | Path) -> Pa
         if model.task == "multi":
             rows = [{"t": t, "test": regression_errors(pred["trajectory"][:, t], test.com[:, t])}
                     for t in range(test.com.shape[1])]  # fmt: skip
+            if visible.any():
+                for row in rows:
+                    t = row["t"]
+                    row["in_view"] = regression_errors(pred["trajectory"][visible, t],
+                                                       test.com[visible, t])  # fmt: skip
             multi_rows[name] = rows
             test_metrics["trajectory_mse_per_t"] = [r["test"]["mse"] for r in rows]
         if trained_on == data.content_hash:  # a model's own test split, not another dataset's
@@ -109,8 +115,14 @@ def evaluate(dataset: str | Path, model_dirs: list[Path], out: str | Path) -> Pa
             ceiling["resim"] = {k: ds.attrs["resim"][k] for k in ("k", "sigma_mm")}
             scores[CEILING] = (test.floor[np.isfinite(p_sim)], p_sim[np.isfinite(p_sim)])
     figures = write_figures(out, classifiers, scores, baselines, sweep, multi_rows, ceiling)
+    spread = None
+    if "com_sim_std" in ds.group:
+        std = ds.group["com_sim_std"].get_orthogonal_selection((test.index, slice(None)))
+        spread = np.sqrt(np.nanmean(std.astype(np.float64) ** 2, axis=0)).tolist()  # [T, 3]
     summary = {
         "dataset": data.describe(),
+        "in_view": {"count": int(visible.sum()), "of": int(len(visible))},
+        "ceiling_com_spread_m": spread,
         "models": {model_name(p, m): model_summary(p, m) for p, m in models},
         "classifiers": classifiers,
         "baselines": {k: v["metrics"] for k, v in baselines.items()},
@@ -134,6 +146,27 @@ def predict_split(model: Model, split) -> dict[str, np.ndarray]:
         for key, value in model.predict_preprocessed(images).items():
             parts.setdefault(key, []).append(value)
     return {key: np.concatenate(values) for key, values in parts.items()}
+
+
+def in_view(ds: Dataset, index: np.ndarray) -> np.ndarray:
+    """[len(index)] bool: samples whose released garment lies wholly inside the image.
+
+    A garment partly out of the picture cannot have its CoM read off the
+    image; the trajectory's errors are reported on these samples too.
+    """
+    cam = ds.attrs["camera"]
+    pose = np.asarray(cam["world_from_camera"], np.float64)
+    inside = np.zeros(len(index), bool)
+    for start in range(0, len(index), 2048):
+        rows = index[start : start + 2048]
+        verts = ds.group["verts_release"].get_orthogonal_selection((rows, slice(None), slice(None)))
+        local = (verts.astype(np.float64) - pose[:3, 3]) @ pose[:3, :3]  # camera axes
+        depth = np.maximum(local[..., 2], 1e-9)
+        u = cam["fx"] * local[..., 0] / depth + cam["cx"]
+        v = cam["fy"] * local[..., 1] / depth + cam["cy"]
+        ok = (local[..., 2] > 0) & (u >= 0) & (u < cam["width"]) & (v >= 0) & (v < cam["height"])
+        inside[start : start + len(rows)] = ok.all(1)
+    return inside
 
 
 def small_support_notes(name: str, m: dict, minimum: int = 30) -> list[str]:
@@ -301,6 +334,37 @@ def classification_section(s: dict) -> list[str]:
     return lines
 
 
+def trajectory_rms_section(s: dict) -> list[str]:
+    """Per-axis RMS error in cm of each trajectory head at t = 0, 5, ..., 50."""
+    lines = []
+    spread = s.get("ceiling_com_spread_m")
+    view = s["in_view"]
+    for name, rows in s["multi_trajectory"].items():
+        head = "| t | RMS X | Y | Z | in view: X | Y | Z |"
+        rule = "|---|---|---|---|---|---|---|"
+        if spread is not None:
+            head += " copies' spread: X | Y | Z |"
+            rule += "---|---|---|"
+        text = (f"All {view['of']} test samples, and the {view['count']} whose released "
+                "garment is wholly in the image.")  # fmt: skip
+        if spread is not None:
+            text += (
+                " Beside them, the RMS spread of the perturbed re-drops' CoM about their "
+                "mean (`hangnet resim --trajectories`): the error no predictor can go below."
+            )
+        lines += [f"### {name}: trajectory RMS error, cm", "", text, "", head, rule]
+        for t in range(0, len(rows), 5):
+            r = rows[t]
+            cells = [f"{100 * v:.2f}" for v in r["test"]["rmse_xyz"]]
+            in_view_rms = r["in_view"]["rmse_xyz"] if "in_view" in r else None
+            cells += [f"{100 * v:.2f}" for v in in_view_rms] if in_view_rms else ["-"] * 3
+            if spread is not None:
+                cells += [f"{100 * v:.2f}" for v in spread[t]]
+            lines.append(f"| {t} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return lines
+
+
 def ceiling_section(ceiling: dict | None) -> list[str]:
     if ceiling is None:
         return []
@@ -339,6 +403,7 @@ def regression_section(s: dict) -> list[str]:
             lines.append(f"| {r['t']} | {r['train_mse']:.5f} | {r['val_mse']:.5f} | "
                          f"{r['test']['mse']:.5f} | {x:.5f} | {y:.5f} | {z:.5f} |")  # fmt: skip
         lines.append("")
+    lines += trajectory_rms_section(s)
     for name, rows in s["multi_trajectory"].items():
         steps = sorted({r["t"] for r in s["time_sweep"]}) or list(range(0, len(rows), 10))
         lines += [f"### {name}: trajectory head", "", "| t | test MSE | X | Y | Z |",
