@@ -30,6 +30,8 @@ def models(tmp_path_factory):
     toy = write_toy_dataset(root / "toy.zarr", n=48, hw=(32, 32))
     for task in ("classification", "regression", "multi"):
         train(toy, root / task, TrainConfig.for_task(task, **FAST), threads=1, progress=False)
+    res = TrainConfig.for_task("multi", "res", **FAST, micro_batch=16, downsample=2)
+    train(toy, root / "res", res, threads=1, progress=False)
     return toy, root
 
 
@@ -91,7 +93,8 @@ def test_onnx_outputs_equal_pytorch(models, tmp_path, capsys):
     code, out, err = cli(["export", root / "multi", "--onnx", tmp_path / "multi.onnx"], capsys)
     assert code == 0 and "max |onnxruntime - torch|" in out, err
     export_onnx(root / "classification", tmp_path / "classification.onnx")
-    for task in ("classification", "multi"):
+    export_onnx(root / "res", tmp_path / "res.onnx")  # HANGres: point map, keypoints, mirror
+    for task in ("classification", "multi", "res"):
         session = ort.InferenceSession(str(tmp_path / f"{task}.onnx"))
         names = [o.name for o in session.get_outputs()]
         got = dict(zip(names, session.run(None, {"depth": images[:, None]})))

@@ -242,6 +242,9 @@ def train(
     mirror: str = typer.Option(
         None, "--mirror", help="auto, on or off: flip images where the setup is mirror-symmetric"
     ),
+    train_limit: int = typer.Option(
+        None, "--train-limit", help="Train on the first N training samples only (learning curves)"
+    ),
     epochs: int = typer.Option(None, "--epochs", help="Epochs (default 10, paper 4.1.1)"),
     batch_size: int = typer.Option(None, "--batch-size", help="Batch size (default 32)"),
     lr: float = typer.Option(None, "--lr", help="Adam learning rate (default 1e-4)"),
@@ -277,7 +280,7 @@ def train(
     cfg = TrainConfig.for_task(task, recipe, epochs=epochs, batch_size=batch_size, lr=lr,
                                seed=seed, time_step=time_step, l2=l2, channels_last=channels_last,
                                bf16=bf16, micro_batch=micro_batch, soft_labels=soft_labels,
-                               mirror=mirror)  # fmt: skip
+                               mirror=mirror, train_limit=train_limit)  # fmt: skip
     if task == "state":
         from hangnet.train.state import train_state
 
@@ -287,7 +290,12 @@ def train(
 
     cam = Dataset(dataset).attrs["camera"]
     params = cfg.architecture_params(mirror=False, camera=cam)
-    typer.echo(parameter_report(cfg.architecture_name(), (cam["height"], cam["width"]), **params))
+    try:
+        typer.echo(
+            parameter_report(cfg.architecture_name(), (cam["height"], cam["width"]), **params)
+        )
+    except ValueError as exc:  # the images do not fit the network
+        raise HangnetError(f"{dataset}: {exc}") from None
     if sweep or all_steps:
         steps = list(range(51)) if all_steps else [0, 10, 20, 30, 40, 50]
         dirs = train_sweep(dataset, out, steps, cfg, device, threads or None)

@@ -49,6 +49,8 @@ class TrainConfig:
     # (sim/symmetry.py); "auto" decides that from the dataset's config.
     mirror: str = "off"
     soft_labels: bool = False  # BCE against the dataset's p_floor_sim, not the label
+    # Train on the first N training samples only (0: all), e.g. for a learning curve.
+    train_limit: int = 0
     select: str = "last"  # "best_val": keep the epoch with the lowest validation loss
     # NHWC: the same float32 arithmetic, 2-2.5x faster on the CPU (docs/models.md).
     channels_last: bool = True
@@ -113,6 +115,8 @@ class TrainConfig:
             raise HangnetError(f"unknown architecture {self.architecture!r}: HANGres, or none")
         if self.architecture == "HANGres" and self.task != "multi":
             raise HangnetError("HANGres predicts the trajectory and P(floor): use --task multi")
+        if self.train_limit < 0:
+            raise HangnetError(f"--train-limit must be 0 (all) or more (got {self.train_limit})")
         if self.width <= 0 or self.downsample <= 0:
             raise HangnetError("--width and --downsample must be positive")
         if self.task == "regression":

@@ -92,6 +92,21 @@ class Split:
     def __len__(self) -> int:
         return len(self.index)
 
+    def head(self, n: int) -> Split:
+        """The split's first n samples in index order (samples are independent draws, so
+        any n of them are a random subset), images still read on demand."""
+
+        def first(a):
+            return None if a is None else a[:n]
+
+        images = self.images
+        if isinstance(images, ZarrImages):
+            images = ZarrImages(images.array, images.index[:n])
+        else:
+            images = ArrayImages(images.images[:n], images.chunk)
+        return Split(self.index[:n], images, self.floor[:n], self.com[:n], self.pin_xyz[:n],
+                     first(self.p_floor_sim), first(self.pin_vertex))  # fmt: skip
+
     def subset(self, positions: np.ndarray) -> Split:
         """The split's samples at `positions`, images loaded into memory."""
         positions = np.sort(np.asarray(positions))

@@ -265,19 +265,23 @@ def fit(
     dev = pick_device(device)
     if dev.type == "cuda":
         torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark = True, False
+    if cfg.train_limit:
+        train_split = train_split.head(cfg.train_limit)
     mirror = resolve_mirror(cfg, data)
     if cfg.soft_labels:
         require_soft_labels(data, (train_split, val_split))
+    torch.manual_seed(cfg.seed)
+    architecture = cfg.architecture_name()
+    params = cfg.architecture_params(mirror, data.camera)
+    try:
+        net = build(architecture, data.input_hw, **params)
+    except ValueError as exc:  # the images do not fit the network
+        raise HangnetError(f"{data.path}: {exc}") from None
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / CHECKPOINT
     expected = identity(cfg, data)
     ckpt = load_checkpoint(ckpt_path, expected)
-
-    torch.manual_seed(cfg.seed)
-    architecture = cfg.architecture_name()
-    params = cfg.architecture_params(mirror, data.camera)
-    net = build(architecture, data.input_hw, **params)
     if cfg.task == "multi":
         start_at_mean_trajectory(net, train_split)
     run = Runner(net, cfg, dev)
