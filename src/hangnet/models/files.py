@@ -40,8 +40,10 @@ PREPROCESSING = {
     "metres_to_mm": "round to the nearest mm; NaN, inf and <= 0 -> 0",
 }
 # 4 x 16 x 240 x 240 float32 is 15 MB a full-resolution layer, which stays in the
-# CPU's cache: 1.5x faster per image than 64 at once (docs/models.md).
-PREDICT_BATCH = 4
+# CPU's cache: 1.5x faster per image than 64 at once (docs/models.md). HANGres
+# works on downsampled images, where larger batches pay.
+PREDICT_BATCH = {"HANGres": 64}
+PREDICT_BATCH_PAPER = 4
 
 
 def file_sha256(path: Path) -> str:
@@ -92,6 +94,7 @@ class Model:
         self.task: str = meta["task"]
         self.input_hw: tuple[int, int] = tuple(meta["input_hw"])
         self.time_step: int | None = meta.get("time_step")
+        self.batch = PREDICT_BATCH.get(meta["architecture"], PREDICT_BATCH_PAPER)
 
     def __repr__(self) -> str:
         return f"Model({self.directory}, {self.meta['architecture']}, {self.task})"
@@ -114,8 +117,8 @@ class Model:
     def predict_preprocessed(self, images: np.ndarray) -> dict[str, np.ndarray]:
         """Already preprocessed float32 [N, H, W] in [0, 1] (what training uses)."""
         parts: dict[str, list[np.ndarray]] = {}
-        for start in range(0, len(images), PREDICT_BATCH):
-            x = torch.from_numpy(np.ascontiguousarray(images[start : start + PREDICT_BATCH]))
+        for start in range(0, len(images), self.batch):
+            x = torch.from_numpy(np.ascontiguousarray(images[start : start + self.batch]))
             x = x[:, None].contiguous(memory_format=torch.channels_last)
             shown = probabilities(self.net(x))
             for key, value in shown.items():

@@ -151,8 +151,8 @@ class ResBlock(nn.Module):
 class HANGres(nn.Module):
     """Beyond the paper: a residual CNN for the whole trajectory and P(floor) at once.
 
-        depth -> point map: each pixel's world X, Y, Z (m) and whether it has a return
         area downsample by `downsample` (the mean over d x d pixels)
+        -> point map: each pixel's world X, Y, Z (m) and its share of returns
         stem: conv 3x3 x w + batch norm, in float32
         4 residual blocks of stride 2: 2w, 4w, 8w, 16w channels
         1x1 conv to 32 channels, flatten (where things are matters), dense 256
@@ -183,10 +183,11 @@ class HANGres(nn.Module):
         if h < 16 or w < 16:
             raise ValueError(f"input {input_hw} downsampled by {downsample} is under 16x16")
         self.mirror = mirror
-        rays, eye = camera_rays(camera, input_hw)
-        self.register_buffer("rays", rays, persistent=False)  # [3, H, W], unit depth
-        self.register_buffer("eye", eye, persistent=False)  # [3]
         self.downsample = nn.AvgPool2d(downsample) if downsample > 1 else nn.Identity()
+        rays, eye = camera_rays(camera, input_hw)
+        # A ray is linear in the pixel's coordinates, so a block's mean ray is its centre's.
+        self.register_buffer("rays", self.downsample(rays[None])[0], persistent=False)
+        self.register_buffer("eye", eye, persistent=False)  # [3]
         self.stem = nn.Sequential(nn.Conv2d(4, width, 3, 1, 1, bias=False), nn.BatchNorm2d(width))
         widths = [width * 2**k for k in range(5)]
         self.early = nn.Sequential(ResBlock(widths[0], widths[1], 2),
@@ -204,14 +205,19 @@ class HANGres(nn.Module):
         self.floor_head = nn.Linear(256, 1)
 
     def point_map(self, x: torch.Tensor) -> torch.Tensor:
-        """Preprocessed depth [N, 1, H, W] -> [N, 4, H, W]: world X, Y, Z (m) and returns."""
-        returned = (x < 1.0).to(x.dtype)  # preprocessing maps no return (and > 2 m) to 1
-        points = self.eye[None, :, None, None] + (2.0 * x) * self.rays[None]
+        """Preprocessed depth [N, 1, H, W] -> [N, 4, H/d, W/d]: the world X, Y, Z (m) of
+        each block's mean depth along its centre ray, and the block's share of returns.
+
+        (The mean of the pixels' points differs from this only by the covariance
+        of depth and ray within a block: under a millimetre at a garment's edge.)
+        """
+        returned = self.downsample((x < 1.0).to(x.dtype))  # no return (or > 2 m) is 1
+        points = self.eye[None, :, None, None] + (2.0 * self.downsample(x)) * self.rays[None]
         return torch.cat([points, returned], 1)
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
         with torch.autocast(x.device.type, enabled=False):
-            points = self.downsample(self.point_map(x.float()))
+            points = self.point_map(x.float())
             y = torch.relu(self.stem(points))
         mid = self.early(y)
         z = self.dense(self.reduce(self.late(mid)))
