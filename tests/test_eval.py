@@ -150,6 +150,12 @@ def test_the_physics_ceiling_row_and_brier_scores_match_a_hand_count(report, tmp
     m = metrics["classifiers"]["HANGnet_classify (cls)"]
     assert m["brier"] == pytest.approx(np.mean((p_model - floor[test]) ** 2), rel=1e-5)
     assert m["brier_sim"] == pytest.approx(np.mean((p_model[1:] - sim) ** 2), rel=1e-5)
+    wrong = (p_model[1:] > 0.5) != (truth == 1)
+    mixed = (sim > 0) & (sim < 1)
+    errors = metrics["mistakes"]
+    assert errors["mistakes"] == wrong.sum() and errors["mixed"] == mixed.sum()
+    assert errors["mistakes_on_mixed"] == (wrong & mixed).sum()
+    assert (out / "mistakes.png").read_bytes()[:4] == b"\x89PNG"
     text = (out / "report.md").read_text()
     assert "## Physics ceiling" in text and "4 times with 1.0 mm" in text
     hanged = ceiling["per_class"]["hanged"]

@@ -138,3 +138,18 @@ def time_sweep_axes(sweep: list[dict], multi: dict[str, list[dict]], path: Path)
     axes[0].legend(fontsize=7)
     fig.suptitle("Per-axis test MSE against time step")
     return _save(fig, path)
+
+
+def mistakes(depth_mm: np.ndarray, captions: list[str], path: Path) -> Path:
+    """A grid of depth images (gist_stern, the labelling page's colours) with captions."""
+    n = len(depth_mm)
+    cols = min(n, 4)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3 * cols, 3.3 * rows), squeeze=False)
+    for ax in axes.flat:
+        ax.axis("off")
+    for ax, image, caption in zip(axes.flat, depth_mm, captions):
+        shown = np.where(image == 0, np.nan, image / 1000.0)
+        ax.imshow(shown, cmap="gist_stern", vmin=0.0, vmax=2.0)
+        ax.set_title(caption, fontsize=8)
+    return _save(fig, path)

@@ -115,6 +115,12 @@ def evaluate(dataset: str | Path, model_dirs: list[Path], out: str | Path) -> Pa
             ceiling["resim"] = {k: ds.attrs["resim"][k] for k in ("k", "sigma_mm")}
             scores[CEILING] = (test.floor[np.isfinite(p_sim)], p_sim[np.isfinite(p_sim)])
     figures = write_figures(out, classifiers, scores, baselines, sweep, multi_rows, ceiling)
+    errors = None
+    best = best_image_classifier(classifiers)
+    if best is not None and p_sim is not None:
+        errors = mistakes_against_redrops(test.floor, scores[best][1], p_sim)
+        errors["model"] = best
+        figures.append(mistakes_figure(ds, test, scores[best][1], p_sim, out))
     spread = None
     if "com_sim_std" in ds.group:
         std = ds.group["com_sim_std"].get_orthogonal_selection((test.index, slice(None)))
@@ -127,6 +133,7 @@ def evaluate(dataset: str | Path, model_dirs: list[Path], out: str | Path) -> Pa
         "classifiers": classifiers,
         "baselines": {k: v["metrics"] for k, v in baselines.items()},
         "physics_ceiling": ceiling,
+        "mistakes": errors,
         "time_sweep": sweep,
         "multi_trajectory": multi_rows,
         "figures": [f.name for f in figures],
@@ -146,6 +153,44 @@ def predict_split(model: Model, split) -> dict[str, np.ndarray]:
         for key, value in model.predict_preprocessed(images).items():
             parts.setdefault(key, []).append(value)
     return {key: np.concatenate(values) for key, values in parts.items()}
+
+
+def best_image_classifier(classifiers: dict) -> str | None:
+    """The image classifier with the highest ROC-AUC (state models read no image)."""
+    ranked = [(m["roc_auc"], name) for name, m in classifiers.items()
+              if m["roc_auc"] is not None and "(state" not in name]  # fmt: skip
+    return max(ranked)[1] if ranked else None
+
+
+def mistakes_against_redrops(floor, p_floor, p_sim) -> dict:
+    """How the model's mistakes split between coin flips and drops the physics decides.
+
+    A test drop is 'decided' when all its re-drops ended alike (p_floor_sim 0
+    or 1) and 'mixed' otherwise; a mistake on a decided drop that the re-drops
+    agree with the label is the model's own.
+    """
+    has = np.isfinite(p_sim)
+    wrong = ((p_floor > 0.5) != (floor == 1)) & has
+    mixed = has & (p_sim > 0) & (p_sim < 1)
+    return {
+        "test": int(has.sum()),
+        "mistakes": int(wrong.sum()),
+        "mixed": int(mixed.sum()),
+        "mistakes_on_mixed": int((wrong & mixed).sum()),
+        "mistakes_on_decided": int((wrong & ~mixed).sum()),
+        # Where the label itself is the re-drops' minority: no predictor gets these.
+        "labels_against_majority": int((has & ((p_sim > 0.5) != (floor == 1))).sum()),
+    }
+
+
+def mistakes_figure(ds: Dataset, test, p_floor, p_sim, out: Path, n: int = 16) -> Path:
+    """The model's most confident mistakes, each with its re-drops' P(floor)."""
+    wrong = np.flatnonzero(((p_floor > 0.5) != (test.floor == 1)) & np.isfinite(p_sim))
+    worst = wrong[np.argsort(-np.abs(p_floor[wrong] - 0.5))][:n]
+    depth = ds.group["depth_mm"].get_orthogonal_selection((test.index[worst], slice(None)))
+    captions = [f"#{test.index[i]}: {'floor' if test.floor[i] else 'hanged'}, "
+                f"P(floor) {p_floor[i]:.2f}, re-drops {p_sim[i]:.2f}" for i in worst]  # fmt: skip
+    return plots.mistakes(depth, captions, out / "mistakes.png")
 
 
 def in_view(ds: Dataset, index: np.ndarray) -> np.ndarray:
@@ -300,6 +345,7 @@ def classification_section(s: dict) -> list[str]:
     for name, m in s["baselines"].items():
         lines += [f"### {name}", "", *table_1(m, with_paper=False), ""]
     lines += ceiling_section(s["physics_ceiling"])
+    lines += mistakes_section(s.get("mistakes"))
     lines += [
         "## Beyond the paper: ranking and calibration",
         "",
@@ -332,6 +378,24 @@ def classification_section(s: dict) -> list[str]:
         "",
     ]
     return lines
+
+
+def mistakes_section(m: dict | None) -> list[str]:
+    if not m:
+        return []
+    share = m["mistakes_on_mixed"] / m["mistakes"] if m["mistakes"] else 0.0
+    return [
+        f"## Where {m['model']} is wrong",
+        "",
+        f"Of {m['test']} test drops, {m['mixed']} ({m['mixed'] / m['test']:.1%}) have re-drops "
+        f"that ended both ways: coin flips. The model is wrong on {m['mistakes']}: "
+        f"{m['mistakes_on_mixed']} of them coin flips ({share:.0%}), {m['mistakes_on_decided']} "
+        f"drops whose re-drops all agree. On {m['labels_against_majority']} drops the label "
+        "itself is the re-drops' minority, which no predictor gets right.",
+        "",
+        "![The most confident mistakes](mistakes.png)",
+        "",
+    ]
 
 
 def trajectory_rms_section(s: dict) -> list[str]:
