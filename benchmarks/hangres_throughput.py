@@ -42,7 +42,7 @@ def camera() -> dict:
 
 def step_rate(cfg: TrainConfig, steps: int) -> float:
     torch.manual_seed(0)
-    net = HANGres((240, 240), camera(), cfg.width, cfg.downsample, mirror=True)
+    net = HANGres((240, 240), camera(), cfg.width, cfg.crop, cfg.downsample, mirror=True)
     run = Runner(net, cfg, torch.device("cpu"))
     opt = make_optimizer(run.net, cfg)
     sched = make_schedule(opt, cfg, steps + 2)
@@ -71,7 +71,7 @@ def step_rate(cfg: TrainConfig, steps: int) -> float:
 
 def latency_s(cfg: TrainConfig, repeats: int = 30) -> float:
     torch.manual_seed(0)
-    net = HANGres((240, 240), camera(), cfg.width, cfg.downsample, mirror=True)
+    net = HANGres((240, 240), camera(), cfg.width, cfg.crop, cfg.downsample, mirror=True)
     model = Model(net, {"task": "multi", "input_hw": [240, 240], "architecture": "HANGres"}, "-")
     image = np.full((1, 240, 240), 0.75, np.float32)
     times = []
@@ -94,8 +94,9 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads or os.cpu_count() or 1)
     cfg = TrainConfig.for_task("multi", "res", epochs=args.epochs)
-    print(f"HANGres, width {cfg.width}, downsample {cfg.downsample}, batch {cfg.batch_size}, "
-          f"{torch.get_num_threads()} threads, torch {torch.__version__}")  # fmt: skip
+    print(f"HANGres, width {cfg.width}, crop {cfg.crop}, downsample {cfg.downsample}, "
+          f"batch {cfg.batch_size}, {torch.get_num_threads()} threads, "
+          f"torch {torch.__version__}")  # fmt: skip
     rate = step_rate(cfg, args.steps)
     run_s = cfg.epochs * args.train / rate
     print(f"training step: {rate:.1f} img/s; {cfg.epochs} epochs of {args.train:,} images: "

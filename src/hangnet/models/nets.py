@@ -151,8 +151,10 @@ class ResBlock(nn.Module):
 class HANGres(nn.Module):
     """Beyond the paper: a residual CNN for the whole trajectory and P(floor) at once.
 
+        crop: `crop` x `crop` pixels centred on the garment (the pixels nearer
+              than the empty scene, whose depth the model holds), at full resolution
         area downsample by `downsample` (the mean over d x d pixels)
-        -> point map: each pixel's world X, Y, Z (m) and its share of returns
+        -> point map: each pixel's world X, Y, Z (m) and its share of garment
         stem: conv 3x3 x w + batch norm, in float32
         4 residual blocks of stride 2: 2w, 4w, 8w, 16w channels
         1x1 conv to 32 channels, flatten (where things are matters), dense 256
@@ -160,12 +162,14 @@ class HANGres(nn.Module):
           point map, so that positions reach the heads at full precision
         heads: trajectory 51 x 3 (linear) and the logit of P(floor)
 
-    The point map needs the camera (`camera`: the dataset's camera attribute),
-    so the network sees the scene's geometry directly: the pin's offset
-    across the bar is a difference of X, not a depth seen at an angle. The
-    stem runs in float32 even under bf16 autocast: bfloat16 has 8 bits of
-    mantissa, so a depth of 1-2 m would be rounded to 7.8 mm steps, while the
-    pin's offset across the bar, which decides many drops, has a spread of 10 mm.
+    Why a crop: a hanging garment covers a tenth of the image, and its shape
+    (which vertex it hangs from, how it lies on the bar) decides the drop.
+    The crop spends the network on the garment at the camera's full
+    resolution; the point map keeps where the crop was (its X, Y, Z are world
+    coordinates), so nothing about the position is lost. The stem runs in
+    float32 even under bf16 autocast: bfloat16 has 8 bits of mantissa, so a
+    depth of 1-2 m would be rounded to 7.8 mm steps, while the pin's offset
+    across the bar, which decides many drops, has a spread of 10 mm.
 
     With `mirror`, evaluation averages each image's outputs with those of its
     left-right flip, read back as the mirror trial's (Y negated). That is exact
@@ -175,19 +179,24 @@ class HANGres(nn.Module):
 
     task = "multi"
     KEYPOINTS = 16
+    GARMENT_MM = 3.0  # nearer than the empty scene by this much: the garment
 
     def __init__(self, input_hw: tuple[int, int], camera: dict, width: int = 16,
-                 downsample: int = 2, mirror: bool = False):  # fmt: skip
+                 crop: int = 112, downsample: int = 1, mirror: bool = False):  # fmt: skip
         super().__init__()
-        h, w = input_hw[0] // downsample, input_hw[1] // downsample
-        if h < 16 or w < 16:
-            raise ValueError(f"input {input_hw} downsampled by {downsample} is under 16x16")
-        self.mirror = mirror
+        h = w = crop // downsample
+        if h < 16 or crop > min(input_hw):
+            raise ValueError(
+                f"a crop of {crop} downsampled by {downsample} does not fit "
+                f"images of {input_hw[0]}x{input_hw[1]} (16 to the image's side)"
+            )
+        self.crop, self.mirror = crop, mirror
         self.downsample = nn.AvgPool2d(downsample) if downsample > 1 else nn.Identity()
-        rays, eye = camera_rays(camera, input_hw)
-        # A ray is linear in the pixel's coordinates, so a block's mean ray is its centre's.
-        self.register_buffer("rays", self.downsample(rays[None])[0], persistent=False)
+        rays, eye = camera_rays(camera, input_hw, margin=crop // 2)
+        self.register_buffer("rays", rays, persistent=False)  # [3, H + crop, W + crop]
         self.register_buffer("eye", eye, persistent=False)  # [3]
+        # The empty scene's preprocessed depth, set from the dataset (`set_scene`).
+        self.register_buffer("scene", torch.ones(input_hw))
         self.stem = nn.Sequential(nn.Conv2d(4, width, 3, 1, 1, bias=False), nn.BatchNorm2d(width))
         widths = [width * 2**k for k in range(5)]
         self.early = nn.Sequential(ResBlock(widths[0], widths[1], 2),
@@ -204,16 +213,40 @@ class HANGres(nn.Module):
         self.trajectory_head = nn.Linear(256, N_FRAMES * 3)
         self.floor_head = nn.Linear(256, 1)
 
-    def point_map(self, x: torch.Tensor) -> torch.Tensor:
-        """Preprocessed depth [N, 1, H, W] -> [N, 4, H/d, W/d]: the world X, Y, Z (m) of
-        each block's mean depth along its centre ray, and the block's share of returns.
+    def set_scene(self, scene: torch.Tensor) -> HANGres:
+        """The empty scene's depth, preprocessed as the images are [H, W]."""
+        self.scene.copy_(torch.as_tensor(scene, dtype=torch.float32))
+        return self
 
-        (The mean of the pixels' points differs from this only by the covariance
-        of depth and ray within a block: under a millimetre at a garment's edge.)
-        """
-        returned = self.downsample((x < 1.0).to(x.dtype))  # no return (or > 2 m) is 1
-        points = self.eye[None, :, None, None] + (2.0 * self.downsample(x)) * self.rays[None]
-        return torch.cat([points, returned], 1)
+    def point_map(self, x: torch.Tensor) -> torch.Tensor:
+        """Preprocessed depth [N, 1, H, W] -> the garment's crop as [N, 4, S/d, S/d]:
+        world X, Y, Z (m) and the share of garment pixels."""
+        garment = x[:, 0] < self.scene - self.GARMENT_MM / 2000.0  # preprocessing halves metres
+        rows, cols = self._crop_indices(garment)
+        n = torch.arange(x.shape[0], device=x.device)[:, None, None]
+        r, c = rows[:, :, None], cols[:, None, :]
+        half = self.crop // 2
+        depth = nn.functional.pad(x[:, 0], (half, half, half, half), value=1.0)[n, r, c]
+        mask = nn.functional.pad(garment.to(x.dtype), (half, half, half, half))[n, r, c]
+        rays = self.rays[:, r, c].permute(1, 0, 2, 3)  # [N, 3, S, S]
+        points = self.eye[None, :, None, None] + (2.0 * depth[:, None]) * rays
+        return self.downsample(torch.cat([points, mask[:, None]], 1))
+
+    def _crop_indices(self, garment: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Row and column indices [N, S] into the image padded by S/2 on every side:
+        the crop centred on the garment's bounding box (the image's centre if none)."""
+
+        def centre(any_along: torch.Tensor) -> torch.Tensor:  # [N, L] bool
+            length = any_along.shape[1]
+            at = torch.arange(length, device=any_along.device)
+            first = torch.where(any_along, at, length).amin(1)
+            last = torch.where(any_along, at, -1).amax(1)
+            return torch.where(last < 0, length // 2, (first + last) // 2)
+
+        steps = torch.arange(self.crop, device=garment.device)
+        rows = centre(garment.any(2))[:, None] + steps  # padded: centre - S/2 + S/2 + k
+        cols = centre(garment.any(1))[:, None] + steps
+        return rows, cols
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
         with torch.autocast(x.device.type, enabled=False):
@@ -241,8 +274,9 @@ class HANGres(nn.Module):
                 "floor_logit": (out["floor_logit"][:n] + out["floor_logit"][n:]) / 2}  # fmt: skip
 
 
-def camera_rays(camera: dict, input_hw: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
-    """World directions [3, H, W] through pixel centres at unit depth, and the eye [3].
+def camera_rays(camera: dict, input_hw: tuple[int, int], margin: int = 0):
+    """World directions [3, H + 2m, W + 2m] through pixel centres at unit depth, and
+    the eye [3]; `margin` pixels beyond each edge continue the pinhole's rays.
 
     `camera` is a dataset's camera attribute (docs/dataset.md): depth d along
     the optical axis at pixel (u, v) is the world point eye + d * ray(u, v).
@@ -250,7 +284,8 @@ def camera_rays(camera: dict, input_hw: tuple[int, int]) -> tuple[torch.Tensor, 
     h, w = input_hw
     if (camera["height"], camera["width"]) != (h, w):
         raise ValueError(f"camera {camera['width']}x{camera['height']} for input {w}x{h}")
-    v, u = torch.meshgrid(torch.arange(h) + 0.5, torch.arange(w) + 0.5, indexing="ij")
+    v, u = torch.meshgrid(torch.arange(-margin, h + margin) + 0.5,
+                          torch.arange(-margin, w + margin) + 0.5, indexing="ij")  # fmt: skip
     cam = torch.stack([(u - camera["cx"]) / camera["fx"], (v - camera["cy"]) / camera["fy"],
                        torch.ones_like(u)]).double()  # fmt: skip
     pose = torch.tensor(camera["world_from_camera"], dtype=torch.float64)

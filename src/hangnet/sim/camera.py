@@ -150,6 +150,10 @@ class Camera:
     def depth_mm(self, points: torch.Tensor, triangles: torch.Tensor, scene: torch.Tensor):
         """uint16 depth images [B, H, W] in mm; 0 = no return within max range."""
         depth = torch.minimum(self.garment_depth(points, triangles), scene.to(points.device))
+        return self.to_mm(depth)
+
+    def to_mm(self, depth: torch.Tensor) -> np.ndarray:
+        """Metres -> what the sensor writes: uint16 mm, 0 beyond the range (or no hit)."""
         mm = torch.round(depth * 1000.0)
         mm = torch.where(depth <= self.max_range_m, mm, 0.0)
         return mm.to(torch.int32).cpu().numpy().astype(np.uint16)

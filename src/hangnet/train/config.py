@@ -34,7 +34,8 @@ class TrainConfig:
     # and downsampling (models/nets.py).
     architecture: str | None = None
     width: int = 16
-    downsample: int = 2
+    crop: int = 112  # HANGres: the garment's crop, in pixels of the image
+    downsample: int = 1
     optimizer: str = "adam"  # the paper's Adam, or "adamw" (decoupled weight decay)
     weight_decay: float = 0.0  # adamw only
     # "constant" (the paper), or "onecycle": the rate rises for the first 20 %
@@ -117,8 +118,8 @@ class TrainConfig:
             raise HangnetError("HANGres predicts the trajectory and P(floor): use --task multi")
         if self.train_limit < 0:
             raise HangnetError(f"--train-limit must be 0 (all) or more (got {self.train_limit})")
-        if self.width <= 0 or self.downsample <= 0:
-            raise HangnetError("--width and --downsample must be positive")
+        if self.width <= 0 or self.downsample <= 0 or self.crop <= 0:
+            raise HangnetError("--width, --crop and --downsample must be positive")
         if self.task == "regression":
             if self.time_step is None or not 0 <= self.time_step < n_frames:
                 raise HangnetError(
@@ -138,8 +139,8 @@ class TrainConfig:
         """What `models.nets.build` needs beyond the input size (HANGres: the camera too)."""
         if self.architecture_name() != "HANGres":
             return {}
-        return {"camera": camera, "width": self.width, "downsample": self.downsample,
-                "mirror": mirror}  # fmt: skip
+        return {"camera": camera, "width": self.width, "crop": self.crop,
+                "downsample": self.downsample, "mirror": mirror}  # fmt: skip
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -159,7 +160,6 @@ class TrainConfig:
 # plain BCE, mirrored images where the setup allows them.
 RES_RECIPE = {
     "architecture": "HANGres",
-    "downsample": 3,  # 80 x 80: as accurate as 120 x 120 on 9,600 images, 2.7x faster
     "epochs": 12,
     "batch_size": 64,
     "micro_batch": 64,

@@ -239,6 +239,17 @@ def load_splits(path: str | Path, names: tuple[str, ...] = ("train", "val", "tes
     )
 
 
+def empty_scene(config: dict) -> np.ndarray:
+    """The preprocessed image [H, W] a dataset's camera takes of its scene with no garment."""
+    from hangnet.config import config_from_dict
+    from hangnet.sim.camera import Camera
+    from hangnet.sim.world import World
+
+    cfg = config_from_dict(config)
+    camera = Camera.from_config(cfg.camera)
+    return preprocess_depth(camera.to_mm(camera.scene_depth(World.from_config(cfg.scene))))
+
+
 def image_mirror_symmetric(ds: Dataset) -> bool:
     from hangnet.sim.garment import build_garment
     from hangnet.sim.symmetry import image_mirror

@@ -31,6 +31,7 @@ from hangnet.train.data import (
     LoadedData,
     Split,
     batches,
+    empty_scene,
     epoch_order,
     in_order,
     load_splits,
@@ -277,6 +278,8 @@ def fit(
         net = build(architecture, data.input_hw, **params)
     except ValueError as exc:  # the images do not fit the network
         raise HangnetError(f"{data.path}: {exc}") from None
+    if hasattr(net, "set_scene"):  # HANGres finds the garment against the empty scene
+        net.set_scene(empty_scene(data.config))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / CHECKPOINT
