@@ -160,6 +160,10 @@ class TrainConfig:
 # plain BCE, mirrored images where the setup allows them.
 RES_RECIPE = {
     "architecture": "HANGres",
+    # A 128-pixel crop at half resolution: on 9,600 paper images as accurate
+    # as 112 pixels at full resolution, at 2.5x the speed (docs/models.md).
+    "crop": 128,
+    "downsample": 2,
     "epochs": 12,
     "batch_size": 64,
     "micro_batch": 64,
