@@ -38,8 +38,10 @@ def state_net(ds: Dataset) -> HANGstate:
     return net.configure(rest_xy, mirrors, cfg.sampling.pin_mean, cfg.sampling.pin_std)
 
 
-def split_inputs(ds: Dataset, net: HANGstate, name: str, soft: bool):
+def split_inputs(ds: Dataset, net: HANGstate, name: str, soft: bool, limit: int = 0):
+    """(vertex, xyz, target, sample indices) of a split; `limit` keeps its first N."""
     idx = split_indices(ds, name)
+    idx = idx[:limit] if limit else idx
     if len(idx) == 0:
         raise HangnetError(f"{ds.path}: the {name} split is empty; re-split with other fractions")
     vertex, xyz = canonical_inputs(net, ds["pin_vertex"][idx], ds["pin_xyz"][idx])
@@ -68,7 +70,7 @@ def train_state(
     ds = Dataset(dataset)
     torch.manual_seed(cfg.seed)
     net = state_net(ds)
-    train = split_inputs(ds, net, "train", cfg.soft_labels)
+    train = split_inputs(ds, net, "train", cfg.soft_labels, cfg.train_limit)
     val = split_inputs(ds, net, "val", cfg.soft_labels)
     opt = make_optimizer(net, cfg)
     per_epoch = -(-len(train[0]) // cfg.batch_size)
