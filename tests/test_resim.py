@@ -222,3 +222,23 @@ def test_trajectories_keep_every_copy_to_the_end_with_the_same_outcomes(dataset,
     z = zarr.open_group(str(zero), mode="r")
     assert (z["com_sim_std"][:][ok] == 0).all()
     np.testing.assert_array_equal(z["com_sim_mean"][:][ok], group["com"][:][ok])
+
+
+def test_the_agreement_of_re_drops_with_labels_matches_scikit_learn():
+    from sklearn.metrics import f1_score, roc_auc_score
+
+    from hangnet.data.resim import agreement
+
+    rng = np.random.default_rng(0)
+    floor = (rng.random(400) < 0.75).astype(np.uint8)
+    p = np.clip(floor + rng.normal(0, 0.4, 400), 0, 1)
+    p = (np.round(p * 8) / 8).astype(np.float32)  # K = 8 copies
+    p[:5] = np.nan  # every copy failed
+    a = agreement(floor, p)
+    y, q = floor[5:], p[5:]
+    assert a["samples"] == 395
+    assert a["majority_auc"] == pytest.approx(roc_auc_score(y, q))
+    assert a["majority_f1_floor"] == pytest.approx(f1_score(y, q > 0.5))
+    assert a["majority_f1_hanged"] == pytest.approx(f1_score(1 - y, q <= 0.5))
+    assert a["labels_kept"] == pytest.approx(np.mean(np.where(y == 1, q, 1 - q)))
+    assert a["mixed"] == pytest.approx(np.mean((q > 0) & (q < 1)))

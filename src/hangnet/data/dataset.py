@@ -217,15 +217,7 @@ class Dataset:
             counts = np.bincount(self["split"][self.status == STATUS_OK], minlength=3)
             lines.append(f"split     train {counts[0]}  val {counts[1]}  test {counts[2]}")
         if "resim" in self.attrs and "resim_status" in self.group:
-            r, p = self.attrs["resim"], self["p_floor_sim"]
-            done = self["resim_status"] == 1
-            has = np.isfinite(p)
-            mixed = ((p[has] > 0) & (p[has] < 1)).mean() if has.any() else float("nan")
-            lines.append(
-                f"re-drops  {r['k']} per sample, {r['sigma_mm']} mm noise: {int(has.sum())} "
-                f"samples, {mixed:.1%} with mixed outcomes"
-                + ("" if done.all() else f" ({int((~done).sum())} samples to go)")
-            )
+            lines += self._describe_redrops()
         if s["failed"]:
             failed = np.flatnonzero(self.status == STATUS_FAILED)
             lines.append(
@@ -233,6 +225,24 @@ class Dataset:
                 + (" ..." if len(failed) > 10 else "")
             )
         return "\n".join(lines)
+
+    def _describe_redrops(self) -> list[str]:
+        from hangnet.data.resim import agreement
+
+        r = self.attrs["resim"]
+        ok = self.status == STATUS_OK
+        a = agreement(self["floor"][ok], self["p_floor_sim"][ok])
+        todo = int(((self["resim_status"] == 0) & ok).sum())
+        line = f"re-drops  {r['k']} per sample, {r['sigma_mm']} mm noise"
+        if not a:
+            return [line + f": none yet ({todo} samples to go)"]
+        auc = "n/a" if a["majority_auc"] is None else f"{a['majority_auc']:.3f}"
+        return [
+            line + f": {a['samples']} samples" + (f" ({todo} to go)" if todo else ""),
+            f"          labels kept {a['labels_kept']:.1%}, mixed outcomes {a['mixed']:.1%}; "
+            f"majority of re-drops: ROC-AUC {auc}, F1 hanged {a['majority_f1_hanged']:.2f}, "
+            f"floor {a['majority_f1_floor']:.2f}",
+        ]
 
 
 def dataset_attrs(cfg: Config, camera_attrs: dict) -> dict:

@@ -208,6 +208,46 @@ def resim(
     return summarise(Dataset(path), copies, time.perf_counter() - t0)
 
 
+def agreement(floor: np.ndarray, p_floor_sim: np.ndarray) -> dict:
+    """How far the re-drops bear out the labels, over samples with re-drops.
+
+    labels_kept: the share of copies that end as the trial did; mixed: samples
+    whose copies ended both ways; and the majority of the copies as a
+    predictor of the label (floor when p_floor_sim > 0.5): its ROC-AUC and
+    the F1 of each class. numpy only, so `hangnet info` stays light.
+    """
+    has = np.isfinite(p_floor_sim)
+    y, p = np.asarray(floor)[has].astype(bool), p_floor_sim[has].astype(np.float64)
+    if not len(y):
+        return {}
+    kept = np.where(y, p, 1.0 - p).mean()
+    pred = p > 0.5
+    return {
+        "samples": int(len(y)),
+        "labels_kept": float(kept),
+        "mixed": float(((p > 0) & (p < 1)).mean()),
+        "majority_auc": _auc(y, p),
+        "majority_f1_hanged": _f1(~y, ~pred),
+        "majority_f1_floor": _f1(y, pred),
+    }
+
+
+def _f1(truth: np.ndarray, pred: np.ndarray) -> float:
+    hits = float((truth & pred).sum())
+    return 2 * hits / float(truth.sum() + pred.sum()) if truth.sum() + pred.sum() else 0.0
+
+
+def _auc(positive: np.ndarray, score: np.ndarray) -> float | None:
+    """ROC-AUC by the rank sum (Mann-Whitney), ties counted half."""
+    n_pos, n_neg = int(positive.sum()), int((~positive).sum())
+    if not n_pos or not n_neg:
+        return None
+    values, inverse, counts = np.unique(score, return_inverse=True, return_counts=True)
+    mean_rank = np.cumsum(counts) - (counts - 1) / 2.0  # 1-based, ties averaged
+    ranks = mean_rank[inverse]
+    return float((ranks[positive].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
+
+
 def summarise(ds: Dataset, copies_run: int, wall_s: float) -> ResimSummary:
     p = ds["p_floor_sim"]
     has = np.isfinite(p)
