@@ -30,7 +30,7 @@ def models(tmp_path_factory):
     toy = write_toy_dataset(root / "toy.zarr", n=48, hw=(32, 32))
     for task in ("classification", "regression", "multi"):
         train(toy, root / task, TrainConfig.for_task(task, **FAST), threads=1, progress=False)
-    res = TrainConfig.for_task("multi", "res", **FAST, micro_batch=16, crop=24)
+    res = TrainConfig.for_task("multi", "res", **FAST, micro_batch=16, crop=24, downsample=1)
     train(toy, root / "res", res, threads=1, progress=False)
     return toy, root
 

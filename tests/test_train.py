@@ -216,8 +216,8 @@ def test_the_res_recipe_trains_hangres_with_mirrored_images(toy, tmp_path):
     """HANGres on the toy data: the mirror is on (the paper scene and camera are
     symmetric), and evaluation averages each image with its flip."""
     cfg = TrainConfig.for_task(
-        "multi", "res", epochs=2, batch_size=16, micro_batch=16, crop=24
-    )  # the recipe's 112 does not fit 32 x 32 images
+        "multi", "res", epochs=2, batch_size=16, micro_batch=16, crop=24, downsample=1
+    )  # the recipe's 128 does not fit 32 x 32 images
     assert cfg.architecture == "HANGres" and cfg.class_weights == "none"
     train(toy, tmp_path / "res", cfg, threads=1, progress=False)
     model = load_model(tmp_path / "res")
@@ -239,7 +239,7 @@ def test_mirror_on_is_refused_where_the_camera_breaks_the_symmetry(tmp_path):
     off_plane = CameraConfig(width=32, height=32, position=(1.5, 0.3, 1.2))
     oblique = write_toy_dataset(tmp_path / "oblique.zarr", n=32, hw=(32, 32), camera=off_plane)
     cfg = TrainConfig.for_task("multi", "res", epochs=1, batch_size=16, micro_batch=16,
-                               mirror="on", crop=24)  # fmt: skip
+                               mirror="on", crop=24, downsample=1)  # fmt: skip
     with pytest.raises(HangnetError, match="not mirror-symmetric"):
         train(oblique, tmp_path / "m", cfg, threads=1, progress=False)
     auto = replace(cfg, mirror="auto")
@@ -249,8 +249,8 @@ def test_mirror_on_is_refused_where_the_camera_breaks_the_symmetry(tmp_path):
 
 def test_an_image_too_small_for_the_network_is_a_one_line_error(toy, tmp_path, capsys):
     args = ["train", toy, "--task", "multi", "--recipe", "res", "--out", tmp_path / "m"]
-    code, _, err = run_cli(args, capsys)  # the recipe's crop of 112 in 32 x 32 images
-    assert code == 1 and "a crop of 112 downsampled by 1 does not fit images of 32x32" in err
+    code, _, err = run_cli(args, capsys)  # the recipe's crop of 128 in 32 x 32 images
+    assert code == 1 and "a crop of 128 downsampled by 2 does not fit images of 32x32" in err
     assert err.count("\n") == 1 and not (tmp_path / "m").exists()
 
 

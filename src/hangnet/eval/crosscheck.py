@@ -11,6 +11,7 @@ goal: Blender agreed with itself on 28 of 30 labels between quality 3 and 5.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -67,10 +68,10 @@ def run_blender(cfg: Config, seeds, workers: int, progress: bool) -> TrialBatch:
 
 
 def _concat(parts: list[TrialBatch]) -> TrialBatch:
-    fields = {
-        k: np.concatenate([getattr(p, k) for p in parts]) for k in vars(parts[0]) if k != "frames"
-    }
-    batch = TrialBatch(**fields)
+    # The dataclass's own fields only: a batch also carries extras (frames,
+    # the released shape for re-drops) that are set after it is made.
+    names = [f.name for f in dataclasses.fields(TrialBatch)]
+    batch = TrialBatch(**{k: np.concatenate([getattr(p, k) for p in parts]) for k in names})
     batch.frames = np.concatenate([p.frames for p in parts], axis=1)
     return batch
 
