@@ -1,5 +1,7 @@
 """Mirror symmetries of a setup, and the state model that reads trials through them."""
 
+import json
+
 import numpy as np
 import pytest
 from conftest import tiny_config
@@ -45,6 +47,10 @@ def test_a_bar_off_centre_or_a_camera_off_the_plane_breaks_the_mirror():
     assert not image_mirror(lopsided, towel(lopsided))  # only the x = 0 mirror is left
     off = cfg.model_copy(update={"camera": CameraConfig(position=(1.5, 0.2, 1.2))})
     assert not image_mirror(off, towel(off))
+    # On the plane x = 0 the flip is the x -> -x mirror trial, whose trajectory
+    # would be read back with X negated, not Y: refused.
+    side = cfg.model_copy(update={"camera": CameraConfig(position=(0.0, 1.5, 1.2))})
+    assert not image_mirror(side, towel(side))
 
 
 def test_canonical_maps_the_four_mirror_images_of_a_trial_onto_one():
@@ -63,10 +69,10 @@ def test_canonical_maps_the_four_mirror_images_of_a_trial_onto_one():
     assert rows.max() <= 10 and cols.max() <= 10
 
 
-def synthetic_state_dataset(path, n=1600, seed=0):
+def synthetic_state_dataset(path, n=1600, seed=0, **update):
     """Pins of a 7 x 7 towel whose label is a mirror-invariant rule: hanged iff the
     pinned vertex is in the middle column and the pin is within 0.3 m of y = 0."""
-    cfg = tiny_config(seed=seed, camera=CameraConfig(width=16, height=16))
+    cfg = tiny_config(seed=seed, camera=CameraConfig(width=16, height=16), **update)
     rng = np.random.default_rng(seed)
     vertex = rng.integers(0, 49, n).astype(np.int32)
     xyz = rng.normal((0, 0, 1.5), (0.01, 0.4, 0.2), (n, 3)).astype(np.float32)
@@ -125,3 +131,22 @@ def test_soft_labels_need_re_drops(state_model, tmp_path):
     with pytest.raises(HangnetError, match="no p_floor_sim for .* --soft-labels needs"):
         train_state(data, tmp_path / "soft", cfg, threads=1, progress=False)
     assert not (tmp_path / "soft").exists()
+
+
+def test_the_report_evaluates_a_state_model_from_its_pins(state_model, tmp_path):
+    from hangnet.eval.report import evaluate
+
+    data, model = state_model
+    out = evaluate(data, [model.directory], tmp_path / "report")
+    metrics = json.loads((out / "metrics.json").read_text())
+    (row,) = metrics["classifiers"].values()
+    assert row["accuracy"] > 0.95, row
+
+
+def test_a_garment_turned_at_random_is_refused_by_the_state_model(tmp_path):
+    turned = tiny_config().sampling.model_copy(update={"yaw_range_deg": 90.0})
+    data = synthetic_state_dataset(tmp_path / "turned.zarr", n=64, sampling=turned)
+    cfg = TrainConfig.for_task("state", epochs=1)
+    with pytest.raises(HangnetError, match="turn by up to 90.0 degrees"):
+        train_state(data, tmp_path / "state", cfg, threads=1, progress=False)
+    assert not (tmp_path / "state").exists()

@@ -117,14 +117,12 @@ def evaluate(dataset: str | Path, model_dirs: list[Path], out: str | Path) -> Pa
     figures = write_figures(out, classifiers, scores, baselines, sweep, multi_rows, ceiling)
     errors = None
     best = best_image_classifier(classifiers)
-    if best is not None and p_sim is not None:
+    if best is not None and ceiling is not None:  # some test samples have re-drops
         errors = mistakes_against_redrops(test.floor, scores[best][1], p_sim)
         errors["model"] = best
-        figures.append(mistakes_figure(ds, test, scores[best][1], p_sim, out))
-    spread = None
-    if "com_sim_std" in ds.group:
-        std = ds.group["com_sim_std"].get_orthogonal_selection((test.index, slice(None)))
-        spread = np.sqrt(np.nanmean(std.astype(np.float64) ** 2, axis=0)).tolist()  # [T, 3]
+        if errors["mistakes"]:
+            figures.append(mistakes_figure(ds, test, scores[best][1], p_sim, out))
+    spread = copies_spread(ds, test.index) if "com_sim_std" in ds.group else None
     summary = {
         "dataset": data.describe(),
         "in_view": {"count": int(visible.sum()), "of": int(len(visible))},
@@ -191,6 +189,22 @@ def mistakes_figure(ds: Dataset, test, p_floor, p_sim, out: Path, n: int = 16) -
     captions = [f"#{test.index[i]}: {'floor' if test.floor[i] else 'hanged'}, "
                 f"P(floor) {p_floor[i]:.2f}, re-drops {p_sim[i]:.2f}" for i in worst]  # fmt: skip
     return plots.mistakes(depth, captions, out / "mistakes.png")
+
+
+def copies_spread(ds: Dataset, index: np.ndarray) -> list | None:
+    """[T][3] RMS spread (m) of the re-drops' CoM about their mean, over samples.
+
+    `com_sim_std` is each sample's population std over its ok copies; the
+    sample variance (ddof 1) is the unbiased one, and a sample with fewer
+    than two ok copies says nothing about the spread, so it is left out.
+    """
+    ok = ds["resim_ok"][index].astype(np.float64)
+    keep = ok >= 2
+    if not keep.any():
+        return None
+    std = ds.group["com_sim_std"].get_orthogonal_selection((index[keep], slice(None)))
+    var = std.astype(np.float64) ** 2 * (ok[keep] / (ok[keep] - 1))[:, None, None]
+    return np.sqrt(np.nanmean(var, axis=0)).tolist()
 
 
 def in_view(ds: Dataset, index: np.ndarray) -> np.ndarray:
@@ -433,8 +447,8 @@ def ceiling_section(ceiling: dict | None) -> list[str]:
     if ceiling is None:
         return []
     r = ceiling["resim"]
-    left = f" {ceiling['left_out']} samples whose copies all failed are left out." if ceiling[
-        "left_out"] else ""  # fmt: skip
+    left = (f" {ceiling['left_out']} test samples without a re-drop (not re-dropped yet, "
+            "or all copies failed) are left out." if ceiling["left_out"] else "")  # fmt: skip
     return [
         "## Physics ceiling",
         "",

@@ -118,9 +118,12 @@ def _sign_rank(xyz: np.ndarray) -> np.ndarray:
 def image_mirror(cfg: Config, garment) -> bool:
     """Whether a trial's image flipped left to right is the image of its mirror trial.
 
-    True where a reflection of the setup (`trial_mirrors`) maps the camera
-    onto itself with its image's x axis reversed: the camera sits on the
-    mirror plane, looks along it, and its principal point is the image centre.
+    True where the reflection y -> -y of the setup (`trial_mirrors`) maps the
+    camera onto itself with its image's x axis reversed: the camera sits on
+    the plane y = 0, looks along it, and its principal point is the image
+    centre. Only that reflection counts, because the mirror trial's
+    trajectory is read back with Y negated (training targets, HANGres's
+    averaging); a camera on the plane x = 0 would need X negated instead.
     """
     from hangnet.sim.camera import Camera
 
@@ -129,11 +132,8 @@ def image_mirror(cfg: Config, garment) -> bool:
         return False
     pose = camera.world_from_camera
     right, down, forward, eye = pose[:3, 0], pose[:3, 1], pose[:3, 2], pose[:3, 3]
-    for sx, sy in trial_mirrors(cfg, garment):
-        if (sx, sy) == (1, 1) or sx * sy > 0:  # a half turn is not a reflection
-            continue
-        flip = np.array([sx, sy, 1.0])
-        kept = all(np.allclose(a * flip, a) for a in (eye, forward, down))
-        if kept and np.allclose(right * flip, -right):
-            return True
-    return False
+    if (1, -1) not in trial_mirrors(cfg, garment):
+        return False
+    flip = np.array([1.0, -1.0, 1.0])
+    kept = all(np.allclose(a * flip, a) for a in (eye, forward, down))
+    return bool(kept and np.allclose(right * flip, -right))

@@ -210,7 +210,7 @@ def load_splits(path: str | Path, names: tuple[str, ...] = ("train", "val", "tes
     """The named splits of a split dataset (refusing one without a split)."""
     ds = Dataset(path)
     indices = {name: split_indices(ds, name) for name in names}
-    com, floor, pin = ds["com"], ds["floor"], ds["pin_xyz"]
+    com, floor, pin, vertex = ds["com"], ds["floor"], ds["pin_xyz"], ds["pin_vertex"]
     sim = ds["p_floor_sim"] if "p_floor_sim" in ds.group else None
     depth = ds.group["depth_mm"]
     splits = {
@@ -221,6 +221,7 @@ def load_splits(path: str | Path, names: tuple[str, ...] = ("train", "val", "tes
             com[idx],
             pin[idx],
             None if sim is None else sim[idx],
+            vertex[idx],
         )  # fmt: skip
         for name, idx in indices.items()
     }

@@ -31,6 +31,11 @@ def state_net(ds: Dataset) -> HANGstate:
     from hangnet.sim.symmetry import trial_mirrors
 
     cfg = ds.config
+    if cfg.sampling.yaw_range_deg > 0:  # then the vertex and location do not fix the garment
+        raise HangnetError(
+            f"{ds.path}: its garments turn by up to {cfg.sampling.yaw_range_deg} degrees "
+            "(sampling.yaw_range_deg), which the state model does not read: train an image model"
+        )
     garment = build_garment(cfg.garment, cfg.material)
     mirrors = trial_mirrors(cfg, garment)
     net = HANGstate(garment.n_vertices, len(mirrors))
