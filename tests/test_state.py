@@ -150,3 +150,32 @@ def test_a_garment_turned_at_random_is_refused_by_the_state_model(tmp_path):
     with pytest.raises(HangnetError, match="turn by up to 90.0 degrees"):
         train_state(data, tmp_path / "state", cfg, threads=1, progress=False)
     assert not (tmp_path / "state").exists()
+
+
+def test_soft_labels_keep_the_label_where_every_re_drop_failed(tmp_path):
+    """A re-dropped sample whose copies all failed has no p_floor_sim; rerunning resim
+    would not give it one, so soft labels fall back to its observed label."""
+    import zarr
+
+    from hangnet.train.data import soft_targets
+
+    data = synthetic_state_dataset(tmp_path / "pins.zarr", n=64)
+    failed, pending = split_indices(Dataset(data), "train")[:2]
+    group = zarr.open_group(str(data), mode="r+")
+    floor = group["floor"][:]
+    p = floor.astype(np.float32) * 0.75
+    p[[failed, pending]] = np.nan
+    status = np.ones(64, np.uint8)
+    status[pending] = 0  # not re-dropped yet
+    group.create_array("p_floor_sim", data=p)
+    group.create_array("resim_status", data=status)
+    targets = soft_targets(Dataset(data), np.arange(64), floor)
+    assert targets[failed] == floor[failed] and np.isnan(targets[pending])
+    keep = np.setdiff1d(np.arange(64), [failed, pending])
+    np.testing.assert_array_equal(targets[keep], p[keep])
+    cfg = TrainConfig.for_task("state", epochs=1, batch_size=16, soft_labels=True)
+    with pytest.raises(HangnetError, match="no p_floor_sim for 1 train samples"):
+        train_state(data, tmp_path / "soft", cfg, threads=1, progress=False)
+    group["p_floor_sim"][pending], group["resim_status"][pending] = 0.5, 1
+    train_state(data, tmp_path / "soft", cfg, threads=1, progress=False)
+    assert load_model(tmp_path / "soft").meta["training"]["soft_labels"] is True

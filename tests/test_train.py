@@ -254,6 +254,18 @@ def test_an_image_too_small_for_the_network_is_a_one_line_error(toy, tmp_path, c
     assert err.count("\n") == 1 and not (tmp_path / "m").exists()
 
 
+def test_soft_labels_train_on_the_re_drops_probability(tmp_path):
+    data = write_toy_dataset(tmp_path / "soft.zarr", n=32, hw=(32, 32))
+    group = zarr.open_group(str(data), mode="r+")
+    p = np.where(group["floor"][:] == 1, 0.875, 0.125).astype(np.float32)
+    group.create_array("p_floor_sim", data=p)
+    group.create_array("resim_status", data=np.ones(32, np.uint8))
+    cfg = TrainConfig.for_task("classification", epochs=1, batch_size=16, soft_labels=True)
+    train(data, tmp_path / "m", cfg, threads=1, progress=False)
+    meta = load_model(tmp_path / "m").meta
+    assert meta["training"]["soft_labels"] is True and np.isfinite(meta["history"][0]["val_loss"])
+
+
 def test_soft_labels_without_re_drops_are_a_one_line_error_and_write_nothing(toy, tmp_path,
                                                                              capsys):  # fmt: skip
     out = tmp_path / "soft"

@@ -206,6 +206,19 @@ def content_hash(ds: Dataset) -> str:
     return digest.hexdigest()
 
 
+def soft_targets(ds: Dataset, index: np.ndarray, floor: np.ndarray) -> np.ndarray:
+    """p_floor_sim of `index` as training targets (NaN where not re-dropped yet).
+
+    A sample whose copies all failed (re-dropped, yet no p_floor_sim) keeps
+    its observed label: rerunning `hangnet resim` would not give it one.
+    """
+    if "p_floor_sim" not in ds.group:
+        return np.full(len(index), np.nan, np.float32)
+    p = ds["p_floor_sim"][index]
+    all_failed = ~np.isfinite(p) & (ds["resim_status"][index] == 1)
+    return np.where(all_failed, floor.astype(np.float32), p).astype(np.float32)
+
+
 def load_splits(path: str | Path, names: tuple[str, ...] = ("train", "val", "test")) -> LoadedData:
     """The named splits of a split dataset (refusing one without a split)."""
     ds = Dataset(path)

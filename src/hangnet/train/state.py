@@ -21,7 +21,7 @@ from hangnet.errors import HangnetError
 from hangnet.models.files import save_model
 from hangnet.models.state import HANGstate, canonical_inputs
 from hangnet.train.config import TrainConfig
-from hangnet.train.data import content_hash
+from hangnet.train.data import content_hash, soft_targets
 from hangnet.train.trainer import make_optimizer, make_schedule, set_threads
 
 
@@ -51,7 +51,7 @@ def split_inputs(ds: Dataset, net: HANGstate, name: str, soft: bool, limit: int 
         raise HangnetError(f"{ds.path}: the {name} split is empty; re-split with other fractions")
     vertex, xyz = canonical_inputs(net, ds["pin_vertex"][idx], ds["pin_xyz"][idx])
     if soft:
-        target = ds["p_floor_sim"][idx] if "p_floor_sim" in ds.group else np.full(len(idx), np.nan)
+        target = soft_targets(ds, idx, ds["floor"][idx])
         missing = int((~np.isfinite(target)).sum())
         if missing:
             raise HangnetError(

@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from hangnet.data.dataset import config_difference
+from hangnet.data.dataset import Dataset, config_difference
 from hangnet.errors import HangnetError
 from hangnet.models.files import save_model
 from hangnet.models.nets import build
@@ -36,6 +36,7 @@ from hangnet.train.data import (
     in_order,
     load_splits,
     require_nonempty,
+    soft_targets,
 )
 from hangnet.train.losses import (
     balanced_class_weights,
@@ -270,6 +271,7 @@ def fit(
         train_split = train_split.head(cfg.train_limit)
     mirror = resolve_mirror(cfg, data)
     if cfg.soft_labels:
+        train_split, val_split = (with_soft_targets(data, s) for s in (train_split, val_split))
         require_soft_labels(data, (train_split, val_split))
     torch.manual_seed(cfg.seed)
     architecture = cfg.architecture_name()
@@ -340,6 +342,12 @@ def fit(
     }
     save_model(out, final, meta)
     return out
+
+
+def with_soft_targets(data: LoadedData, split: Split) -> Split:
+    """The split with p_floor_sim as targets: where all copies failed, the label."""
+    targets = soft_targets(Dataset(data.path), split.index, split.floor)
+    return replace(split, p_floor_sim=targets)
 
 
 def require_soft_labels(data: LoadedData, splits) -> None:
