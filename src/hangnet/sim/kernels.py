@@ -60,7 +60,7 @@ from numba.extending import intrinsic
 
 # Trials per block. The lane loops' run-time aliasing checks are shared by a
 # block's trials, so wide blocks pay: 32 ran 8-20 % faster a drop frame than 16
-# while the constraint pass still had them (session 8). Without them (the
+# while the constraint pass still had them. Without them (the
 # intrinsic below) 16 and 32 run within noise, and 8 runs 1.6-1.9x slower.
 LANES = 32
 X, Y, Z, W = 0, LANES, 2 * LANES, 3 * LANES  # offsets in a vertex's row
