@@ -169,10 +169,13 @@ def test_soft_labels_keep_the_label_where_every_re_drop_failed(tmp_path):
     status[pending] = 0  # not re-dropped yet
     group.create_array("p_floor_sim", data=p)
     group.create_array("resim_status", data=status)
-    targets = soft_targets(Dataset(data), np.arange(64), floor)
-    assert targets[failed] == floor[failed] and np.isnan(targets[pending])
-    keep = np.setdiff1d(np.arange(64), [failed, pending])
-    np.testing.assert_array_equal(targets[keep], p[keep])
+    re_dropped = np.setdiff1d(np.arange(64), [pending])
+    targets = soft_targets(Dataset(data), re_dropped, floor[re_dropped], "train")
+    assert targets[re_dropped == failed] == floor[failed]
+    keep = re_dropped != failed
+    np.testing.assert_array_equal(targets[keep], p[re_dropped][keep])
+    with pytest.raises(HangnetError, match="no p_floor_sim for 1 train samples"):
+        soft_targets(Dataset(data), np.array([pending]), floor[[pending]], "train")
     cfg = TrainConfig.for_task("state", epochs=1, batch_size=16, soft_labels=True)
     with pytest.raises(HangnetError, match="no p_floor_sim for 1 train samples"):
         train_state(data, tmp_path / "soft", cfg, threads=1, progress=False)

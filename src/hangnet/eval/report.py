@@ -74,8 +74,11 @@ def evaluate(dataset: str | Path, model_dirs: list[Path], out: str | Path) -> Pa
     visible = in_view(ds, test.index)
 
     classifiers, scores, sweep, multi_rows, notes = {}, {}, [], {}, []
+    image_models = set()  # names of the models that read the image (not the pins)
     for path, model in models:
         name = model_name(path, model)
+        if model.task != "state":
+            image_models.add(name)
         trained_on = model.meta.get("dataset", {}).get("content_hash")
         if trained_on != data.content_hash:
             notes.append(f"`{name}` was trained on another dataset (content hash differs).")
@@ -116,7 +119,7 @@ def evaluate(dataset: str | Path, model_dirs: list[Path], out: str | Path) -> Pa
             scores[CEILING] = (test.floor[np.isfinite(p_sim)], p_sim[np.isfinite(p_sim)])
     figures = write_figures(out, classifiers, scores, baselines, sweep, multi_rows, ceiling)
     errors = None
-    best = best_image_classifier(classifiers)
+    best = best_classifier(classifiers, image_models)
     if best is not None and ceiling is not None:  # some test samples have re-drops
         errors = mistakes_against_redrops(test.floor, scores[best][1], p_sim)
         errors["model"] = best
@@ -153,10 +156,10 @@ def predict_split(model: Model, split) -> dict[str, np.ndarray]:
     return {key: np.concatenate(values) for key, values in parts.items()}
 
 
-def best_image_classifier(classifiers: dict) -> str | None:
-    """The image classifier with the highest ROC-AUC (state models read no image)."""
+def best_classifier(classifiers: dict, names: set[str]) -> str | None:
+    """The classifier among `names` with the highest ROC-AUC."""
     ranked = [(m["roc_auc"], name) for name, m in classifiers.items()
-              if m["roc_auc"] is not None and "(state" not in name]  # fmt: skip
+              if m["roc_auc"] is not None and name in names]  # fmt: skip
     return max(ranked)[1] if ranked else None
 
 

@@ -206,17 +206,26 @@ def content_hash(ds: Dataset) -> str:
     return digest.hexdigest()
 
 
-def soft_targets(ds: Dataset, index: np.ndarray, floor: np.ndarray) -> np.ndarray:
-    """p_floor_sim of `index` as training targets (NaN where not re-dropped yet).
+def soft_targets(ds: Dataset, index: np.ndarray, floor: np.ndarray, name: str) -> np.ndarray:
+    """p_floor_sim of split `name`'s samples `index` as training targets.
 
     A sample whose copies all failed (re-dropped, yet no p_floor_sim) keeps
-    its observed label: rerunning `hangnet resim` would not give it one.
+    its observed label: rerunning `hangnet resim` would not give it one. A
+    sample not re-dropped yet is refused.
     """
-    if "p_floor_sim" not in ds.group:
-        return np.full(len(index), np.nan, np.float32)
-    p = ds["p_floor_sim"][index]
-    all_failed = ~np.isfinite(p) & (ds["resim_status"][index] == 1)
-    return np.where(all_failed, floor.astype(np.float32), p).astype(np.float32)
+    if "p_floor_sim" in ds.group:
+        p = ds["p_floor_sim"][index]
+        all_failed = ~np.isfinite(p) & (ds["resim_status"][index] == 1)
+        p = np.where(all_failed, floor.astype(np.float32), p).astype(np.float32)
+    else:
+        p = np.full(len(index), np.nan, np.float32)
+    missing = int((~np.isfinite(p)).sum())
+    if missing:
+        raise HangnetError(
+            f"{ds.path} has no p_floor_sim for {missing} {name} samples, which "
+            f"--soft-labels needs: run `hangnet resim {ds.path}` first"
+        )
+    return p
 
 
 def load_splits(path: str | Path, names: tuple[str, ...] = ("train", "val", "test")) -> LoadedData:

@@ -50,16 +50,8 @@ def split_inputs(ds: Dataset, net: HANGstate, name: str, soft: bool, limit: int 
     if len(idx) == 0:
         raise HangnetError(f"{ds.path}: the {name} split is empty; re-split with other fractions")
     vertex, xyz = canonical_inputs(net, ds["pin_vertex"][idx], ds["pin_xyz"][idx])
-    if soft:
-        target = soft_targets(ds, idx, ds["floor"][idx])
-        missing = int((~np.isfinite(target)).sum())
-        if missing:
-            raise HangnetError(
-                f"{ds.path} has no p_floor_sim for {missing} {name} samples, which "
-                f"--soft-labels needs: run `hangnet resim {ds.path}` first"
-            )
-    else:
-        target = ds["floor"][idx]
+    floor = ds["floor"][idx]
+    target = soft_targets(ds, idx, floor, name) if soft else floor
     return vertex, xyz, torch.from_numpy(target.astype(np.float32)), idx
 
 

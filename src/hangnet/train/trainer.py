@@ -271,8 +271,11 @@ def fit(
         train_split = train_split.head(cfg.train_limit)
     mirror = resolve_mirror(cfg, data)
     if cfg.soft_labels:
-        train_split, val_split = (with_soft_targets(data, s) for s in (train_split, val_split))
-        require_soft_labels(data, (train_split, val_split))
+        ds = Dataset(data.path)
+        train_split, val_split = (
+            replace(s, p_floor_sim=soft_targets(ds, s.index, s.floor, name))
+            for s, name in ((train_split, "train"), (val_split, "val"))
+        )
     torch.manual_seed(cfg.seed)
     architecture = cfg.architecture_name()
     params = cfg.architecture_params(mirror, data.camera)
@@ -342,23 +345,6 @@ def fit(
     }
     save_model(out, final, meta)
     return out
-
-
-def with_soft_targets(data: LoadedData, split: Split) -> Split:
-    """The split with p_floor_sim as targets: where all copies failed, the label."""
-    targets = soft_targets(Dataset(data.path), split.index, split.floor)
-    return replace(split, p_floor_sim=targets)
-
-
-def require_soft_labels(data: LoadedData, splits) -> None:
-    """Soft labels need a finite p_floor_sim for every sample trained or validated on."""
-    missing = sum(len(s) if s.p_floor_sim is None else int((~np.isfinite(s.p_floor_sim)).sum())
-                  for s in splits)  # fmt: skip
-    if missing:
-        raise HangnetError(
-            f"{data.path} has no p_floor_sim for {missing} train or val samples, which "
-            f"--soft-labels needs: run `hangnet resim {data.path}` first"
-        )
 
 
 def resolve_mirror(cfg: TrainConfig, data: LoadedData) -> bool:
