@@ -95,7 +95,7 @@ def replicate_outcomes(
     frames = sim.cfg.protocol.n_frames
     sums = np.zeros((2, n, frames, 3)) if trajectories else None  # sum, sum of squares
     copies = iter([(b, r) for b in np.flatnonzero(which) for r in range(k)])
-    pool = _Dropping(sim, stop_early=not trajectories)
+    pool = _Dropping(sim, trajectories)
     lane_frames = 0
     while True:
         taken = list(itertools.islice(copies, max(capacity - pool.size, 0)))
@@ -125,10 +125,14 @@ def _outcomes(floor, ok, lane_frames, sums) -> Outcomes:
 
 
 class _Dropping:
-    """Copies being dropped, each with its own clock (frames since release)."""
+    """Copies being dropped, each with its own clock (frames since release).
 
-    def __init__(self, sim, stop_early: bool = True):
-        self.sim, self.stop_early = sim, stop_early
+    With `trajectories` every copy runs to the last frame (no early stop) and
+    its CoM is kept per frame; without, no track is kept at all.
+    """
+
+    def __init__(self, sim, trajectories: bool = False):
+        self.sim, self.trajectories = sim, trajectories
         p, solver = sim.cfg.protocol, sim.solver
         self.last_frame = p.n_frames - 1
         self.threshold = p.floor_threshold_m
@@ -138,7 +142,7 @@ class _Dropping:
         self.state: ClothState | None = None
         self.owner = np.zeros(0, np.int64)
         self.age = np.zeros(0, np.int64)
-        self.track = np.zeros((0, p.n_frames, 3))  # each copy's CoM per frame
+        self.track = np.zeros((0, p.n_frames if trajectories else 0, 3))  # CoM per frame
 
     @property
     def size(self) -> int:
@@ -150,7 +154,8 @@ class _Dropping:
         self.owner = np.concatenate([self.owner, owners])
         self.age = np.concatenate([self.age, np.zeros(len(owners), np.int64)])
         track = np.zeros((len(owners), *self.track.shape[1:]))
-        track[:, 0] = state.com().cpu().numpy()
+        if self.trajectories:
+            track[:, 0] = state.com().cpu().numpy()
         self.track = np.concatenate([self.track, track])
 
     def step(self) -> list[tuple[int, int, np.ndarray]]:
@@ -159,9 +164,10 @@ class _Dropping:
         speed = self.sim.solver.step_frame(self.state).cpu().numpy()
         self.age += 1
         com = self.state.com().cpu().numpy()
-        self.track[np.arange(self.size), self.age] = com
+        if self.trajectories:
+            self.track[np.arange(self.size), self.age] = com
         failed = ~np.isfinite(speed) | (speed > self.max_speed)
-        landed = self.landed() if self.stop_early else np.zeros(self.size, bool)
+        landed = np.zeros(self.size, bool) if self.trajectories else self.landed()
         last = self.age >= self.last_frame
         leaving = failed | landed | last
         if not leaving.any():
