@@ -133,3 +133,59 @@ def test_l2_penalty_is_keras_l2_and_equals_adam_weight_decay_on_kernels():
         decay = 0.02 * p.detach() if is_kernel[name] else 0.0
         torch.testing.assert_close(explicit[name], plain[name] + decay, rtol=1e-5, atol=1e-7)
     assert sum(is_kernel.values()) == 8 and not is_kernel["head.bias"]
+
+
+def test_hangres_visible_centroid_finds_a_rendered_square_facing_the_camera():
+    """The anchor of HANGres's trajectory, against the project's own renderer:
+    a 30 cm square facing the camera, off the optical axis, rendered by
+    `Camera.depth_mm` into the paper scene. Its centroid is its centre, to
+    within the pixels' rounding at its edges (6.7 mm pixels at 1.4 m: under
+    1.5 mm on a 45-pixel square). Weighting pixels by their distance from
+    the eye, not their depth, would move it 4 mm towards the far edge."""
+    from hangnet.config import Config
+    from hangnet.data.preprocess import preprocess_depth
+    from hangnet.models.nets import HANGres
+    from hangnet.sim.camera import Camera
+    from hangnet.sim.world import World
+
+    cfg = Config()
+    camera = Camera.from_config(cfg.camera)
+    scene = camera.scene_depth(World.from_config(cfg.scene))
+    pose = torch.tensor(camera.world_from_camera, dtype=torch.float32)
+    right, down, axis, eye = pose[:3, 0], pose[:3, 1], pose[:3, 2], pose[:3, 3]
+    centre = eye + 1.4 * axis + 0.4 * right - 0.1 * down  # 60 pixels right of the centre
+    corners = [centre + 0.15 * (su * right + sv * down) for su, sv in
+               ((-1, -1), (1, -1), (1, 1), (-1, 1))]  # fmt: skip
+    depth = camera.depth_mm(torch.stack(corners)[None], torch.tensor([[0, 1, 2], [0, 2, 3]]),
+                            scene)  # fmt: skip
+    net = HANGres((camera.height, camera.width), camera.attrs(), crop=128, downsample=2,
+                  anchor=True).set_scene(preprocess_depth(camera.to_mm(scene)))  # fmt: skip
+    full = net.point_map(torch.from_numpy(preprocess_depth(depth))[:, None])
+    assert 1500 < full[0, 3].sum() < 2500  # the square's ~45 x 45 pixels, all in the crop
+    found = net.visible_centroid(full)[0]
+    assert torch.linalg.norm(found - centre) < 1.5e-3
+
+
+def test_hangres_anchor_sets_the_trajectory_base_and_keeps_the_weights():
+    """With `anchor`, a head that outputs zeros predicts the visible centroid at
+    every frame; the weights are the same tensors, so a model trained without
+    an anchor loads into one with it."""
+    from hangnet.models.nets import HANGres
+
+    camera = {"width": 32, "height": 32, "fx": 30.0, "fy": 30.0, "cx": 16.0, "cy": 16.0,
+              "world_from_camera": [[0, 0, -1, 1.5], [1, 0, 0, 0], [0, -1, 0, 1.2],
+                                    [0, 0, 0, 1]]}  # fmt: skip
+    plain = HANGres((32, 32), camera, crop=24)
+    anchored = HANGres((32, 32), camera, crop=24, anchor=True)
+    assert plain.state_dict().keys() == anchored.state_dict().keys()
+    anchored.load_state_dict(plain.state_dict())
+    with torch.no_grad():
+        anchored.trajectory_head.weight.zero_()
+        anchored.trajectory_head.bias.zero_()
+    x = torch.ones(2, 1, 32, 32)
+    x[0, 0, 10:20, 12:18] = 0.7  # a garment at 1.4 m; the second image has none
+    anchored.eval()
+    out = anchored(x)["trajectory"]
+    centroid = anchored.visible_centroid(anchored.point_map(x))
+    torch.testing.assert_close(out, centroid[:, None].expand(-1, 51, -1))
+    assert abs(float(centroid[0, 0]) - (1.5 - 1.4)) < 1e-5  # X: 1.4 m in front of the eye

@@ -20,7 +20,7 @@ from hangnet.errors import HangnetError
 from hangnet.models.files import load_model
 from hangnet.models.nets import ARCHITECTURE_FOR_TASK, HANGnetMulti, build
 from hangnet.train.config import TrainConfig
-from hangnet.train.data import load_splits
+from hangnet.train.data import empty_scene, load_splits
 from hangnet.train.losses import balanced_class_weights
 from hangnet.train.trainer import (
     CHECKPOINT,
@@ -28,6 +28,7 @@ from hangnet.train.trainer import (
     batch_gradient,
     fit,
     start_at_mean_trajectory,
+    start_from,
     train,
 )
 
@@ -231,6 +232,42 @@ def test_the_res_recipe_trains_hangres_with_mirrored_images(toy, tmp_path):
     np.testing.assert_allclose(flipped["p_floor"], out["p_floor"], rtol=1e-5)
     np.testing.assert_allclose(flipped["trajectory"][..., 1], -out["trajectory"][..., 1],
                                atol=1e-5)  # fmt: skip
+
+
+def test_init_fine_tunes_a_model_and_restarts_a_trajectory_head_whose_base_changed(toy,
+                                                                                  tmp_path):  # fmt: skip
+    """`--init`: every weight comes from the source model; from a model without an
+    anchor into one with it, the trajectory head restarts at its least-squares
+    fit on the features, since its outputs now mean offsets from the visible
+    centroid. A least-squares fit is no worse than the mean on its own samples."""
+    cfg = TrainConfig.for_task("multi", "res", epochs=1, batch_size=16, micro_batch=16,
+                               crop=24, downsample=1, anchor=False)  # fmt: skip
+    train(toy, tmp_path / "plain", cfg, threads=1, progress=False)
+    source = load_model(tmp_path / "plain").net.state_dict()
+    data = load_splits(toy, ("train",))
+    anchored = replace(cfg, anchor=True, init=str(tmp_path / "plain"))
+    net = build("HANGres", data.input_hw, **anchored.architecture_params(True, data.camera))
+    net.set_scene(empty_scene(data.config))  # as `fit` does; the source has the same scene
+    start_from(net, anchored.init, data.splits["train"])
+    ours = net.state_dict()
+    for key, value in source.items():
+        if not key.startswith("trajectory_head"):
+            torch.testing.assert_close(ours[key], value, rtol=0, atol=0)
+    split = data.splits["train"]
+    net.eval()
+    with torch.no_grad():
+        images = torch.from_numpy(split.images.read(np.arange(len(split))))[:, None]
+        z, base = net.features(images)
+        fitted = net.heads(z, base)["trajectory"]
+        offset = (torch.from_numpy(split.com) - base[:, None]).mean(0)
+    com = torch.from_numpy(split.com)
+    assert ((fitted - com) ** 2).mean() <= ((base[:, None] + offset - com) ** 2).mean()
+    train(toy, tmp_path / "tuned", anchored, threads=1, progress=False)
+    meta = load_model(tmp_path / "tuned").meta
+    assert meta["training"]["init"] == str(tmp_path / "plain")
+    assert meta["architecture_params"]["anchor"] is True
+    with pytest.raises(HangnetError, match="does not fit this network"):
+        train(toy, tmp_path / "wide", replace(anchored, width=8), threads=1, progress=False)
 
 
 def test_mirror_on_is_refused_where_the_camera_breaks_the_symmetry(tmp_path):

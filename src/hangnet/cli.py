@@ -245,6 +245,15 @@ def train(
     train_limit: int = typer.Option(
         None, "--train-limit", help="Train on the first N training samples only (learning curves)"
     ),
+    init: str = typer.Option(
+        None, "--init", help="Start from this model directory's weights (fine-tuning)"
+    ),
+    anchor: bool = typer.Option(
+        None, "--anchor/--no-anchor", help="HANGres: trajectory as offsets from the visible centroid"
+    ),
+    release_weight: float = typer.Option(
+        None, "--release-weight", help="multi: extra weight of the t = 0 frame's error"
+    ),
     epochs: int = typer.Option(None, "--epochs", help="Epochs (default 10, paper 4.1.1)"),
     batch_size: int = typer.Option(None, "--batch-size", help="Batch size (default 32)"),
     lr: float = typer.Option(None, "--lr", help="Adam learning rate (default 1e-4)"),
@@ -280,7 +289,8 @@ def train(
     cfg = TrainConfig.for_task(task, recipe, epochs=epochs, batch_size=batch_size, lr=lr,
                                seed=seed, time_step=time_step, l2=l2, channels_last=channels_last,
                                bf16=bf16, micro_batch=micro_batch, soft_labels=soft_labels,
-                               mirror=mirror, train_limit=train_limit)  # fmt: skip
+                               mirror=mirror, train_limit=train_limit, init=init,
+                               anchor=anchor, release_weight=release_weight)  # fmt: skip
     if task == "state":
         from hangnet.train.state import train_state
 

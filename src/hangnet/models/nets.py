@@ -161,6 +161,8 @@ class HANGres(nn.Module):
         + 16 keypoints after the second block: softmax-weighted means of the
           point map, so that positions reach the heads at full precision
         heads: trajectory 51 x 3 (linear) and the logit of P(floor)
+        with `anchor`: the trajectory is read as offsets from the visible
+          garment's centroid (`visible_centroid`), measured at full resolution
 
     Why a crop: a hanging garment covers a tenth of the image, and its shape
     (which vertex it hangs from, how it lies on the bar) decides the drop.
@@ -170,6 +172,14 @@ class HANGres(nn.Module):
     float32 even under bf16 autocast: bfloat16 has 8 bits of mantissa, so a
     depth of 1-2 m would be rounded to 7.8 mm steps, while the pin's offset
     across the bar, which decides many drops, has a spread of 10 mm.
+
+    Why an anchor: at release the CoM is in plain view, and the centroid of
+    the garment's pixels (each weighted by the area it covers) finds it to
+    about a centimetre with no learning at all, while a head that must
+    carry the absolute position through the dense layers, beside 50 chaotic
+    later frames, reads it to 1.5 cm. From the centroid the head only
+    learns what the camera cannot see: the cloth behind the bar and in the
+    folds.
 
     With `mirror`, evaluation averages each image's outputs with those of its
     left-right flip, read back as the mirror trial's (Y negated). That is exact
@@ -182,7 +192,8 @@ class HANGres(nn.Module):
     GARMENT_MM = 3.0  # nearer than the empty scene by this much: the garment
 
     def __init__(self, input_hw: tuple[int, int], camera: dict, width: int = 16,
-                 crop: int = 112, downsample: int = 1, mirror: bool = False):  # fmt: skip
+                 crop: int = 112, downsample: int = 1, mirror: bool = False,
+                 anchor: bool = False):  # fmt: skip
         super().__init__()
         h = w = crop // downsample
         if h < 16 or crop > min(input_hw):
@@ -190,11 +201,13 @@ class HANGres(nn.Module):
                 f"a crop of {crop} downsampled by {downsample} does not fit "
                 f"images of {input_hw[0]}x{input_hw[1]} (16 to the image's side)"
             )
-        self.crop, self.mirror = crop, mirror
+        self.crop, self.mirror, self.anchor = crop, mirror, anchor
         self.downsample = nn.AvgPool2d(downsample) if downsample > 1 else nn.Identity()
         rays, eye = camera_rays(camera, input_hw, margin=crop // 2)
         self.register_buffer("rays", rays, persistent=False)  # [3, H + crop, W + crop]
         self.register_buffer("eye", eye, persistent=False)  # [3]
+        axis = torch.tensor(camera["world_from_camera"], dtype=torch.float32)[:3, 2]
+        self.register_buffer("axis", axis, persistent=False)  # [3] the optical axis
         # The empty scene's preprocessed depth, set from the dataset (`set_scene`).
         self.register_buffer("scene", torch.ones(input_hw))
         self.stem = nn.Sequential(nn.Conv2d(4, width, 3, 1, 1, bias=False), nn.BatchNorm2d(width))
@@ -219,8 +232,8 @@ class HANGres(nn.Module):
         return self
 
     def point_map(self, x: torch.Tensor) -> torch.Tensor:
-        """Preprocessed depth [N, 1, H, W] -> the garment's crop as [N, 4, S/d, S/d]:
-        world X, Y, Z (m) and the share of garment pixels."""
+        """Preprocessed depth [N, 1, H, W] -> the garment's crop as [N, 4, S, S], at the
+        image's full resolution: world X, Y, Z (m) and 1 where the pixel is garment."""
         garment = x[:, 0] < self.scene - self.GARMENT_MM / 2000.0  # preprocessing halves metres
         rows, cols = self._crop_indices(garment)
         n = torch.arange(x.shape[0], device=x.device)[:, None, None]
@@ -230,7 +243,26 @@ class HANGres(nn.Module):
         mask = nn.functional.pad(garment.to(x.dtype), (half, half, half, half))[n, r, c]
         rays = self.rays[:, r, c].permute(1, 0, 2, 3)  # [N, 3, S, S]
         points = self.eye[None, :, None, None] + (2.0 * depth[:, None]) * rays
-        return self.downsample(torch.cat([points, mask[:, None]], 1))
+        return torch.cat([points, mask[:, None]], 1)
+
+    def visible_centroid(self, full: torch.Tensor) -> torch.Tensor:
+        """The full-resolution point map [N, 4, S, S] -> the centroid [N, 3] of the
+        garment's visible surface.
+
+        Each garment pixel counts by the area it covers. On a surface facing
+        the camera that is (depth / f)^2 for every pixel, wherever it lies in
+        the image (a hanging garment mostly faces this camera), so the weight
+        is the depth squared; the depth is the point's distance along the
+        optical axis (`rays` have unit depth). Without garment pixels (a
+        garment wholly out of the picture) it is the mean point of the crop:
+        no information, but a finite place to start from.
+        """
+        points, mask = full[:, :3], full[:, 3:]
+        depth = torch.einsum("nchw,c->nhw", points - self.eye[None, :, None, None], self.axis)
+        area = mask * depth[:, None].pow(2)
+        total = area.sum((2, 3))
+        centroid = (points * area).sum((2, 3)) / total.clamp_min(1e-12)
+        return torch.where(total > 0, centroid, points.mean((2, 3)))
 
     def _crop_indices(self, garment: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Row and column indices [N, S] into the image padded by S/2 on every side:
@@ -248,9 +280,13 @@ class HANGres(nn.Module):
         cols = centre(garment.any(1))[:, None] + steps
         return rows, cols
 
-    def features(self, x: torch.Tensor) -> torch.Tensor:
+    def features(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The dense features [N, 256], and the trajectory's base [N, 3]: the visible
+        centroid with `anchor`, else zeros."""
         with torch.autocast(x.device.type, enabled=False):
-            points = self.point_map(x.float())
+            full = self.point_map(x.float())
+            base = self.visible_centroid(full) if self.anchor else full.new_zeros(len(x), 3)
+            points = self.downsample(full)
             y = torch.relu(self.stem(points))
         mid = self.early(y)
         z = self.dense(self.reduce(self.late(mid)))
@@ -258,17 +294,21 @@ class HANGres(nn.Module):
             attention = torch.softmax(self.keypoints(mid.float()).flatten(2), -1)  # [N, K, P]
             grid = nn.functional.adaptive_avg_pool2d(points[:, :3], mid.shape[-2:]).flatten(2)
             keypoints = torch.einsum("nkp,ncp->nkc", attention, grid).flatten(1)
-        return z + self.keypoint_dense(keypoints)
+        return z + self.keypoint_dense(keypoints), base
 
-    def heads(self, z: torch.Tensor) -> dict[str, torch.Tensor]:
-        return {"trajectory": self.trajectory_head(z).view(-1, N_FRAMES, 3),
-                "floor_logit": self.floor_head(z).squeeze(1)}  # fmt: skip
+    def heads(self, z: torch.Tensor, base: torch.Tensor) -> dict[str, torch.Tensor]:
+        # In float32 under bf16 autocast too: bfloat16 would round a CoM height
+        # of 1.3 m to 7.8 mm steps. The heads are two small matrix products.
+        with torch.autocast(z.device.type, enabled=False):
+            z = z.float()
+            trajectory = self.trajectory_head(z).view(-1, N_FRAMES, 3) + base[:, None]
+            return {"trajectory": trajectory, "floor_logit": self.floor_head(z).squeeze(1)}
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         if self.training or not self.mirror:
-            return self.heads(self.features(x))
+            return self.heads(*self.features(x))
         n = x.shape[0]
-        out = self.heads(self.features(torch.cat([x, x.flip(-1)])))
+        out = self.heads(*self.features(torch.cat([x, x.flip(-1)])))
         flipped = out["trajectory"][n:] * out["trajectory"].new_tensor([1.0, -1.0, 1.0])
         return {"trajectory": (out["trajectory"][:n] + flipped) / 2,
                 "floor_logit": (out["floor_logit"][:n] + out["floor_logit"][n:]) / 2}  # fmt: skip

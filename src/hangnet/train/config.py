@@ -30,12 +30,19 @@ class TrainConfig:
     l2: float = 0.0
     floor_loss_weight: float = 1.0  # multi: BCE weight beside the trajectory loss
     trajectory_weight: float = 1.0  # multi: eq. 1's weight beside the BCE
+    # multi: eq. 1 at t = 0 once more, with this weight beside the whole
+    # trajectory's mean. The release frame is certain while later frames are
+    # partly chance, whose errors would otherwise drown its own.
+    release_weight: float = 0.0
     # The network: None is the paper's for the task; "HANGres" with its width
     # and downsampling (models/nets.py).
     architecture: str | None = None
     width: int = 16
     crop: int = 112  # HANGres: the garment's crop, in pixels of the image
     downsample: int = 1
+    anchor: bool = False  # HANGres: the trajectory as offsets from the visible centroid
+    # Start from this model directory's weights (same architecture), not at random.
+    init: str | None = None
     optimizer: str = "adam"  # the paper's Adam, or "adamw" (decoupled weight decay)
     weight_decay: float = 0.0  # adamw only
     # "constant" (the paper), or "onecycle": the rate rises for the first 20 %
@@ -118,6 +125,10 @@ class TrainConfig:
             raise HangnetError("HANGres predicts the trajectory and P(floor): use --task multi")
         if self.train_limit < 0:
             raise HangnetError(f"--train-limit must be 0 (all) or more (got {self.train_limit})")
+        if self.release_weight < 0:
+            raise HangnetError(f"--release-weight must be 0 or more (got {self.release_weight})")
+        if self.anchor and self.architecture != "HANGres":
+            raise HangnetError("--anchor is HANGres's: use --recipe res")
         if self.width <= 0 or self.downsample <= 0 or self.crop <= 0:
             raise HangnetError("--width, --crop and --downsample must be positive")
         if self.task == "regression":
@@ -140,7 +151,7 @@ class TrainConfig:
         if self.architecture_name() != "HANGres":
             return {}
         return {"camera": camera, "width": self.width, "crop": self.crop,
-                "downsample": self.downsample, "mirror": mirror}  # fmt: skip
+                "downsample": self.downsample, "mirror": mirror, "anchor": self.anchor}  # fmt: skip
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -174,6 +185,8 @@ RES_RECIPE = {
     "class_weights": "none",
     "mirror": "auto",
     "trajectory_weight": 100.0,
+    "anchor": True,
+    "release_weight": 1.0,
 }
 
 # The state model (models/state.py): a few numbers per sample, so large

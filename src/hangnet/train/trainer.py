@@ -94,7 +94,11 @@ def data_loss(out: dict, tgt: dict, cfg: TrainConfig, class_weights) -> torch.Te
         bce = weighted_bce(logit, tgt["floor"], class_weights)
     if cfg.task == "classification":
         return bce
-    traj = weighted_squared_error(out["trajectory"].float(), tgt["trajectory"], cfg.loss_weights)
+    trajectory = out["trajectory"].float()
+    traj = weighted_squared_error(trajectory, tgt["trajectory"], cfg.loss_weights)
+    if cfg.release_weight:
+        release = weighted_squared_error(trajectory[:, 0], tgt["trajectory"][:, 0], cfg.loss_weights)
+        traj = traj + cfg.release_weight * release
     return cfg.trajectory_weight * traj + cfg.floor_loss_weight * bce
 
 
@@ -217,12 +221,78 @@ def train_epoch(run, opt, split, cfg, class_weights, epoch, progress, sched=None
 
 @torch.no_grad()
 def start_at_mean_trajectory(net: torch.nn.Module, split: Split) -> None:
-    """The multi-head's linear trajectory head starts at the mean training trajectory.
+    """The multi-head's linear trajectory head starts at the mean training trajectory
+    (with an anchor: at its mean offset from the visible centroid).
 
     From a zero bias it would spend its first epochs learning that the
     garment starts 1.3 m up; from the mean it learns the deviations at once.
     """
-    net.trajectory_head.bias.copy_(torch.from_numpy(split.com.mean(0).reshape(-1)))
+    mean = split.com.mean(0)
+    if getattr(net, "anchor", False):
+        mean = mean - mean_visible_centroid(net, split)
+    net.trajectory_head.bias.copy_(torch.from_numpy(mean.reshape(-1)))
+
+
+def mean_visible_centroid(net: torch.nn.Module, split: Split, n: int = 1024) -> np.ndarray:
+    """HANGres's visible centroid [3], averaged over the split's first n images."""
+    images = torch.from_numpy(split.images.read(np.arange(min(n, len(split)))))[:, None]
+    centroids = [net.visible_centroid(net.point_map(images[k : k + CPU_PIECE]))
+                 for k in range(0, len(images), CPU_PIECE)]  # fmt: skip
+    return torch.cat(centroids).mean(0).numpy()
+
+
+@torch.no_grad()
+def start_from(net: torch.nn.Module, directory: str, split: Split) -> None:
+    """Load `directory`'s weights into `net` (`--init`): same architecture and shapes.
+
+    Where the trajectory's base changes (a model without an anchor into one
+    with it), the old trajectory head means something else: it restarts at
+    its least-squares fit on the source's features (`refit_trajectory_head`),
+    so fine-tuning starts from a sound trajectory rather than jolting the
+    features that the classifier shares.
+    """
+    from hangnet.models.files import load_model
+
+    source = load_model(directory)
+    name = type(net).__name__
+    if source.meta["architecture"] != name:
+        raise HangnetError(
+            f"--init {directory}: a {source.meta['architecture']} model cannot start a {name}"
+        )
+    ours = net.state_dict()
+    theirs = source.net.state_dict()
+    for key, value in theirs.items():
+        if key not in ours or ours[key].shape != value.shape:
+            raise HangnetError(
+                f"--init {directory}: its {key} does not fit this network's (another "
+                "--width, --crop or --downsample?)"
+            )
+    scene = net.scene.clone() if hasattr(net, "scene") else None
+    net.load_state_dict(theirs)
+    if scene is not None:  # this dataset's empty scene, not the source's
+        net.scene.copy_(scene)
+    if getattr(source.net, "anchor", False) != getattr(net, "anchor", False):
+        refit_trajectory_head(net, split)
+
+
+@torch.no_grad()
+def refit_trajectory_head(net: torch.nn.Module, split: Split, n: int = 4096) -> None:
+    """HANGres's linear trajectory head set to the ridge fit, over the split's first
+    n samples, of their trajectories (less the base) on the network's features."""
+    was_training = net.training
+    net.eval()
+    images = torch.from_numpy(split.images.read(np.arange(min(n, len(split)))))[:, None]
+    parts = [net.features(images[k : k + 64]) for k in range(0, len(images), 64)]
+    net.train(was_training)
+    z = torch.cat([p[0] for p in parts]).double()
+    base = torch.cat([p[1] for p in parts]).double()
+    x = torch.cat([z, torch.ones(len(z), 1, dtype=z.dtype)], 1)
+    y = (torch.from_numpy(split.com[: len(x)]).double() - base[:, None]).flatten(1)
+    gram = x.T @ x
+    ridge = 1e-3 * gram.diagonal().mean() * torch.eye(len(gram), dtype=gram.dtype)
+    w = torch.linalg.solve(gram + ridge, x.T @ y)  # [features + 1, 51 x 3]
+    net.trajectory_head.weight.copy_(w[:-1].T.float())
+    net.trajectory_head.bias.copy_(w[-1].float())
 
 
 def identity(cfg: TrainConfig, data: LoadedData) -> dict:
@@ -290,7 +360,9 @@ def fit(
     ckpt_path = out / CHECKPOINT
     expected = identity(cfg, data)
     ckpt = load_checkpoint(ckpt_path, expected)
-    if cfg.task == "multi":
+    if cfg.init:
+        start_from(net, cfg.init, train_split)
+    elif cfg.task == "multi":
         start_at_mean_trajectory(net, train_split)
     run = Runner(net, cfg, dev)
     opt = make_optimizer(run.net, cfg)
