@@ -1,3 +1,5 @@
+"""The camera: its pose, exact depth against ray casting, both z-buffers alike, preprocessing."""
+
 import math
 
 import numpy as np

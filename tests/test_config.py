@@ -1,3 +1,5 @@
+"""Configs: the paper preset, round trips through files, and one-line errors for bad keys."""
+
 import subprocess
 import sys
 

@@ -234,8 +234,7 @@ def test_the_res_recipe_trains_hangres_with_mirrored_images(toy, tmp_path):
                                atol=1e-5)  # fmt: skip
 
 
-def test_init_fine_tunes_a_model_and_restarts_a_trajectory_head_whose_base_changed(toy,
-                                                                                  tmp_path):  # fmt: skip
+def test_init_fine_tunes_a_model_and_restarts_a_trajectory_head_on_a_new_base(toy, tmp_path):
     """`--init`: every weight comes from the source model; from a model without an
     anchor into one with it, the trajectory head restarts at its least-squares
     fit on the features, since its outputs now mean offsets from the visible

@@ -249,7 +249,9 @@ def train(
         None, "--init", help="Start from this model directory's weights (fine-tuning)"
     ),
     anchor: bool = typer.Option(
-        None, "--anchor/--no-anchor", help="HANGres: trajectory as offsets from the visible centroid"
+        None,
+        "--anchor/--no-anchor",
+        help="HANGres: trajectory as offsets from the visible centroid",
     ),
     release_weight: float = typer.Option(
         None, "--release-weight", help="multi: extra weight of the t = 0 frame's error"

@@ -97,7 +97,9 @@ def data_loss(out: dict, tgt: dict, cfg: TrainConfig, class_weights) -> torch.Te
     trajectory = out["trajectory"].float()
     traj = weighted_squared_error(trajectory, tgt["trajectory"], cfg.loss_weights)
     if cfg.release_weight:
-        release = weighted_squared_error(trajectory[:, 0], tgt["trajectory"][:, 0], cfg.loss_weights)
+        release = weighted_squared_error(
+            trajectory[:, 0], tgt["trajectory"][:, 0], cfg.loss_weights
+        )
         traj = traj + cfg.release_weight * release
     return cfg.trajectory_weight * traj + cfg.floor_loss_weight * bce
 
