@@ -64,9 +64,17 @@ def test_flat_cloth_dropped_centred_over_the_bar_drapes_and_stays():
 
 
 def test_flat_cloth_dropped_beside_the_bar_lands_on_the_floor():
+    """Dropped flat, with nothing to push it sideways, a cloth lands flat where it
+    fell and rests on its contact shell: every vertex one thickness above the
+    floor (not under it, not bounced off it), none moving."""
     garment, solver = solver_for()
     state = drop_for(solver, flat_cloth_at(garment, (0.7, 0.0, 1.1)), 2.0)
-    assert state.com()[0, 2].item() < 0.05
+    z = state.positions()[0, :, 2]
+    thickness = PAPER.material.thickness_m
+    assert (z - thickness).abs().max().item() < 1e-3
+    com = state.com()[0]
+    assert abs(com[0].item() - 0.7) < 0.01 and abs(com[1].item()) < 0.01
+    assert state.v.abs().max().item() < 0.01
 
 
 def strip_over_bar(ratios, friction, length=0.6, rows=25):
