@@ -16,9 +16,15 @@ from hangnet.data.generate import generate
 from hangnet.data.split import write_split
 
 N = 16
-# Pins close above the bar, so that some garment hangs (one of these 16 does), and a
-# coarse solver: these tests need real samples of both classes, not accurate physics.
-SAMPLING = SamplingConfig(pin_std=(0.01, 0.06, 0.05))
+# Pins just above the bar, held by the towel's middle column (which hangs) or a
+# corner (which falls), and a coarse solver: these tests need real samples of
+# both classes, not accurate physics. Of these 16, 6 hang, 4 of them in the test
+# split; `test_compare` checks that the test split has a hanged sample.
+SAMPLING = SamplingConfig(
+    pin_mean=(0.0, 0.0, 1.2),
+    pin_std=(0.01, 0.06, 0.05),
+    pin_vertices=[3, 10, 17, 24, 31, 38, 45, 0, 6, 42, 48],  # 7 x 7: column 3, corners
+)
 SOLVER = SolverConfig(substeps_per_frame=8, held_substeps_per_frame=24)
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = [

@@ -47,9 +47,11 @@ def test_the_report_uses_the_answers_so_far_and_lists_disagreements(dataset, tmp
     ds = Dataset(dataset)
     labels = tmp_path / "labels.csv"
     floor = ds["floor"]
-    # A subset seed whose first five samples include a hanged one, where there is one.
+    # A subset seed whose first five samples include a hanged one: without one the
+    # hanged row would be empty and its checks would check nothing.
     hanged_first = (s for s in range(100) if not floor[pick_subset(ds, "test", 8, s)[:5]].all())
-    seed = next(hanged_first, 3)
+    seed = next(hanged_first, None)
+    assert seed is not None, "no subset seed below 100 labels a hanged sample"
     label(dataset, labels, ["hang", "floor", "floor", "hang", "floor"], n=8, seed=seed)  # 5 of 8
     p_floor = np.where(floor == 1, 0.9, 0.1)  # a model that is right everywhere...
     cmp, parsed = human_comparison(ds, labels, lambda indices: p_floor[indices])
