@@ -128,13 +128,15 @@ def test_the_viewer_filters_pages_and_shows_predictions(dataset, browser):
         page.goto(server.url + "&per_page=5")
         cards = page.locator(".card")
         expect(cards).to_have_count(5)
-        n_pages = -(-len(ds) // 5)
+        ok = np.flatnonzero(ds["status"] == 1)  # failed trials are not shown
+        assert len(ok) < len(ds)  # the dataset has some, so this checks that too
+        n_pages = -(-len(ok) // 5)
         expect(page.locator("#page")).to_have_text(f"1 / {n_pages}")
         expect(page.locator(".card .prediction.wrong")).to_have_count(1)  # sample 0
         expect(page.locator(".card img").first).to_have_js_property("complete", True)
         page.click("#next")
         expect(page.locator("#page")).to_have_text(f"2 / {n_pages}")
-        expect(cards.first).to_have_attribute("data-index", "5")
+        expect(cards.first).to_have_attribute("data-index", str(ok[5]))
         page.select_option("#label", "floor")
         expect(page.locator("#count")).to_have_text(f"{int(floor.sum())} samples")
         expect(page.locator(".card .truth.hang")).to_have_count(0)
