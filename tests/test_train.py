@@ -180,7 +180,7 @@ def test_cli_train_errors_are_one_line(tmp_path, capsys):
 
 
 def test_fp32_and_nchw_variants_train_to_float32_weights(toy, tmp_path):
-    assert TrainConfig.for_task("classification").bf16  # the default: bf16 autocast
+    assert TrainConfig.for_task("classification").bf16 is None  # default: where native
     for name, update in (("fp32", {"bf16": False}), ("nchw", {"channels_last": False})):
         cfg = TrainConfig.for_task("classification", **{**FAST, "epochs": 1}, **update)
         train(toy, tmp_path / name, cfg, threads=1, progress=False)

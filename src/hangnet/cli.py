@@ -273,7 +273,9 @@ def train(
         help="NHWC memory layout (faster, same arithmetic)",
     ),
     bf16: bool = typer.Option(
-        True, "--bf16/--no-bf16", help="bfloat16 autocast for the forward pass (faster)"
+        None,
+        "--bf16/--no-bf16",
+        help="bfloat16 autocast for the forward pass (default: where the processor has it)",
     ),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda"),
     threads: int = typer.Option(0, "--threads", help="CPU threads (0: all cores)"),

@@ -250,7 +250,7 @@ def model_summary(path: Path, model: Model) -> dict:
         "selected_epoch": meta.get("selected_epoch"),
         "lr": training.get("lr"),
         "l2": training.get("l2"),
-        "bf16": training.get("bf16"),
+        "bf16": training.get("bf16_used", training.get("bf16")),
         "val_loss": meta.get("metrics", {}).get("val", {}).get("val_loss"),
     }
 

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
 
+import torch
+
 from hangnet.errors import HangnetError
 from hangnet.train.losses import L2_STRENGTH, REGRESSION_WEIGHTS
 
@@ -63,8 +65,10 @@ class TrainConfig:
     # NHWC: the same float32 arithmetic, 2-2.5x faster on the CPU (docs/models.md).
     channels_last: bool = True
     # bfloat16 autocast for the forward pass (weights, loss and Adam stay float32):
-    # 1.6-2.2x faster on this CPU at the same validation accuracy (docs/models.md).
-    bf16: bool = True
+    # 1.6-2.2x faster at the same validation accuracy where the processor does
+    # bfloat16 itself (AMX or AVX-512 BF16, or a GPU), 9x slower where it must
+    # emulate it (AVX2 only; docs/models.md). None: use it where it is native.
+    bf16: bool | None = None
     # Images per forward/backward pass. Each batch's gradient is accumulated over
     # pieces of this size: the losses are means over the batch, so the update is
     # the batch's (up to float rounding). 0: 8 on the CPU, where a piece's
@@ -185,8 +189,6 @@ RES_RECIPE = {
     "class_weights": "none",
     "mirror": "auto",
     "trajectory_weight": 100.0,
-    "anchor": True,
-    "release_weight": 1.0,
 }
 
 # The state model (models/state.py): a few numbers per sample, so large
@@ -201,3 +203,17 @@ STATE_RECIPE = {
     "class_weights": "none",
     "select": "best_val",
 }
+
+
+def native_bf16(device: str | torch.device) -> bool:
+    """Whether `device` computes in bfloat16 natively, so that bf16 autocast pays.
+
+    On the CPU that takes AMX tiles or AVX-512 BF16; AVX2 emulates bfloat16
+    convolutions, 9x slower than float32 (measured: HANGres's training step,
+    17 against 160 img/s on a 2-core AMD EPYC).
+    """
+    device = torch.device(device)
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
+    return any(getattr(torch.cpu, name, lambda: False)() for name in probes)

@@ -26,7 +26,7 @@ from hangnet.data.dataset import Dataset, config_difference
 from hangnet.errors import HangnetError
 from hangnet.models.files import save_model
 from hangnet.models.nets import build
-from hangnet.train.config import TrainConfig
+from hangnet.train.config import TrainConfig, native_bf16
 from hangnet.train.data import (
     LoadedData,
     Split,
@@ -112,6 +112,7 @@ class Runner:
         on_cpu = device.type == "cpu"
         self.micro_batch = cfg.micro_batch or (CPU_PIECE if on_cpu else cfg.batch_size)
         self.eval_batch = CPU_PIECE if on_cpu else GPU_EVAL_BATCH
+        self.bf16 = cfg.bf16 if cfg.bf16 is not None else native_bf16(device)
         self.net = net.to(device)
         if cfg.channels_last:
             self.net = self.net.to(memory_format=torch.channels_last)
@@ -121,7 +122,7 @@ class Runner:
         if self.cfg.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
         bf16 = torch.autocast(self.device.type, dtype=torch.bfloat16)
-        with bf16 if self.cfg.bf16 else nullcontext():
+        with bf16 if self.bf16 else nullcontext():
             return self.net(x)
 
     @torch.no_grad()
@@ -411,7 +412,7 @@ def fit(
         "task": cfg.task,
         "time_step": cfg.time_step,
         "frame_dt_s": data.frame_dt_s,
-        "training": cfg.to_dict() | runtime(device, class_weights),
+        "training": cfg.to_dict() | runtime(device, class_weights, run.bf16),
         "dataset": data.describe(),
         "history": history,
         "selected_epoch": chosen,
@@ -457,10 +458,10 @@ def make_schedule(opt, cfg: TrainConfig, steps: int):
     return torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=steps, pct_start=0.2)
 
 
-def runtime(device: str, class_weights) -> dict:
+def runtime(device: str, class_weights, bf16: bool) -> dict:
     """How the run ran (not part of its identity), recorded beside the config."""
     return {"device": device, "threads": torch.get_num_threads(),
-            "class_weights": list(class_weights)}  # fmt: skip
+            "class_weights": list(class_weights), "bf16_used": bf16}  # fmt: skip
 
 
 def epoch_line(record: dict) -> str:
