@@ -4,6 +4,7 @@ import json
 import shutil
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -32,6 +33,8 @@ def models(tmp_path_factory):
         train(toy, root / task, TrainConfig.for_task(task, **FAST), threads=1, progress=False)
     res = TrainConfig.for_task("multi", "res", **FAST, micro_batch=16, crop=24, downsample=1)
     train(toy, root / "res", res, threads=1, progress=False)
+    anchored = replace(res, epochs=1, anchor=True, release_weight=1.0)
+    train(toy, root / "res-anchor", anchored, threads=1, progress=False)
     return toy, root
 
 
@@ -94,7 +97,8 @@ def test_onnx_outputs_equal_pytorch(models, tmp_path, capsys):
     assert code == 0 and "max |onnxruntime - torch|" in out, err
     export_onnx(root / "classification", tmp_path / "classification.onnx")
     export_onnx(root / "res", tmp_path / "res.onnx")  # HANGres: point map, keypoints, mirror
-    for task in ("classification", "multi", "res"):
+    export_onnx(root / "res-anchor", tmp_path / "res-anchor.onnx")  # and the visible centroid
+    for task in ("classification", "multi", "res", "res-anchor"):
         session = ort.InferenceSession(str(tmp_path / f"{task}.onnx"))
         names = [o.name for o in session.get_outputs()]
         got = dict(zip(names, session.run(None, {"depth": images[:, None]})))

@@ -285,7 +285,10 @@ class HANGres(nn.Module):
         centroid with `anchor`, else zeros."""
         with torch.autocast(x.device.type, enabled=False):
             full = self.point_map(x.float())
-            base = self.visible_centroid(full) if self.anchor else full.new_zeros(len(x), 3)
+            # zeros_like keeps the batch axis symbolic for ONNX export; len() would fix it.
+            base = (
+                self.visible_centroid(full) if self.anchor else torch.zeros_like(full[:, :3, 0, 0])
+            )
             points = self.downsample(full)
             y = torch.relu(self.stem(points))
         mid = self.early(y)
