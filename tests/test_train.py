@@ -309,3 +309,16 @@ def test_soft_labels_without_re_drops_are_a_one_line_error_and_write_nothing(toy
     code, _, err = run_cli(args, capsys)
     assert code == 1 and "--soft-labels needs: run `hangnet resim" in err
     assert err.count("\n") == 1 and not out.exists()
+
+
+@pytest.mark.parametrize(
+    "task, recipe, option, message",
+    [
+        ("state", "paper", {"init": "models/x"}, "--init fine-tunes an image model"),
+        ("classification", "paper", {"anchor": True}, "--anchor is HANGres's"),
+        ("multi", "res", {"release_weight": -1.0}, "--release-weight must be 0 or more"),
+    ],
+)
+def test_fine_tuning_options_refuse_what_they_cannot_do(task, recipe, option, message):
+    with pytest.raises(HangnetError, match=message):
+        TrainConfig.for_task(task, recipe, **option)

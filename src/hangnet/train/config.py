@@ -131,6 +131,8 @@ class TrainConfig:
             raise HangnetError(f"--train-limit must be 0 (all) or more (got {self.train_limit})")
         if self.release_weight < 0:
             raise HangnetError(f"--release-weight must be 0 or more (got {self.release_weight})")
+        if self.init and self.task == "state":
+            raise HangnetError("--init fine-tunes an image model, not the state model")
         if self.anchor and self.architecture != "HANGres":
             raise HangnetError("--anchor is HANGres's: use --recipe res")
         if self.width <= 0 or self.downsample <= 0 or self.crop <= 0:
