@@ -363,9 +363,11 @@ def fit(
     ckpt_path = out / CHECKPOINT
     expected = identity(cfg, data)
     ckpt = load_checkpoint(ckpt_path, expected)
-    if cfg.init:
+    # A resumed run takes every weight from its checkpoint, so the starting point
+    # (which with --init or an anchor reads thousands of images) is not needed.
+    if ckpt is None and cfg.init:
         start_from(net, cfg.init, train_split)
-    elif cfg.task == "multi":
+    elif ckpt is None and cfg.task == "multi":
         start_at_mean_trajectory(net, train_split)
     run = Runner(net, cfg, dev)
     opt = make_optimizer(run.net, cfg)
