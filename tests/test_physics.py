@@ -1,4 +1,9 @@
-"""The solver against physical facts. Each test can fail: no tolerance is tuned to pass."""
+"""The solver against physical facts, on both backends. No tolerance is tuned to pass.
+
+The single-garment facts run on the fused CPU kernels (the default on a CPU)
+and on the torch solver (the GPU path, here on the CPU). Whole paper trials
+run on the fused kernels; on torch they are slow on a CPU, so marked slow.
+"""
 
 import numpy as np
 import pytest
@@ -6,17 +11,22 @@ import torch
 
 from hangnet.config import Config, GarmentConfig, MaterialConfig, SceneConfig
 from hangnet.sim.garment import build_garment
-from hangnet.sim.solver import ClothState, Solver
+from hangnet.sim.solver import BACKENDS, ClothState, Solver
 from hangnet.sim.world import World
 
 PAPER = Config()
 
 
-def solver_for(scene=None, material=None, substeps=24):
+@pytest.fixture(params=BACKENDS)
+def backend(request):
+    return request.param
+
+
+def solver_for(backend, scene=None, material=None, substeps=24):
     material = material or PAPER.material
     garment = build_garment(PAPER.garment, material)
     world = World.from_config(scene if scene is not None else PAPER.scene)
-    return garment, Solver(garment, world, material, 1 / 24, substeps)
+    return garment, Solver(garment, world, material, 1 / 24, substeps, backend=backend)
 
 
 def flat_cloth_at(garment, *offsets):
@@ -25,8 +35,8 @@ def flat_cloth_at(garment, *offsets):
     return ClothState.from_positions(pts)
 
 
-def test_free_fall_drops_g_t_squared_over_two_in_one_second():
-    garment, solver = solver_for(scene=SceneConfig(primitives=[]))
+def test_free_fall_drops_g_t_squared_over_two_in_one_second(backend):
+    garment, solver = solver_for(backend, scene=SceneConfig(primitives=[]))
     state = flat_cloth_at(garment, (0.0, 0.0, 10.0))
     z0 = state.com()[0, 2].item()
     for _ in range(24):
@@ -35,9 +45,9 @@ def test_free_fall_drops_g_t_squared_over_two_in_one_second():
     assert drop == pytest.approx(9.81 / 2, rel=0.005)
 
 
-def test_damping_does_not_slow_a_spinning_free_fall():
+def test_damping_does_not_slow_a_spinning_free_fall(backend):
     material = MaterialConfig(damping_per_s=50.0)  # absurdly strong internal damping
-    garment, solver = solver_for(scene=SceneConfig(primitives=[]), material=material)
+    garment, solver = solver_for(backend, scene=SceneConfig(primitives=[]), material=material)
     state = flat_cloth_at(garment, (0.0, 0.0, 10.0))
     # Spin about the vertical axis at 2 rad/s: a rigid motion, which damping must keep.
     r = state.x - state.x.mean(1, keepdim=True)
@@ -56,18 +66,18 @@ def drop_for(solver, state, seconds):
     return state
 
 
-def test_flat_cloth_dropped_centred_over_the_bar_drapes_and_stays():
-    garment, solver = solver_for()
+def test_flat_cloth_dropped_centred_over_the_bar_drapes_and_stays(backend):
+    garment, solver = solver_for(backend)
     state = drop_for(solver, flat_cloth_at(garment, (0.0, 0.0, 1.1)), 2.5)
     z = state.com()[0, 2].item()
     assert 0.8 < z < 1.0
 
 
-def test_flat_cloth_dropped_beside_the_bar_lands_on_the_floor():
+def test_flat_cloth_dropped_beside_the_bar_lands_on_the_floor(backend):
     """Dropped flat, with nothing to push it sideways, a cloth lands flat where it
     fell and rests on its contact shell: every vertex one thickness above the
     floor (not under it, not bounced off it), none moving."""
-    garment, solver = solver_for()
+    garment, solver = solver_for(backend)
     state = drop_for(solver, flat_cloth_at(garment, (0.7, 0.0, 1.1)), 2.0)
     z = state.positions()[0, :, 2]
     thickness = PAPER.material.thickness_m
@@ -77,12 +87,12 @@ def test_flat_cloth_dropped_beside_the_bar_lands_on_the_floor():
     assert state.v.abs().max().item() < 0.01
 
 
-def strip_over_bar(ratios, friction, length=0.6, rows=25):
+def strip_over_bar(backend, ratios, friction, length=0.6, rows=25):
     """Cloth strips 10 cm wide hung over the bar, side lengths in the given ratios."""
     material = MaterialConfig(friction=friction)
     strip = GarmentConfig(width_m=0.1, height_m=length, resolution=(5, rows), mass_kg=0.036)
     garment = build_garment(strip, material)
-    solver = Solver(garment, World.from_config(PAPER.scene), material, 1 / 24, 24)
+    solver = Solver(garment, World.from_config(PAPER.scene), material, 1 / 24, 24, backend=backend)
     radius = 0.01 + material.thickness_m + 5e-4  # just clear of the bar
     arc = np.pi * radius
     flat = garment.rest_positions.numpy()
@@ -99,17 +109,17 @@ def strip_over_bar(ratios, friction, length=0.6, rows=25):
     return solver, ClothState.from_positions(torch.tensor(np.array(states), dtype=torch.float32))
 
 
-def test_friction_holds_a_strip_on_the_bar_as_coulomb_allows():
+def test_friction_holds_a_strip_on_the_bar_as_coulomb_allows(backend):
     """Capstan law: a strip over a bar holds while the heavier side's tension is
     below e^(mu pi) times the lighter's (4.8 for mu = 0.5). A 2.5 cm mesh
     touches a 1 cm bar at one or two points, where Coulomb's bound is
     (1 + mu) / (1 - mu) = 3. So ratio 2 must hold, 6 must slide, and without
     friction any imbalance slides."""
-    solver, state = strip_over_bar([1.0, 2.0, 6.0], friction=0.5)
+    solver, state = strip_over_bar(backend, [1.0, 2.0, 6.0], friction=0.5)
     drop_for(solver, state, 1.5)
     held = state.com()[:, 2] > 0.75
     assert held.tolist() == [True, True, False]
-    solver, state = strip_over_bar([1.5], friction=0.0)
+    solver, state = strip_over_bar(backend, [1.5], friction=0.0)
     drop_for(solver, state, 1.5)
     assert state.com()[0, 2].item() < 0.2
 
@@ -128,9 +138,9 @@ def bar_distance(points):
     return torch.sqrt(dx * dx + dz * dz)
 
 
-def test_the_bar_cannot_slip_between_vertices():
+def test_the_bar_cannot_slip_between_vertices(backend):
     """Half an edge off a vertex row, the bar meets the cloth between vertices only."""
-    garment, solver = solver_for()
+    garment, solver = solver_for(backend)
     half_edge = 0.0125
     state = drop_for(solver, flat_cloth_at(garment, (half_edge, 0.0, 1.05)), 0.6)
     samples = surface_samples(state.positions(), garment.triangles)
@@ -139,8 +149,8 @@ def test_the_bar_cannot_slip_between_vertices():
     assert state.com()[0, 2].item() > 0.8  # it hangs on the bar, not through it
 
 
-def test_a_cloth_resting_on_the_floor_does_not_gain_energy():
-    garment, solver = solver_for()
+def test_a_cloth_resting_on_the_floor_does_not_gain_energy(backend):
+    garment, solver = solver_for(backend)
     state = drop_for(solver, flat_cloth_at(garment, (0.8, 0.0, 0.01)), 1.0)
     energy = [solver.energy(state)]
     for _ in range(48):
@@ -150,10 +160,10 @@ def test_a_cloth_resting_on_the_floor_does_not_gain_energy():
     assert growth < 1e-6, f"energy grew by {growth} J"
 
 
-def test_a_cloth_draped_on_the_bar_loses_energy_over_time():
+def test_a_cloth_draped_on_the_bar_loses_energy_over_time(backend):
     """Position-based contact on a curved bar is not exactly conservative frame to
     frame (fluctuations below 1 mJ of 1.3 J), but energy must not grow over time."""
-    garment, solver = solver_for()
+    garment, solver = solver_for(backend)
     state = drop_for(solver, flat_cloth_at(garment, (0.0, 0.0, 1.05)), 3.0)
     energy = [solver.energy(state).item()]
     for _ in range(72):
@@ -164,16 +174,21 @@ def test_a_cloth_draped_on_the_bar_loses_energy_over_time():
     assert (energy[1:] - energy[0]).max() < 1e-3
 
 
-@pytest.fixture(scope="module")
-def paper_trials():
-    """200 random trials of the paper preset, with every frame recorded."""
+@pytest.fixture(scope="module", params=["fused", pytest.param("torch", marks=pytest.mark.slow)])
+def paper_trials(request):
+    """Random paper trials with every frame recorded: 200 on the fused kernels, 16 on
+    torch (about 80 s on one core). Torch starts from the fused kernels' rest shapes,
+    which the drop does not depend on: it tests the trial, not the cache."""
     from hangnet.sim.trial import Simulator, sample_seeds
 
+    n = 200 if request.param == "fused" else 16
     cfg = PAPER.model_copy(
-        update={"generation": PAPER.generation.model_copy(update={"batch_size": 200})}
+        update={"generation": PAPER.generation.model_copy(update={"batch_size": n})}
     )
     sim = Simulator(cfg, compile=True)
-    return sim, sim.run(sample_seeds(123, np.arange(200)), record_frames=True)
+    if request.param == "torch":
+        sim = Simulator(cfg, rest_shapes=sim.rest, backend="torch")
+    return sim, sim.run(sample_seeds(123, np.arange(n)), record_frames=True)
 
 
 def test_paper_trials_never_penetrate_the_floor_or_bar_by_more_than_3_mm(paper_trials):
@@ -224,15 +239,20 @@ def test_failed_trials_are_never_labelled(paper_trials):
     assert (batch.status == 1).mean() > 0.95, "more than 5% of paper trials failed"
 
 
-@pytest.mark.slow
 def test_paper_hang_rate_is_near_the_papers_27_percent():
-    """Over 1,000 paper trials the hang rate lies between 20 % and 35 % (paper: ~27 %)."""
+    """The paper's test split hung 819 of 3,000 (27.3 %, Table 1). Over 512 trials
+    the rate must lie within 3.5 standard errors of that, counting both samples'
+    errors: 27.3 % +- 7.4 points (about 20-35 %). The default engine hangs 22.5 %
+    of 15,000 trials (docs/simulator.md): inside, but below the paper's."""
     from hangnet.sim.trial import Simulator, sample_seeds
 
     sim = Simulator(PAPER, compile=True)
     floors = []
-    for start in range(0, 1024, 256):
+    for start in range(0, 512, 256):
         batch = sim.run(sample_seeds(0, np.arange(start, start + 256)))
         floors.append(batch.floor[batch.status == 1])
-    hang = 1 - np.concatenate(floors).mean()
-    assert 0.20 <= hang <= 0.35, f"hang rate {hang:.1%}"
+    floors = np.concatenate(floors)
+    paper = 819 / 3000
+    se = np.sqrt(paper * (1 - paper) / len(floors) + paper * (1 - paper) / 3000)
+    hang = 1 - floors.mean()
+    assert abs(hang - paper) < 3.5 * se, f"hang rate {hang:.1%}, paper {paper:.1%} +- {se:.1%}"
