@@ -237,3 +237,57 @@ def test_cached_rest_shapes_are_keyed_by_the_solver_code(monkeypatch):
     assert gen.rest_cache_path(cfg) == path
     monkeypatch.setattr(gen, "_solver_code_digest", lambda: "another kernel")
     assert gen.rest_cache_path(cfg) != path
+
+
+def test_the_depth_image_is_the_render_of_the_released_vertices(reference):
+    """`depth_mm` must show `verts_release` (not the garment after the drop, not
+    another row's), and `com` must start at their mean (the paper's CoM).
+
+    Tolerances, from the storage: float16 keeps a coordinate below 2 m to within
+    half its 2^-10 m step (0.49 mm), so a surface point moves by at most
+    0.49 mm * sqrt(3) = 0.85 mm, plus 0.5 mm rounding of each stored depth to
+    whole mm: 1.4 mm. A 0.85 mm shift moves a silhouette by under one pixel, so
+    only pixels beside one (the outline, or a fold's edge over the layer behind)
+    may show another surface."""
+    from hangnet.sim.camera import Camera
+    from hangnet.sim.garment import build_garment
+    from hangnet.sim.world import World
+
+    out, _ = reference
+    ds = Dataset(out)
+    cfg = ds.config
+    camera = Camera.from_config(cfg.camera)
+    scene = camera.scene_depth(World.from_config(cfg.scene))
+    triangles = build_garment(cfg.garment, cfg.material).triangles
+    ok = np.flatnonzero(ds.status == 1)
+    released = torch.as_tensor(ds["verts_release"][ok].astype(np.float32))
+    stored = ds["depth_mm"][ok].astype(np.int64)
+    background = camera.to_mm(scene)[None].astype(np.int64)
+
+    def compare(verts):
+        render = camera.depth_mm(verts, triangles, scene).astype(np.int64)
+        garment = (render != background) | (stored != background)
+        both = (render != background) & (stored != background)
+        return render, garment.sum(), both
+
+    render, pixels, both = compare(released)
+    off = both & (np.abs(render - stored) > 1.4)
+    assert not (off & ~next_to_a_depth_jump(stored, 20)).any(), "depth is not verts_release's"
+    assert off.sum() < 0.01 * pixels
+    assert both.sum() >= 0.9 * pixels, "the garment's silhouette is not that of verts_release"
+    final = torch.as_tensor(ds["verts_final"][ok].astype(np.float32))
+    assert compare(final)[2].sum() < 0.5 * pixels, "the image shows the garment after the drop"
+    np.testing.assert_allclose(ds["com"][ok, 0], released.numpy().mean(1), atol=0.49e-3)
+    np.testing.assert_allclose(ds["com"][ok, -1], final.numpy().mean(1), atol=0.49e-3)
+
+
+def next_to_a_depth_jump(depth, jump_mm):
+    """Pixels [N, H, W] with a 4-neighbour more than `jump_mm` nearer or farther."""
+    near = np.zeros(depth.shape, bool)
+    for axis in (1, 2):
+        step = np.abs(np.diff(depth, axis=axis)) > jump_mm
+        pad_lo = [(0, 0)] * 3
+        pad_hi = [(0, 0)] * 3
+        pad_lo[axis], pad_hi[axis] = (1, 0), (0, 1)
+        near |= np.pad(step, pad_lo) | np.pad(step, pad_hi)
+    return near

@@ -51,6 +51,11 @@ def write_split(
             f"{path} has {unwritten} unwritten samples: finish it (rerun the same "
             "hangnet generate command) before splitting"
         )
+    if not (status == STATUS_OK).any():
+        raise HangnetError(
+            f"{path} has no ok samples: all {len(status)} trials failed (never static or "
+            "exploded), so there is nothing to split; see hangnet info"
+        )
     split = stratified_split(ds["floor"], status == STATUS_OK, seed, test_frac, val_frac)
     group = zarr.open_group(str(path), mode="r+")
     chunk = group["status"].chunks[0]
