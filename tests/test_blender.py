@@ -52,15 +52,24 @@ def test_free_fall_in_blender_drops_4_905_m_in_one_second_within_1_percent(blend
     assert drop == pytest.approx(4.905, rel=0.01)
 
 
-def test_a_cloth_dropped_centred_over_the_bar_stays_on_it_in_blender(blender):
+def test_a_cloth_dropped_centred_over_the_bar_drapes_over_it_in_blender(blender):
+    """Draped, not lying flat on the bar, nor slid off one side: each half hangs
+    down. A half (0.25 m) tilted at least 30 degrees from the horizontal puts its
+    lowest vertex 0.125 m or more below the bar's top (z = 1.0), and the centre
+    of mass under the top; a cloth lying flat would keep every vertex above it."""
     from hangnet.sim.blender import BlenderSimulator
 
-    sim = BlenderSimulator(Config())
+    cfg = Config()
+    sim = BlenderSimulator(cfg)
     start = sim.rest + np.array([0.0, 0.0, 1.2])
     frames = sim.drop(start[None], 72)  # 3 s
-    com_z = frames[0, -1, :, 2].mean()
-    assert 0.81 < com_z < 1.05
     assert np.isfinite(frames).all()
+    last = frames[0, -1]
+    half = cfg.garment.width_m / 2
+    assert cfg.protocol.floor_threshold_m < last[:, 2].mean() < 1.0
+    for side in (last[:, 0] < 0, last[:, 0] > 0):
+        assert side.sum() > 0.3 * len(last), "the cloth slid to one side of the bar"
+        assert last[side, 2].min() < 1.0 - half * np.sin(np.radians(30))
 
 
 def test_the_hanging_start_puts_the_centre_below_the_pin():
