@@ -59,8 +59,7 @@ def generate(
             raise HangnetError(f"--batch must be a positive multiple of the chunk size {chunk}")
         gen = GenerationConfig(batch_size=batch, chunk_size=chunk)
         cfg = cfg.model_copy(update={"generation": gen})
-    if seed < 0:
-        raise HangnetError(f"--seed must be non-negative (got {seed})")
+    check_seed(seed)
     from hangnet.data.resim import ResimSpec
 
     spec = ResimSpec(resim, sigma_mm).check() if resim else None
@@ -109,8 +108,7 @@ def crosscheck(
 
     if preset and config:
         raise HangnetError("give --preset or --config, not both")
-    if seed < 0:
-        raise HangnetError(f"--seed must be non-negative (got {seed})")
+    check_seed(seed)
     cfg = load_config(config) if config else named(preset or "paper")
     summary = run(cfg.with_seed(seed), n, out, workers, compile)
     agreement = summary["agreement"]
@@ -123,6 +121,12 @@ def crosscheck(
         f"{'-' if agreement is None else f'{agreement:.1%}'} over {summary['both_ok']} trials; "
         + rates
     )
+
+
+def check_seed(seed: int) -> None:
+    """A dataset seed the config accepts: Config.with_seed copies without validating."""
+    if not 0 <= seed < 2**63:
+        raise HangnetError(f"--seed must lie in 0..2**63-1 (got {seed})")
 
 
 def with_engine(cfg, name: str):

@@ -364,7 +364,7 @@ def describe_validation_error(exc: ValidationError) -> str:
     where = ".".join(str(p) for p in err["loc"] if not str(p).startswith("function-after"))
     what = err["msg"].removeprefix("Value error, ")
     if err["type"] == "extra_forbidden":
-        what = "unknown key (check the spelling against `hangnet config --show`)"
+        what = "unknown key (check the spelling against `hangnet config`)"
     got = (
         f" (got {err['input']!r})" if "input" in err and not isinstance(err["input"], dict) else ""
     )

@@ -224,12 +224,16 @@ def plot_com_gap(summary: dict, dt: float, path: Path) -> None:
     gap = summary["com_gap_m"]
     t = np.asarray(gap["t"]) * dt
     fig, ax = plt.subplots(figsize=(6, 4))
-    ax.plot(t, gap["median"], label="median")
-    ax.plot(t, gap["p90"], label="90th percentile")
+    if gap["median"]:
+        ax.plot(t, gap["median"], label="median")
+        ax.plot(t, gap["p90"], label="90th percentile")
+        ax.legend()
+    else:  # no trial finished in both engines: an empty plot, not a crash that loses the run
+        ax.text(0.5, 0.5, "no trial finished in both engines", ha="center", va="center",
+                transform=ax.transAxes)  # fmt: skip
     ax.set_xlabel("time after release (s)")
     ax.set_ylabel("|CoM hangnet - CoM Blender| (m)")
     ax.set_title(f"Centre-of-mass gap between engines ({summary['both_ok']} trials)")
-    ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
