@@ -30,7 +30,15 @@ ONE_EPOCH = ["--epochs", "1", "--batch-size", "16", "--threads", "1", "--no-bf16
 
 @pytest.fixture(scope="module")
 def toy(tmp_path_factory):
-    return write_toy_dataset(tmp_path_factory.mktemp("cli") / "toy.zarr", n=N, n_failed=N_FAILED)
+    path = write_toy_dataset(tmp_path_factory.mktemp("cli") / "toy.zarr", n=N, n_failed=N_FAILED)
+    # Label noise on two test samples (training never sees them): a classifier that learns
+    # the image's rule gets them wrong, so its accuracy is not a trivial 1.000.
+    group = zarr.open_group(str(path), mode="r+")
+    floor = group["floor"][:]
+    test = np.flatnonzero((group["status"][:] == STATUS_OK) & (group["split"][:] == TEST))
+    floor[test[:2]] ^= 1
+    group["floor"][:] = floor
+    return path
 
 
 @pytest.fixture(scope="module")
@@ -42,10 +50,12 @@ def arrays(toy):
 
 @pytest.fixture(scope="module")
 def models(toy, tmp_path_factory):
-    """A classifier and a two-step regression sweep, one epoch each: numbers to recompute."""
+    """A classifier and a two-step regression sweep (one epoch): numbers to recompute."""
     root = tmp_path_factory.mktemp("cli-models")
     fast = {"epochs": 1, "batch_size": 16, "lr": 1e-3, "bf16": False}
-    train(toy, root / "cls", TrainConfig.for_task("classification", **fast), threads=1,
+    # Enough epochs for the classifier to predict both classes (one epoch: all "hanged").
+    learns = fast | {"epochs": 7, "batch_size": 4, "l2": 0.0}
+    train(toy, root / "cls", TrainConfig.for_task("classification", **learns), threads=1,
           progress=False)  # fmt: skip
     train_sweep(toy, root / "sweep", [0, 50], TrainConfig.for_task("regression", **fast),
                 threads=1, progress=False)  # fmt: skip
@@ -160,7 +170,9 @@ def test_evaluate_writes_a_report_whose_numbers_match_a_recount(toy, arrays, mod
     truth = arrays["floor"][test]
     assert f"test split: {len(test)} samples, floor rate {truth.mean():.3f}." in text
     p_floor = load_model(models / "cls").predict_mm(arrays["depth_mm"][test])["p_floor"]
-    accuracy = np.mean((p_floor > 0.5) == truth)
+    pred = p_floor > 0.5
+    assert 0 < pred.sum() < len(pred), "a one-class classifier cannot tell accuracies apart"
+    accuracy = np.mean(pred == truth)
     assert re.search(rf"^\| HANGnet_classify \(cls\) \| {accuracy:.3f} \|", text, re.M)
     com = load_model(models / "sweep" / "t50").predict_mm(arrays["depth_mm"][test])["com"]
     mse = np.mean((com.astype(np.float64) - arrays["com"][test, 50]) ** 2)
