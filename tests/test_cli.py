@@ -304,6 +304,27 @@ def test_crosscheck_prints_agreement_and_hang_rates_counted_by_hand(fake_engines
     assert "3 finished in both" in (cc / "report.md").read_text()
 
 
+def test_crosscheck_agreement_and_kappa_match_a_hand_count():
+    """Ten trials; Blender fails the last. Over the 9 both finished, by hand:
+    confusion [[2, 1], [2, 4]] (rows hangnet, columns Blender; hanged, floor),
+    agreement 6/9. hangnet hangs 3 of the 9 and Blender 4, so chance agreement
+    is (3/9)(4/9) + (6/9)(5/9) = 14/27 and kappa (6/9 - 14/27) / (1 - 14/27) =
+    4/13. Hang rates count each engine's own finished trials: 3/10 and 4/9."""
+    runs = {
+        "hangnet": fake_engine(floor=[0, 0, 0, 1, 1, 1, 1, 1, 1, 1], status=[1] * 10),
+        "blender": fake_engine(floor=[0, 0, 1, 0, 1, 1, 1, 1, 0, 0], status=[1] * 9 + [2]),
+    }
+    summary = crosscheck_module.compare(tiny_config(), runs)
+    assert summary["both_ok"] == 9
+    assert summary["confusion"] == [[2, 1], [2, 4]]
+    assert summary["agreement"] == pytest.approx(6 / 9)
+    assert summary["chance_agreement"] == pytest.approx(14 / 27)
+    assert summary["kappa"] == pytest.approx(4 / 13)
+    assert summary["engines"]["hangnet"]["hang_rate"] == pytest.approx(0.3)
+    assert summary["engines"]["blender"]["hang_rate"] == pytest.approx(4 / 9)
+    assert summary["engines"]["blender"]["failed"] == 1
+
+
 def test_crosscheck_with_no_trial_finished_in_both_engines_still_reports(fake_engines, tmp_path,
                                                                          capsys):  # fmt: skip
     # A Blender that fails every trial crashed the plot of the CoM gap (a traceback, no
