@@ -1,9 +1,14 @@
 """The fused CPU kernels (sim/kernels.py) against the torch solver they replace.
 
 The torch solver is the readable reference; the kernels must compute the same
-thing. After one substep the two may differ only by float rounding (a few
-ulp at 1 m, about 1e-7 m); a wrong term moves vertices by millimetres.
+thing, to float32 rounding. How far rounding alone moves a result is measured,
+not assumed: the torch solver runs the same start in float64 too. If the
+kernels are as exact as float32 allows, both lie within that distance of the
+float64 result, so by the triangle inequality they differ by at most twice it
+(`rounding_bound`). A wrong term moves vertices by millimetres.
 """
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -27,7 +32,25 @@ SCENE = SceneConfig(
     ]
 )
 F32 = np.float32
-ROUNDING = 1e-6  # m: float32 rounding after one substep (1 ulp at 1 m is 1.2e-7)
+
+
+def rounding_bound(solver, x, v, per_trial=False, pin=None, pinned_damping=0.0):
+    """Twice how far float32 rounding moves the torch solver's result from float64's,
+    over a frame from positions x and velocities v [B, V, 3] (per trial: [B]).
+    `pin` = (vertex, target, velocity) holds a vertex of each garment."""
+    a = ClothState.from_positions(x.clone(), v.clone())
+    exact = ClothState.from_positions(x.double(), v.double())
+    if pin is None:
+        solver.step_frame(a)
+        solver.step_frame(exact)
+    else:
+        vertex, target, velocity = pin
+        solver.step_frame(a, solver.pin(vertex, target.clone(), velocity), pinned_damping)
+        held = solver.pin(vertex, target.double(), velocity.double())
+        held = replace(held, max_distance=held.max_distance.double())
+        solver.step_frame(exact, held, pinned_damping)
+    gap = (a.x.double() - exact.x).abs()
+    return 2 * gap.amax((0, 1)) if per_trial else 2 * gap.max().item()
 
 
 def garments_on_the_scene(n: int, seed: int = 0):
@@ -54,6 +77,11 @@ def garments_on_the_scene(n: int, seed: int = 0):
     x += torch.tensor(rng.normal(0, 0.0002, x.shape), dtype=torch.float32)
     v = torch.tensor(rng.normal(0, 0.5, x.shape), dtype=torch.float32)
     return garment, x, v
+
+
+def solver_of(garment, world):
+    """The torch solver over one frame of 24 substeps."""
+    return Solver(garment, world, PAPER.material, 1 / 24, 24, backend="torch")
 
 
 def both_solvers(garment, substeps: int, scene=SCENE):
@@ -117,7 +145,7 @@ def test_one_free_substep_matches_torch_to_rounding(scene):
     a, b = (ClothState.from_positions(x.clone(), v.clone()) for _ in range(2))
     torch_solver.step_frame(a)
     fused.step_frame(b)
-    assert (a.x - b.x).abs().max().item() < ROUNDING
+    assert (a.x - b.x).abs().max().item() <= rounding_bound(torch_solver, x, v)
     # Contacts acted: without the scene the substep ends elsewhere.
     empty = World.from_config(SceneConfig(primitives=[]))
     c = ClothState.from_positions(x.clone(), v.clone())
@@ -136,7 +164,8 @@ def test_one_held_substep_matches_torch_to_rounding():
     a, b = (ClothState.from_positions(x.clone(), v.clone()) for _ in range(2))
     torch_solver.step_frame(a, pins[0], pinned_damping=4.0)
     fused.step_frame(b, pins[1], pinned_damping=4.0)
-    assert (a.x - b.x).abs().max().item() < ROUNDING
+    bound = rounding_bound(torch_solver, x, v, pin=(vertex, target, velocity), pinned_damping=4.0)
+    assert (a.x - b.x).abs().max().item() <= bound
     assert torch.equal(pins[0].target, pins[1].target)
     held = b.x[:, vertex, torch.arange(len(x))]
     assert torch.allclose(held, pins[1].target, atol=1e-6)  # the held vertex is on its pin
@@ -144,21 +173,20 @@ def test_one_held_substep_matches_torch_to_rounding():
 
 @pytest.mark.parametrize("substeps", [8, 96])
 def test_a_frame_stays_close_to_torch(substeps):
-    """Over a frame, rounding grows through contact and friction, but stays small.
-
-    These towels start with random vertex speeds of 0.5 m/s, and a drop is
-    chaotic: over 96 substeps the odd trial strays by a few mm (seen: 1 in 32,
-    up to 7 mm), where a stick-slip threshold fell the other way.
-    """
+    """Over a frame, rounding grows through contact and friction: these towels start
+    with random vertex speeds of 0.5 m/s, and over 96 substeps the odd trial
+    strays by mm where a stick-slip threshold falls the other way. Float32
+    against float64 strays as much, so the bound holds per trial's distribution:
+    its median, 90th percentile and worst case."""
     garment, x, v = garments_on_the_scene(LANES, seed=3)
     torch_solver, fused = both_solvers(garment, substeps)
     a, b = (ClothState.from_positions(x.clone(), v.clone()) for _ in range(2))
     torch_solver.step_frame(a)
     fused.step_frame(b)
-    per_trial = (a.x - b.x).abs().amax((0, 1))
-    assert per_trial.median().item() < 3e-4
-    assert (per_trial > 1e-3).float().mean().item() <= 0.1
-    assert per_trial.max().item() < 0.01
+    per_trial = (a.x - b.x).abs().amax((0, 1)).double()
+    bound = rounding_bound(torch_solver, x, v, per_trial=True)
+    for q in (0.5, 0.9, 1.0):
+        assert per_trial.quantile(q) <= bound.quantile(q), f"quantile {q}"
 
 
 def test_a_trial_does_not_depend_on_its_block_mates():
@@ -198,7 +226,8 @@ def test_an_empty_world_and_a_lone_capsule_run():
             state = ClothState.from_positions(x.clone())
             solver.step_frame(state)
             states.append(state.x)
-        assert (states[0] - states[1]).abs().max().item() < 1e-4
+        bound = rounding_bound(solver_of(garment, world), x, torch.zeros_like(x))
+        assert (states[0] - states[1]).abs().max().item() <= bound
 
 
 def test_an_unknown_backend_is_refused():
