@@ -5,7 +5,7 @@ VENV_STAMP := .venv/.installed
 # its Python as a worker process (src/hangnet/sim/blender.py).
 BLENDER_STAMP := .venv-blender/.installed
 
-.PHONY: install install-blender demo test bench clean
+.PHONY: install install-blender chromium demo test bench clean
 
 install: $(VENV_STAMP)
 
@@ -37,11 +37,24 @@ demo: $(VENV_STAMP)
 	.venv/bin/hangnet evaluate demo/paper-1k.zarr pretrained/paper-classify pretrained/paper-state demo/state --out demo/report
 	@echo "demo: wrote demo/paper-1k.zarr, demo/paper-1k.png, demo/state and demo/report/report.md"
 
-# The Blender engine's tests run for real: a missing Blender fails them here.
-test: $(VENV_STAMP) $(BLENDER_STAMP)
+# The labelling page's tests drive Debian's chromium (browser downloads need
+# the internet). Installed when missing and allowed (root, or sudo without a
+# password); otherwise make test stops here and says how.
+CHROMIUM := /usr/bin/chromium
+
+chromium:
+	@if [ ! -x $(CHROMIUM) ]; then \
+	    if [ "$$(id -u)" = 0 ]; then apt-get update -qq && apt-get install -y -qq chromium; \
+	    elif sudo -n true 2>/dev/null; then sudo apt-get update -qq && sudo apt-get install -y -qq chromium; \
+	    else echo "make test: the browser tests need Debian's chromium: run 'sudo apt-get install chromium', then make test again" >&2; exit 1; fi; \
+	fi
+
+# The Blender engine's and the browser's tests run for real: a missing Blender
+# or chromium fails them here instead of skipping.
+test: $(VENV_STAMP) $(BLENDER_STAMP) chromium
 	.venv/bin/ruff check src tests benchmarks
 	.venv/bin/ruff format --check src tests benchmarks
-	HANGNET_REQUIRE_BLENDER=1 .venv/bin/pytest -q
+	HANGNET_REQUIRE_BLENDER=1 HANGNET_REQUIRE_BROWSER=1 .venv/bin/pytest -q
 
 bench: $(VENV_STAMP) $(BLENDER_STAMP)
 	$(PY) -m pip install --quiet "warp-lang==1.19.0"  # the [warp] extra of pyproject.toml

@@ -1,9 +1,11 @@
 """The labelling page and the viewer, driven in real headless Chromium against the real server.
 
-Needs Debian's `chromium` (/usr/bin/chromium; `.ci/run` installs it) and the
-pinned Playwright from requirements-dev.txt, which drives that browser.
+Needs Debian's `chromium` (/usr/bin/chromium; `make test` installs it) and the
+pinned Playwright from requirements-dev.txt, which drives that browser. Under
+`make test` (HANGNET_REQUIRE_BROWSER=1) a missing browser fails; elsewhere it skips.
 """
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -15,9 +17,15 @@ from hangnet.label.labels import WITHDRAWN, pick_subset, read_labels
 from hangnet.label.server import Server
 from hangnet.label.view import ViewApp
 
-sync_api = pytest.importorskip("playwright.sync_api")
-if not Path(CHROMIUM).exists():
-    pytest.skip(f"needs {CHROMIUM} (apt-get install chromium)", allow_module_level=True)
+if os.environ.get("HANGNET_REQUIRE_BROWSER") == "1":  # make test: never skip silently
+    import playwright.sync_api as sync_api
+
+    if not Path(CHROMIUM).exists():
+        pytest.fail(f"needs {CHROMIUM}: apt-get install chromium", pytrace=False)
+else:
+    sync_api = pytest.importorskip("playwright.sync_api")
+    if not Path(CHROMIUM).exists():
+        pytest.skip(f"needs {CHROMIUM} (apt-get install chromium)", allow_module_level=True)
 expect = sync_api.expect
 
 
