@@ -1,8 +1,10 @@
 """Generator and dataset: layout, determinism, resume, refusal, inspection."""
 
+import json
 import signal
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -164,27 +166,45 @@ def test_ray_executor_gives_the_same_dataset(reference, tmp_path):
         np.testing.assert_array_equal(a[name], b[name], err_msg=name)
 
 
-@pytest.fixture
-def small_disk(tmp_path):
+FULL_DISK_RUN = """
+import json, subprocess, sys
+sys.path.insert(0, sys.argv[2])
+import numpy as np
+from conftest import tiny_config
+from hangnet.data.dataset import Dataset
+from hangnet.data.generate import generate
+from hangnet.errors import HangnetError
+
+mount = sys.argv[1]
+subprocess.run(["mount", "-t", "tmpfs", "-o", "size=300k", "tmpfs", mount], check=True)
+try:
+    generate(tiny_config(), 64, mount + "/full.zarr", progress=False)
+    error = None
+except HangnetError as exc:
+    error = str(exc)
+ds = Dataset(mount + "/full.zarr")
+written = ds.status > 0
+print(json.dumps({"error": error, "written": int(written.sum()),
+                  "finite": bool(np.isfinite(ds["com"][written]).all())}))
+"""
+
+
+def test_a_full_disk_stops_with_one_line_and_keeps_written_samples(tmp_path):
+    """On a 300 kB disk, in a private mount namespace of the run's own user
+    namespace (`unshare`), so it needs no root."""
     mount = tmp_path / "disk"
     mount.mkdir()
-    res = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=300k", "tmpfs", str(mount)],
-                         capture_output=True)  # fmt: skip
-    if res.returncode != 0:
-        pytest.skip("cannot mount a small tmpfs here (needs root)")
-    yield mount
-    subprocess.run(["umount", str(mount)])
-
-
-def test_a_full_disk_stops_with_one_line_and_keeps_written_samples(small_disk):
-    out = small_disk / "full.zarr"
-    with pytest.raises(HangnetError, match="disk full") as err:
-        generate(tiny_config(), 64, out, progress=False)
-    assert "\n" not in str(err.value)
-    ds = Dataset(out)
-    written = ds.status > 0
-    assert written.any(), "the disk should fit a few shards"
-    assert np.isfinite(ds["com"][written]).all()
+    if subprocess.run(["unshare", "-rm", "true"], capture_output=True).returncode != 0:
+        pytest.skip("this kernel allows no user namespaces (unshare -rm), so no private tmpfs")
+    tests = str(Path(__file__).parent)
+    run = subprocess.run(["unshare", "-rm", sys.executable, "-c", FULL_DISK_RUN, str(mount), tests],
+                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    result = json.loads(run.stdout.strip().splitlines()[-1])
+    assert result["error"] is not None and "disk full" in result["error"]
+    assert "\n" not in result["error"]
+    assert result["written"] > 0, "the disk should fit a few shards"
+    assert result["finite"]
 
 
 def test_yaw_turns_a_free_hanging_garment_about_its_pin():
