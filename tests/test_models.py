@@ -1,5 +1,8 @@
 """The networks of section 3 and the paper's losses, checked by hand."""
 
+import re
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -23,13 +26,61 @@ from hangnet.train.losses import (
 )
 
 
-def test_parameter_counts_at_240x240_with_same_padding():
-    assert count_parameters(HANGnet((240, 240))) == 2_179_907
-    assert count_parameters(HANGnetClassify((240, 240))) == 2_179_305
-    assert PAPER_PARAMETERS == {"HANGnet": 2_100_707, "HANGnet_classify": 2_099_705}
-    assert "2,179,907 parameters (paper: 2,100,707, +79,200)" in parameter_report(
-        "HANGnet", (240, 240)
-    )
+def conv_params(k: int, c_in: int, c_out: int) -> int:
+    return k * k * c_in * c_out + c_out  # a k x k kernel per input and output channel, one bias
+
+
+def dense_params(n_in: int, n_out: int) -> int:
+    return n_in * n_out + n_out
+
+
+# Section 3's trunk: sets 1 and 3 two 3x3x16 convolutions, sets 2 and 4 one 3x3x32.
+CHANNELS = [(1, 16), (16, 16), (16, 32), (32, 16), (16, 16), (16, 32)]
+TRUNK_CONVS = sum(conv_params(3, c_in, c_out) for c_in, c_out in CHANNELS)
+
+
+def by_hand(hw: tuple[int, int], heads: tuple[int, ...]) -> int:
+    """The paper's layers with 'same' padding: four 2x2 poolings leave 32 x (H // 16) x
+    (W // 16) features for the 300-unit dense layer, then the heads on its 300 units."""
+    features = 32 * (hw[0] // 16) * (hw[1] // 16)
+    return TRUNK_CONVS + dense_params(features, 300) + sum(dense_params(300, n) for n in heads)
+
+
+# Section 3, verbatim: the regression and the classification network.
+PAPER_SENTENCES = {
+    "HANGnet": "The total number of learnable parameters of this model is 2 100 707.",
+    "HANGnet_classify": "The total number of learnable parameters of this model is 2 099 705.",
+}
+
+
+@pytest.mark.parametrize("hw", [(240, 240), (50, 70)])  # 50 x 70: the poolings floor 3 x 4
+def test_parameter_counts_match_a_count_by_hand_from_the_layer_shapes(hw):
+    assert TRUNK_CONVS == 18_704  # the convolutions' share that docs/models.md quotes
+    assert count_parameters(HANGnet(hw)) == by_hand(hw, (3,))  # X, Y, Z
+    assert count_parameters(HANGnetClassify(hw)) == by_hand(hw, (1,))  # the floor logit
+    assert count_parameters(HANGnetMulti(hw)) == by_hand(hw, (51 * 3, 1))  # trajectory, logit
+
+
+def test_the_paper_counts_and_the_report_of_the_difference():
+    for name, sentence in PAPER_SENTENCES.items():
+        quoted = int(re.search(r"is ([\d ]+)\.", sentence).group(1).replace(" ", ""))
+        assert PAPER_PARAMETERS[name] == quoted
+        ours = by_hand((240, 240), {"HANGnet": (3,), "HANGnet_classify": (1,)}[name])
+        report = parameter_report(name, (240, 240))
+        assert report == (f"{name} at 240x240: {ours:,} parameters "
+                          f"(paper: {quoted:,}, +{ours - quoted:,})")  # fmt: skip
+    # docs/models.md's reason for the difference: the paper's regression total leaves
+    # its dense layer 300 x (F + 1) parameters with F not a whole number of 32-channel
+    # cells, so no input size reproduces it.
+    dense = PAPER_PARAMETERS["HANGnet"] - TRUNK_CONVS - dense_params(300, 3)
+    assert dense % 300 == 0 and (dense // 300 - 1) % 32 != 0
+
+
+def test_the_parameter_table_in_the_docs_is_the_count_by_hand():
+    docs = (Path(__file__).parents[1] / "docs" / "models.md").read_text()
+    for name, heads in (("HANGnet", (3,)), ("HANGnet_classify", (1,)),
+                        ("HANGnet_multi", (153, 1))):  # fmt: skip
+        assert f"| {name} | {by_hand((240, 240), heads):,} |" in docs
 
 
 def test_trunk_layers_follow_section_3():
