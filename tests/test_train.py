@@ -16,10 +16,12 @@ from cli_helper import run_cli
 from safetensors.torch import load_file
 from toy_dataset import write_toy_dataset
 
+from hangnet.data.dataset import Dataset
+from hangnet.data.split import split_indices
 from hangnet.errors import HangnetError
-from hangnet.models.files import load_model
+from hangnet.models.files import Model, load_model
 from hangnet.models.nets import ARCHITECTURE_FOR_TASK, HANGnetMulti, build
-from hangnet.train.config import TrainConfig
+from hangnet.train.config import TrainConfig, native_bf16
 from hangnet.train.data import empty_scene, load_splits
 from hangnet.train.losses import balanced_class_weights
 from hangnet.train.trainer import (
@@ -141,6 +143,51 @@ def test_multi_head_trains_both_heads(toy, tmp_path):
     torch.testing.assert_close(net.trajectory_head.bias.view(51, 3), torch.from_numpy(mean))
 
 
+@pytest.fixture(scope="module")
+def toy512(tmp_path_factory):
+    """More samples than `toy`, so that a model must generalise to beat the mean."""
+    return write_toy_dataset(tmp_path_factory.mktemp("toy512") / "toy.zarr", n=512, hw=(32, 32))
+
+
+def held_out(path):
+    """Test-split images and trajectories, and the train split's mean trajectory, read
+    straight from the dataset's arrays (not through the training code)."""
+    ds = Dataset(path)
+    train_idx, test_idx = split_indices(ds, "train"), split_indices(ds, "test")
+    com = ds["com"][:].astype(np.float64)
+    return ds["depth_mm"][test_idx], com[test_idx], com[train_idx].mean(0)
+
+
+def test_regression_beats_the_mean_centre_of_mass_on_held_out_samples(toy512, tmp_path):
+    """The CoM at t = 50 is a known function of the image (tests/toy_dataset.py): hanged
+    (|y| < 0.15, which the patch's depth tells) at z = 0.95 on the bar, else on the floor
+    below the pin. A model that learned nothing from the images would do no better than
+    the training set's mean CoM."""
+    cfg = TrainConfig.for_task("regression", time_step=50, epochs=4, batch_size=16, lr=2e-3)
+    train(toy512, tmp_path / "m", cfg, threads=1, progress=False)
+    images, com, mean = held_out(toy512)
+    pred = load_model(tmp_path / "m").predict_mm(images)["com"]
+    sq, sq_mean = (pred - com[:, 50]) ** 2, (mean[50] - com[:, 50]) ** 2
+    # Measured 0.20-0.26 of the mean's MSE over five training seeds; Z, the paper's
+    # axis, 0.05-0.10.
+    assert sq.mean() < 0.6 * sq_mean.mean()
+    assert sq[:, 2].mean() < 0.4 * sq_mean[:, 2].mean()
+
+
+def test_multi_head_beats_the_mean_trajectory_on_held_out_samples(toy512, tmp_path):
+    """The trajectory head starts at the training set's mean trajectory (its random
+    weights add about 2 % to that MSE here); training must take it clearly below that
+    on unseen samples."""
+    cfg = TrainConfig.for_task("multi", epochs=6, batch_size=16, lr=2e-3)
+    train(toy512, tmp_path / "m", cfg, threads=1, progress=False)
+    images, com, mean = held_out(toy512)
+    pred = load_model(tmp_path / "m").predict_mm(images)["trajectory"]
+    sq, sq_mean = (pred - com) ** 2, (mean - com) ** 2
+    # Measured 0.31-0.53 of the mean's MSE over six training seeds; Z 0.16-0.36.
+    assert sq.mean() < 0.75 * sq_mean.mean()
+    assert sq[..., 2].mean() < 0.6 * sq_mean[..., 2].mean()
+
+
 def test_refuses_datasets_without_split_or_of_another_format(tmp_path):
     plain = write_toy_dataset(tmp_path / "plain.zarr", n=16, split=False)
     cfg = TrainConfig.for_task("classification", **FAST)
@@ -156,10 +203,27 @@ def test_refuses_bad_settings(toy, tmp_path):
         TrainConfig.for_task("regression", time_step=51)
     with pytest.raises(HangnetError, match="unknown task"):
         TrainConfig.for_task("segmentation")
-    if not torch.cuda.is_available():
-        with pytest.raises(HangnetError, match="no CUDA device"):
-            train(toy, tmp_path / "m", TrainConfig.for_task("classification"), device="cuda",
-                  progress=False)  # fmt: skip
+
+
+def test_cuda_trains_on_the_gpu_where_there_is_one_and_is_refused_where_there_is_none(
+    toy, tmp_path, monkeypatch
+):
+    cfg = TrainConfig.for_task("classification", **{**FAST, "epochs": 1})
+    if torch.cuda.is_available():
+        # The run must really use the GPU, and its model must load and predict on the CPU.
+        torch.cuda.reset_peak_memory_stats()
+        train(toy, tmp_path / "gpu", cfg, device="cuda", threads=1, progress=False)
+        assert torch.cuda.max_memory_allocated() > 0
+        model = load_model(tmp_path / "gpu")
+        assert model.meta["training"]["device"] == "cuda"
+        assert all(w.dtype == torch.float32 for w in weights(tmp_path / "gpu").values())
+        assert np.isfinite(model.predict_mm(np.full((2, 32, 32), 1500, np.uint16))["p_floor"]).all()
+        # The same refusal as on a machine without CUDA: hide the device from torch.
+        monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    with pytest.raises(HangnetError, match="--device cuda: no CUDA device") as err:
+        train(toy, tmp_path / "m", cfg, device="cuda", threads=1, progress=False)
+    assert "\n" not in str(err.value)
+    assert not (tmp_path / "m").exists()  # refused before anything is written
 
 
 def test_cli_train_errors_are_one_line(tmp_path, capsys):
@@ -179,15 +243,51 @@ def test_cli_train_errors_are_one_line(tmp_path, capsys):
     assert code == 1 and "train.seed: 0 on disk vs 3 requested" in err and err.count("\n") == 1
 
 
-def test_fp32_and_nchw_variants_train_to_float32_weights(toy, tmp_path):
-    assert TrainConfig.for_task("classification").bf16 is None  # default: where native
-    for name, update in (("fp32", {"bf16": False}), ("nchw", {"channels_last": False})):
-        cfg = TrainConfig.for_task("classification", **{**FAST, "epochs": 1}, **update)
+def test_fp32_nchw_and_bf16_variants_train_to_the_defaults_weights(toy, tmp_path):
+    """Same seed, same data, three epochs of regression (whose outputs move far from
+    their start, unlike one epoch of the classifier's). Layout and precision change how
+    the numbers are computed, never which model comes out."""
+    assert TrainConfig.for_task("regression").bf16 is None  # default: where native
+    ds = Dataset(toy)
+    images = ds["depth_mm"][split_indices(ds, "test")]
+    variants = {
+        "default": {},
+        "fp32": {"bf16": False},
+        "nchw": {"bf16": False, "channels_last": False},
+        "bf16": {"bf16": True},
+    }
+    runs = {}
+    for name, update in variants.items():
+        cfg = TrainConfig.for_task("regression", time_step=50, **FAST, **update)
         train(toy, tmp_path / name, cfg, threads=1, progress=False)
         model = load_model(tmp_path / name)
         assert model.meta["training"] | update == model.meta["training"]
-        assert np.isfinite(model.meta["history"][0]["train_loss"])
         assert all(w.dtype == torch.float32 for w in weights(tmp_path / name).values())
+        runs[name] = model, weights(tmp_path / name), model.predict_mm(images)["com"]
+
+    # The default is bf16 exactly where the processor does bfloat16 itself (on this
+    # 2-core AMD machine it does not): then it is that explicit run, to the bit.
+    native = native_bf16("cpu")
+    assert runs["default"][0].meta["training"]["bf16_used"] is native
+    twin = runs["bf16" if native else "fp32"][1]
+    for key, value in runs["default"][1].items():
+        torch.testing.assert_close(value, twin[key], rtol=0, atol=0)
+
+    # Channels-first is the same float32 arithmetic summed in another order: rounding
+    # differences of ~1e-7 relative, far below one Adam step (lr = 1e-3 per weight).
+    for key, value in runs["nchw"][1].items():
+        torch.testing.assert_close(value, runs["fp32"][1][key], rtol=0, atol=1e-4)
+    np.testing.assert_allclose(runs["nchw"][2], runs["fp32"][2], rtol=0, atol=1e-5)
+
+    # bf16 autocast rounds activations to 8 significant bits (2^-9 = 0.2 % relative),
+    # so its predictions move, but by a small part of what training moved them from
+    # the initial weights' (seeded as `fit` seeds them). Another seed moves them ~10 %.
+    torch.manual_seed(0)
+    start = Model(build("HANGnet", (32, 32)), runs["fp32"][0].meta, tmp_path).predict_mm(images)
+    trained = np.abs(runs["fp32"][2] - start["com"]).max()
+    moved = np.abs(runs["bf16"][2] - runs["fp32"][2]).max()
+    assert trained > 0.1 and 0 < moved < 0.02 * trained
+    assert runs["bf16"][0].meta["training"]["bf16_used"] is True
 
 
 def test_a_sigkilled_cli_run_resumes_to_the_uninterrupted_weights(toy, tmp_path):
