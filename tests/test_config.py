@@ -4,8 +4,27 @@ import subprocess
 import sys
 
 import pytest
+from pydantic import BaseModel
 
-from hangnet.config import Config, config_from_dict, load_config, preset
+from hangnet.config import (
+    BlenderConfig,
+    Box,
+    CameraConfig,
+    Capsule,
+    Config,
+    EngineConfig,
+    GarmentConfig,
+    GenerationConfig,
+    MaterialConfig,
+    Plane,
+    ProtocolConfig,
+    SamplingConfig,
+    SceneConfig,
+    SolverConfig,
+    config_from_dict,
+    load_config,
+    preset,
+)
 from hangnet.errors import HangnetError
 
 
@@ -25,6 +44,205 @@ def test_config_round_trips_through_files(tmp_path, suffix):
     path = tmp_path / f"c{suffix}"
     cfg.save(path)
     assert load_config(path) == cfg
+
+
+def nondefault_config() -> Config:
+    """A value other than the default in every section, nested ones included."""
+    return Config(
+        engine=EngineConfig(name="blender", version="5.0.1", blender=BlenderConfig(
+            quality=7, bending_stiffness=0.25, collision_distance_m=0.006, self_collision=False,
+            cloth_settings={"vel_damping": 0.9, "use_dynamic_mesh": True,
+                            "bending_model": "LINEAR"},
+            time_scale=1.25)),
+        scene=SceneConfig(primitives=[
+            Plane(point=(0.0, 0.0, 0.02), normal=(0.0, 0.1, 1.0)),
+            Capsule(start=(0.1, -0.6, 1.1), end=(0.1, 0.6, 1.1), radius=0.012),
+            Box(center=(0.5, 0.0, 0.4), half_extents=(0.2, 0.3, 0.4), yaw_deg=30.0),
+        ], gravity=(0.0, 0.0, -9.8)),
+        garment=GarmentConfig(kind="mesh", mesh_path="garments/shirt.obj", mesh_scale=0.01,
+                              width_m=0.6, height_m=0.7, resolution=(15, 25), mass_kg=0.2),
+        material=MaterialConfig(stretch_compliance=2e-5, shear_compliance=5e-4,
+                                bend_compliance=0.1, thickness_m=0.003, friction=0.25,
+                                damping_per_s=0.5),
+        sampling=SamplingConfig(pin_mean=(0.02, -0.1, 1.6), pin_std=(0.0, 0.3, 0.1),
+                                pin_clearance_m=0.0, pin_vertices=[0, 20, 440],
+                                yaw_range_deg=90.0),
+        camera=CameraConfig(width=320, height=200, position=(2.0, 0.5, 1.4),
+                            look_at=(0.0, 0.1, 0.9), up=(0.0, 0.0, 1.0), vfov_deg=45.0,
+                            max_range_m=3.0),
+        solver=SolverConfig(substeps_per_frame=48, held_substeps_per_frame=64,
+                            max_speed_m_s=20.0),
+        protocol=ProtocolConfig(frame_dt_s=0.02, n_frames=26, floor_threshold_m=0.7,
+                                settle_max_s=5.0, settle_speed_m_s=0.02,
+                                pinned_damping_per_s=2.0, lower_speed_m_s=0.25),
+        generation=GenerationConfig(batch_size=96, chunk_size=32),
+        seed=12345,
+    )  # fmt: skip
+
+
+# The same config as a user would write it by hand.
+NONDEFAULT_TOML = """
+seed = 12345
+
+[engine]
+name = "blender"
+version = "5.0.1"
+
+[engine.blender]
+quality = 7
+bending_stiffness = 0.25
+collision_distance_m = 0.006
+self_collision = false
+time_scale = 1.25
+cloth_settings = { vel_damping = 0.9, use_dynamic_mesh = true, bending_model = "LINEAR" }
+
+[scene]
+gravity = [0.0, 0.0, -9.8]
+
+[[scene.primitives]]
+kind = "plane"
+point = [0.0, 0.0, 0.02]
+normal = [0.0, 0.1, 1.0]
+
+[[scene.primitives]]
+kind = "capsule"
+start = [0.1, -0.6, 1.1]
+end = [0.1, 0.6, 1.1]
+radius = 0.012
+
+[[scene.primitives]]
+kind = "box"
+center = [0.5, 0.0, 0.4]
+half_extents = [0.2, 0.3, 0.4]
+yaw_deg = 30.0
+
+[garment]
+kind = "mesh"
+mesh_path = "garments/shirt.obj"
+mesh_scale = 0.01
+width_m = 0.6
+height_m = 0.7
+resolution = [15, 25]
+mass_kg = 0.2
+
+[material]
+stretch_compliance = 2e-5
+shear_compliance = 5e-4
+bend_compliance = 0.1
+thickness_m = 0.003
+friction = 0.25
+damping_per_s = 0.5
+
+[sampling]
+pin_mean = [0.02, -0.1, 1.6]
+pin_std = [0.0, 0.3, 0.1]
+pin_clearance_m = 0.0
+pin_vertices = [0, 20, 440]
+yaw_range_deg = 90.0
+
+[camera]
+width = 320
+height = 200
+position = [2.0, 0.5, 1.4]
+look_at = [0.0, 0.1, 0.9]
+vfov_deg = 45.0
+max_range_m = 3.0
+
+[solver]
+substeps_per_frame = 48
+held_substeps_per_frame = 64
+max_speed_m_s = 20.0
+
+[protocol]
+frame_dt_s = 0.02
+n_frames = 26
+floor_threshold_m = 0.7
+settle_max_s = 5.0
+settle_speed_m_s = 0.02
+pinned_damping_per_s = 2.0
+lower_speed_m_s = 0.25
+
+[generation]
+batch_size = 96
+chunk_size = 32
+"""
+
+
+def test_every_section_of_the_nondefault_config_differs_from_the_default():
+    # Otherwise a save that dropped that section would still round-trip.
+    cfg, default = nondefault_config(), Config()
+    for section in Config.model_fields:
+        assert getattr(cfg, section) != getattr(default, section), section
+        if isinstance(getattr(default, section), BaseModel):
+            for key in type(getattr(default, section)).model_fields:
+                if key != "up":  # the camera's up stays +Z
+                    assert getattr(getattr(cfg, section), key) != getattr(
+                        getattr(default, section), key), f"{section}.{key}"  # fmt: skip
+
+
+def assert_hand_written_values(cfg: Config):
+    """Values read back from where a user wrote them, with their types."""
+    plane, capsule, box = cfg.scene.primitives
+    assert isinstance(plane, Plane) and plane.normal == (0.0, 0.1, 1.0)
+    assert isinstance(capsule, Capsule) and capsule.radius == 0.012
+    assert isinstance(box, Box) and box.yaw_deg == 30.0 and box.half_extents == (0.2, 0.3, 0.4)
+    assert cfg.engine.blender.cloth_settings == {"vel_damping": 0.9, "use_dynamic_mesh": True,
+                                                 "bending_model": "LINEAR"}  # fmt: skip
+    assert cfg.engine.blender.cloth_settings["use_dynamic_mesh"] is True  # a bool, not 1.0
+    assert cfg.engine.blender.collision_distance_m == 0.006
+    assert cfg.engine.blender.self_collision is False and cfg.engine.version == "5.0.1"
+    assert cfg.garment.mesh_path == "garments/shirt.obj" and cfg.garment.resolution == (15, 25)
+    assert cfg.material.stretch_compliance == 2e-5 and cfg.material.friction == 0.25
+    assert cfg.sampling.pin_vertices == [0, 20, 440] and cfg.sampling.yaw_range_deg == 90.0
+    assert cfg.camera.width == 320 and cfg.camera.height == 200 and cfg.camera.vfov_deg == 45.0
+    assert cfg.solver.held_substeps_per_frame == 64
+    assert cfg.protocol.n_frames == 26 and cfg.protocol.frame_dt_s == 0.02
+    assert cfg.generation.chunk_size == 32 and cfg.seed == 12345
+
+
+def test_a_hand_written_toml_file_loads_as_written(tmp_path):
+    path = tmp_path / "mine.toml"
+    path.write_text(NONDEFAULT_TOML)
+    cfg = load_config(path)
+    assert cfg == nondefault_config()
+    assert_hand_written_values(cfg)
+
+
+@pytest.mark.parametrize("suffix", [".yaml", ".toml"])
+def test_a_nondefault_config_round_trips_through_files(tmp_path, suffix):
+    cfg = nondefault_config()
+    path = tmp_path / f"c{suffix}"
+    cfg.save(path)
+    loaded = load_config(path)
+    assert loaded == cfg
+    assert_hand_written_values(loaded)
+    # A `None` (Blender's default contact distance) is left out of TOML, which has no
+    # null, and must read back as None, not as the value it had before.
+    data = cfg.to_dict()
+    data["engine"]["blender"]["collision_distance_m"] = None
+    unset = config_from_dict(data)
+    unset.save(path)
+    assert load_config(path).engine.blender.collision_distance_m is None
+    assert load_config(path) == unset
+
+
+def test_a_saved_toml_file_holds_each_hand_written_value_where_a_user_writes_it(tmp_path):
+    import tomllib
+
+    def assert_within(written, saved, where="") -> None:
+        if isinstance(written, dict):
+            for key, value in written.items():
+                assert key in saved, f"{where}{key} missing from the saved file"
+                assert_within(value, saved[key], f"{where}{key}.")
+        elif isinstance(written, list) and written and isinstance(written[0], dict):
+            assert len(saved) == len(written), where
+            for k, (a, b) in enumerate(zip(written, saved)):
+                assert_within(a, b, f"{where}{k}.")
+        else:
+            assert saved == written, where
+
+    nondefault_config().save(tmp_path / "c.toml")
+    assert_within(tomllib.loads(NONDEFAULT_TOML), tomllib.loads((tmp_path / "c.toml").read_text()))
 
 
 @pytest.mark.parametrize(
