@@ -5,6 +5,7 @@ import re
 import numpy as np
 import pytest
 from labelkit import hangnet, labelled_dataset
+from PIL import Image
 
 from hangnet.data.dataset import Dataset
 from hangnet.errors import HangnetError
@@ -72,11 +73,25 @@ def test_the_report_uses_the_answers_so_far_and_lists_disagreements(dataset, tmp
             str(human.support)
         ]
     assert "| 0.80 | 0.90 | 0.85 | 146 |" in text  # the paper's model row beside ours
-    assert (tmp_path / "out" / "confusion.png").read_bytes().startswith(b"\x89PNG")
+    # Fig. 6's two panels at 8.4 x 3.9 inches and 110 dpi. The model is right everywhere,
+    # so its panel has cells at 100 %: the darkest blue of matplotlib's Blues.
+    with Image.open(tmp_path / "out" / "confusion.png") as image:
+        assert image.size == (924, 429)
+        rgb = np.asarray(image.convert("RGB")).astype(np.int64)
+    assert np.sum(np.abs(rgb - [8, 48, 107]).max(-1) <= 2) > 1000
     listed = [int(i) for i in re.findall(r"\]\(disagreements/(\d+)\.png\)", text)]
     assert sorted(listed) == sorted(expected_wrong.tolist())
+    assert listed  # the answers above disagree with some labels: the loop checks images
     for index in listed:
-        assert (tmp_path / "out" / "disagreements" / f"{index}.png").exists()
+        # The sample's own depth image, at its size: its nearest and its farthest pixels
+        # in different colours where they are (a blank or constant image fails).
+        depth = ds["depth_mm"][index]
+        with Image.open(tmp_path / "out" / "disagreements" / f"{index}.png") as image:
+            rgb = np.asarray(image.convert("RGB"))
+        assert rgb.shape[:2] == depth.shape
+        nearest = np.unravel_index(np.argmin(np.where(depth > 0, depth, 65535)), depth.shape)
+        farthest = np.unravel_index(np.argmax(depth), depth.shape)
+        assert tuple(rgb[nearest]) != tuple(rgb[farthest])
 
 
 def test_compare_refuses_a_wrong_or_empty_labels_file_before_any_model(dataset, tmp_path):

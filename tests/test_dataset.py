@@ -9,6 +9,7 @@ import pytest
 import torch
 import zarr
 from conftest import tiny_config
+from PIL import Image
 
 from hangnet.data.dataset import Dataset
 from hangnet.data.generate import generate
@@ -146,7 +147,17 @@ def test_info_and_show(reference, tmp_path):
          "--out", str(tmp_path / "g.png")], capture_output=True, text=True,
     )  # fmt: skip
     assert res.returncode == 0, res.stderr
-    assert (tmp_path / "g.png").stat().st_size > 10_000
+    # Four images in a 2 x 2 grid beside the CoM plot: (2.2 x 2 + 6) x (2.3 x 2 + 0.6)
+    # inches at 110 dpi. The plot's right 60 % holds one curve per trial, green where it
+    # hanged and red where it fell (light: alpha 0.25), so both colours must be there.
+    with Image.open(tmp_path / "g.png") as image:
+        assert image.size == (1144, 572)
+        rgb = np.asarray(image.convert("RGB")).astype(np.int64)
+    r, g, b = np.moveaxis(rgb[:, int(0.4 * rgb.shape[1]) :], -1, 0)
+    floor = Dataset(out)["floor"][:]
+    assert 0 < floor.mean() < 1  # both outcomes among the trials
+    assert np.sum((g > r + 15) & (g > b + 15)) > 100  # the hanged trials' curves
+    assert np.sum((r > g + 25) & (r > b + 25)) > 100  # the fallen ones'
 
 
 def test_ray_executor_gives_the_same_dataset(reference, tmp_path):

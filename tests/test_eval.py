@@ -85,6 +85,129 @@ def test_time_sweep_numbers(report):
     assert "| 50 |" in (out / "report.md").read_text()
 
 
+def table(text: str, heading: str) -> dict[str, list[str]]:
+    """The markdown table under `heading` (a whole line of report.md): its rows' cells
+    by their first cell."""
+    lines = text.splitlines()
+    rows = {}
+    for line in lines[lines.index(heading) + 1 :]:
+        if line.startswith("#"):
+            break
+        if line.startswith("| "):
+            cells = [c.strip() for c in line.strip().strip("|").split("|")]
+            rows[cells[0]] = cells[1:]
+    return rows
+
+
+def hand_table_1(truth: np.ndarray, pred: np.ndarray) -> dict[str, tuple]:
+    """Precision, recall, F1 and support per class, counted with numpy."""
+    rows = {}
+    for label, name in ((0, "hanged"), (1, "floor")):
+        tp = np.sum((pred == label) & (truth == label))
+        fp = np.sum((pred == label) & (truth != label))
+        fn = np.sum((pred != label) & (truth == label))
+        precision = tp / (tp + fp) if tp + fp else 0.0
+        recall = tp / (tp + fn) if tp + fn else 0.0
+        f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
+        rows[name] = (precision, recall, f1, int(np.sum(truth == label)))
+    return rows
+
+
+def hand_roc_auc(truth: np.ndarray, p: np.ndarray) -> float:
+    """The chance that a floor sample scores above a hanged one (ties count half)."""
+    floor, hanged = p[truth == 1][:, None], p[truth == 0][None, :]
+    return float(np.mean((floor > hanged) + 0.5 * (floor == hanged)))
+
+
+def test_the_reports_tables_are_a_hand_count_of_the_predictions(report):
+    """Table 1 and the ranking table as printed, for both networks' P(floor) and the
+    majority-class baseline, against counts from the predictions and the labels; the
+    report rounds to 2 (Table 1) and 3 decimals."""
+    toy, root, out = report
+    ds = Dataset(toy)
+    test = split_indices(ds, "test")
+    truth = ds["floor"][test].astype(np.int64)
+    train_floor = ds["floor"][split_indices(ds, "train")]
+    p_floor = {
+        "HANGnet_classify (cls)": load_model(root / "cls").predict_mm(ds["depth_mm"][test]),
+        "HANGnet_multi (multi)": load_model(root / "multi").predict_mm(ds["depth_mm"][test]),
+    }
+    p_floor = {name: pred["p_floor"].astype(np.float64) for name, pred in p_floor.items()}
+    # The majority class of the train split, with certainty.
+    p_floor["majority class"] = np.full(len(test), float(train_floor.mean() > 0.5))
+    text = (out / "report.md").read_text()
+    ranking = table(text, "## Beyond the paper: ranking and calibration")
+    for name, p in p_floor.items():
+        rows = table(text, f"### {name}")
+        for cls, (precision, recall, f1, support) in hand_table_1(truth, p > 0.5).items():
+            printed = rows[cls]
+            assert float(printed[0]) == pytest.approx(precision, abs=0.005 + 1e-9), (name, cls)
+            assert float(printed[1]) == pytest.approx(recall, abs=0.005 + 1e-9), (name, cls)
+            assert float(printed[2]) == pytest.approx(f1, abs=0.005 + 1e-9), (name, cls)
+            assert int(printed[3]) == support
+        recalls = [np.mean((p > 0.5)[truth == c] == c) for c in (0, 1)]
+        row = ranking[name if "HANGnet" in name else f"baseline: {name}"]
+        assert float(row[0]) == pytest.approx(np.mean((p > 0.5) == truth), abs=5e-4 + 1e-9)
+        assert float(row[1]) == pytest.approx(np.mean(recalls), abs=5e-4 + 1e-9)
+        assert float(row[2]) == pytest.approx(hand_roc_auc(truth, p), abs=5e-4 + 1e-9)
+        assert float(row[6]) == pytest.approx(np.mean((p - truth) ** 2), abs=5e-4 + 1e-6)
+
+
+def test_the_reports_regression_tables_are_a_hand_count_of_the_predictions(report):
+    """The time sweep's and the trajectory head's test MSE, and the head's RMS error in
+    cm, as printed (5 and 2 decimals), against the models' predictions on the test split."""
+    toy, root, out = report
+    ds = Dataset(toy)
+    test = split_indices(ds, "test")
+    com = ds["com"][test].astype(np.float64)
+    text = (out / "report.md").read_text()
+    sweep = table(text, "## Regression: the time sweep (paper, Figs. 4 and 5)")
+    assert set(sweep) == {"t", "0", "50"}  # the header row, then one row per model
+    for t in (0, 50):
+        model = load_model(root / "sweep" / f"t{t:02d}")
+        sq = (model.predict_mm(ds["depth_mm"][test])["com"] - com[:, t]) ** 2
+        printed = [float(c) for c in sweep[str(t)]]
+        np.testing.assert_allclose(printed[2:], [sq.mean(), *sq.mean(0)], rtol=0, atol=5e-6)
+        chosen = model.meta["history"][model.meta["selected_epoch"] - 1]
+        np.testing.assert_allclose(printed[:2], [chosen["train_mse"], chosen["val_mse"]],
+                                   rtol=0, atol=5e-6)  # fmt: skip
+    trajectory = load_model(root / "multi").predict_mm(ds["depth_mm"][test])["trajectory"]
+    sq = (trajectory - com) ** 2  # [N, 51, 3]
+    head = table(text, "### HANGnet_multi (multi): trajectory head")
+    rms = table(text, "### HANGnet_multi (multi): trajectory RMS error, cm")
+    assert set(head) == {"t", "0", "50"} and set(rms) == {"t", *map(str, range(0, 51, 5))}
+    for t in (0, 50):
+        printed = [float(c) for c in head[str(t)]]
+        np.testing.assert_allclose(printed, [sq[:, t].mean(), *sq[:, t].mean(0)], atol=5e-6)
+    for t in range(0, 51, 5):
+        printed = [float(c) for c in rms[str(t)][:3]]
+        np.testing.assert_allclose(printed, 100 * np.sqrt(sq[:, t].mean(0)), rtol=0, atol=0.005)
+
+
+def test_the_figures_have_their_size_and_show_their_data(report):
+    """Each figure at 130 dpi, the confusion figure one 3.6-inch panel per classifier and
+    baseline; and drawn: every series is in colour while axes and text are grey, so a
+    figure whose data went missing has no coloured pixels."""
+    from PIL import Image
+
+    _, _, out = report
+    inches = {"fig6_confusion.png": (3.6 * 4, 3.4),  # cls, multi, majority, logistic
+              "roc_pr.png": (9, 4), "reliability.png": (5, 6), "fig4_mse_vs_t.png": (6, 4),
+              "fig5_axis_mse_vs_t.png": (12, 3.8)}  # fmt: skip
+    for name, (w, h) in inches.items():
+        with Image.open(out / name) as image:
+            assert image.size == (round(130 * w), round(130 * h)), name
+            rgb = np.asarray(image.convert("RGB")).astype(np.int64)
+        colours = len(np.unique(rgb @ [1 << 16, 1 << 8, 1]))
+        coloured = np.mean(rgb.max(-1) - rgb.min(-1) > 60)
+        assert colours > 100 and coloured > 0.003, (name, colours, coloured)
+    # A confusion matrix with a class predicted every time (the majority baseline's
+    # floor row): a cell at 100 %, the darkest blue of matplotlib's Blues.
+    with Image.open(out / "fig6_confusion.png") as image:
+        rgb = np.asarray(image.convert("RGB")).astype(np.int64)
+    assert np.sum(np.abs(rgb - [8, 48, 107]).max(-1) <= 2) > 1000
+
+
 def test_metrics_survive_a_class_with_no_support():
     m = classification_metrics(np.ones(6, np.uint8), np.linspace(0.2, 0.9, 6))
     assert m["per_class"]["hanged"] == {"precision": 0.0, "recall": 0.0, "f1": 0.0, "support": 0}
