@@ -44,8 +44,8 @@ CHROMIUM := /usr/bin/chromium
 
 chromium:
 	@if [ ! -x $(CHROMIUM) ]; then \
-	    if [ "$$(id -u)" = 0 ]; then apt-get update -qq && apt-get install -y -qq chromium; \
-	    elif sudo -n true 2>/dev/null; then sudo apt-get update -qq && sudo apt-get install -y -qq chromium; \
+	    if [ "$$(id -u)" = 0 ]; then apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; \
+	    elif sudo -n true 2>/dev/null; then sudo apt-get update -qq && sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; \
 	    else echo "make test: the browser tests need Debian's chromium: run 'sudo apt-get install chromium', then make test again" >&2; exit 1; fi; \
 	fi
 
