@@ -334,6 +334,36 @@ def evaluate(
     typer.echo(f"wrote {run(dataset, models, out) / 'report.md'}")
 
 
+@app.command("plan")
+def plan_command(
+    models: list[Path] = typer.Argument(..., help="A state model and/or an image classifier"),
+    trials: int = typer.Option(500, "--trials", help="Closed-loop trials per planner"),
+    seed: int = typer.Option(0, "--seed", help="Draws the grasps and the placement noise"),
+    out: Path = typer.Option(Path("plan"), "--out", help="Output folder (resumable)"),
+    planners: str = typer.Option(
+        "", "--planners", help="Comma-separated: random,centre,state,image,simulate (default all)"
+    ),
+    grasp: str = typer.Option("given", "--grasp", help="given: random grasps; choose: planned"),
+    m: int = typer.Option(16, "--m", help="Candidates the image and simulate planners visit"),
+    k: int = typer.Option(4, "--k", help="The simulate oracle's drops per candidate"),
+    noise_mm: float = typer.Option(5.0, "--noise-mm", help="Placement noise per axis, mm"),
+) -> None:
+    """Where to let go: planners judged by simulating every release they choose."""
+    from hangnet.plan.closed_loop import plan
+    from hangnet.plan.planners import PLANNERS
+
+    check_seed(seed)
+    names = tuple(p.strip() for p in planners.split(",") if p.strip()) or PLANNERS
+    summary = plan(models, out, trials=trials, seed=seed, planners=names, grasp=grasp, m=m,
+                   k=k, noise_mm=noise_mm)  # fmt: skip
+    for name, s in summary["planners"].items():
+        lo, hi = s["interval_95"]
+        typer.echo(f"{name:>8}: hanged {s['success_rate']:.1%} ({lo:.1%}-{hi:.1%}) of "
+                   f"{s['trials']}, {s['images_per_decision']:.0f} images, "
+                   f"{s['seconds_per_decision'] * 1000:.0f} ms per decision")  # fmt: skip
+    typer.echo(f"wrote {out / 'report.md'}")
+
+
 @app.command()
 def predict(
     model: Path,

@@ -1,0 +1,54 @@
+"""The release planner: where a robot should let go of a held garment so that it hangs.
+
+`plan_release` is the call for robot code; `closed_loop.run_plan` evaluates
+planners by simulating their choices (`hangnet plan`). See docs/planner.md.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hangnet.errors import HangnetError
+
+
+def plan_release(model, grasp_vertex: int, candidates=None) -> tuple[np.ndarray, float]:
+    """Where to let go of a garment held by `grasp_vertex`: (xyz [3] metres, P(hang)).
+
+    `model` is a state model (`hangnet.load_model("pretrained/paper-state")`)
+    or its directory. `candidates` [K, 3] are the release points to choose
+    from; by default the reachable grid of the setup's release region
+    (`plan.region.ReleaseRegion.default`).
+
+    >>> import hangnet
+    >>> xyz, p_hang = hangnet.plan_release("pretrained/paper-state", grasp_vertex=10)
+    >>> bool(p_hang > 0.5)
+    True
+    """
+    from hangnet.models.files import load_model
+    from hangnet.plan.planners import best_release, check_task
+    from hangnet.plan.region import ReleaseRegion, candidate_points
+
+    state = load_model(model) if not hasattr(model, "predict") else model
+    check_task(state, ("state",), "plan_release")
+    if not 0 <= int(grasp_vertex) < state.n_vertices:
+        raise HangnetError(
+            f"grasp vertex {grasp_vertex} is not a vertex of the garment "
+            f"(0..{state.n_vertices - 1})"
+        )
+    if candidates is None:
+        cfg = model_config(state)
+        candidates = candidate_points(cfg, ReleaseRegion.default(cfg))
+    candidates = np.atleast_2d(np.asarray(candidates, np.float64))
+    if candidates.size == 0 or candidates.shape[1] != 3:
+        raise HangnetError(
+            f"candidates must be [K, 3] release points, K > 0 (got {candidates.shape})"
+        )
+    xyz, p_hang, _ = best_release(state, int(grasp_vertex), candidates)
+    return xyz, p_hang
+
+
+def model_config(model):
+    """The config (`hangnet.config.Config`) of the dataset a model was trained on."""
+    from hangnet.config import Config
+
+    return Config.model_validate(model.meta["dataset"]["config"])

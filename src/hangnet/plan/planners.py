@@ -1,0 +1,315 @@
+"""Planners: for garments held by known vertices, where to let go so that they hang.
+
+Every planner answers the same question through `choose(vertex, seeds)`:
+given the held vertex of each trial (or -1 where the planner may choose the
+grasp too), a release point, the grasp it chose, its own P(hang) where it
+has one, and what the decision cost (images taken, seconds of compute).
+
+- `random`: the dataset's own distribution (the paper's protocol, a baseline).
+- `centre`: over the bar's middle at the sampling mean's height.
+- `state`: the best of the region's grid under the state model.
+- `image`: the closed loop a robot runs: the state model's top M candidates,
+  each visited, settled and photographed; the image model picks.
+- `simulate`: the oracle: K simulated drops at each of the top candidates.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from hangnet.errors import HangnetError
+from hangnet.plan.region import GRID, ReleaseRegion, candidate_points
+
+if TYPE_CHECKING:
+    from hangnet.config import Config
+
+PLANNERS = ("random", "centre", "state", "image", "simulate")
+# Grasp choice scores every vertex on a coarser grid (441 vertices x this).
+GRASP_GRID = (3, 21, 17)
+
+
+@dataclass
+class Choice:
+    """One decision per trial."""
+
+    vertex: np.ndarray  # int64 [N] the grasped vertex
+    xyz: np.ndarray  # float64 [N, 3] where to let go
+    p_hang: np.ndarray  # float32 [N] the planner's own estimate (NaN: none)
+    images: np.ndarray  # int64 [N] depth images taken to decide
+    seconds: np.ndarray  # float64 [N] compute per decision (simulation not counted)
+
+
+def best_release(
+    state, vertex: int, candidates: np.ndarray
+) -> tuple[np.ndarray, float, np.ndarray]:
+    """The candidate [3] with the highest P(hang) for a garment held by `vertex`,
+    that P(hang), and P(hang) at every candidate [K]."""
+    p_floor = state.predict(np.full(len(candidates), vertex), candidates)["p_floor"]
+    k = int(np.argmin(p_floor))
+    return candidates[k], float(1 - p_floor[k]), 1 - p_floor
+
+
+def best_grasp(state, n_vertices: int, candidates: np.ndarray) -> tuple[int, np.ndarray, float]:
+    """The (vertex, release point) pair with the highest P(hang) over all vertices."""
+    best = (-1, candidates[0], -1.0)
+    for v in range(n_vertices):
+        xyz, p, _ = best_release(state, v, candidates)
+        if p > best[2]:
+            best = (v, xyz, p)
+    return best
+
+
+class Planner:
+    """Shared plumbing: the config, the region's candidates and the timing."""
+
+    name = "planner"
+
+    def __init__(self, cfg: Config, region: ReleaseRegion | None = None):
+        self.cfg = cfg
+        self.region = region or ReleaseRegion.default(cfg)
+        self._grid = {}
+
+    def candidates(self, shape=GRID) -> np.ndarray:
+        if shape not in self._grid:
+            self._grid[shape] = candidate_points(self.cfg, self.region, shape)
+        return self._grid[shape]
+
+    def choose(self, vertex: np.ndarray, seeds: np.ndarray) -> Choice:
+        out = []
+        for v, seed in zip(np.asarray(vertex), np.asarray(seeds)):
+            t0 = time.perf_counter()
+            g, xyz, p, images = self.decide(int(v), int(seed))
+            out.append((g, xyz, p, images, time.perf_counter() - t0))
+        return _choice(out)
+
+    def decide(self, vertex: int, seed: int) -> tuple[int, np.ndarray, float, int]:
+        """(grasp, release point, P(hang) or NaN, images) for one trial; vertex -1: choose."""
+        raise NotImplementedError
+
+
+class RandomPlanner(Planner):
+    """The paper's protocol: a vertex and a point drawn as the dataset draws them."""
+
+    name = "random"
+
+    def decide(self, vertex, seed):
+        from hangnet.sim.trial import sample_pins
+
+        drawn, xyz, _ = sample_pins(self.cfg, np.array([seed]), self.n_vertices)
+        return (int(drawn[0]) if vertex < 0 else vertex), xyz[0], float("nan"), 0
+
+    @property
+    def n_vertices(self) -> int:
+        if not hasattr(self, "_n_vertices"):
+            from hangnet.sim.garment import build_garment
+
+            self._n_vertices = build_garment(self.cfg.garment, self.cfg.material).n_vertices
+        return self._n_vertices
+
+
+class CentrePlanner(Planner):
+    """Over the bar's middle (the region's centre across and along it) at the
+    sampling mean's height; choosing the grasp, it takes the garment's centre."""
+
+    name = "centre"
+
+    def decide(self, vertex, seed):
+        point = np.array(
+            [np.mean(self.region.x), np.mean(self.region.y), self.cfg.sampling.pin_mean[2]]
+        )
+        if vertex < 0:
+            from hangnet.sim.garment import build_garment
+
+            rest = build_garment(self.cfg.garment, self.cfg.material).rest_positions.numpy()
+            vertex = int(np.argmin(np.linalg.norm(rest, axis=1)))
+        return vertex, point, float("nan"), 0
+
+
+class StatePlanner(Planner):
+    """The region's grid point with the highest P(hang) under the state model."""
+
+    name = "state"
+
+    def __init__(self, cfg, state, region=None):
+        super().__init__(cfg, region)
+        self.state = state
+        self._grasp = None
+
+    def decide(self, vertex, seed):
+        if vertex < 0:  # the same for every trial: the setup is fixed
+            if self._grasp is None:
+                g, xyz, _ = best_grasp(
+                    self.state, self.state.n_vertices, self.candidates(GRASP_GRID)
+                )
+                self._grasp = (g, self._refine(g, xyz))
+            g, (xyz, p) = self._grasp
+            return g, xyz, p, 0
+        xyz, p, _ = best_release(self.state, vertex, self.candidates())
+        return vertex, xyz, p, 0
+
+    def _refine(self, vertex, xyz):
+        """The best point of the full grid near a coarse choice (+- two coarse steps)."""
+        fine = self.candidates()
+        near = np.all(np.abs(fine - xyz) <= self._coarse_step() * 2 + 1e-9, axis=1)
+        point, p, _ = best_release(self.state, vertex, fine[near] if near.any() else fine)
+        return point, p
+
+    def _coarse_step(self) -> np.ndarray:
+        spans = np.array([hi - lo for lo, hi in (self.region.x, self.region.y, self.region.z)])
+        return spans / np.maximum(np.array(GRASP_GRID) - 1, 1)
+
+
+def top_candidates(state, vertex: int, candidates: np.ndarray, m: int) -> np.ndarray:
+    """The m candidates [m, 3] with the highest P(hang), best first."""
+    _, _, p_hang = best_release(state, vertex, candidates)
+    return candidates[np.argsort(-p_hang, kind="stable")[:m]]
+
+
+def check_task(model, tasks: tuple[str, ...], user: str) -> None:
+    """A one-line error unless `model` was trained for one of `tasks`."""
+    task = model.meta.get("task")
+    if task not in tasks:
+        raise HangnetError(
+            f"{user} needs a model of task {' or '.join(tasks)}; "
+            f"{model.directory} is a {task} model"
+        )
+
+
+def check_count(name: str, value: int) -> int:
+    if value < 1:
+        raise HangnetError(f"{name} must be at least 1 (got {value})")
+    return value
+
+
+class ImageSearch:
+    """The image planner's loop, for a robot: visit candidates, photograph, pick the best.
+
+    >>> search = ImageSearch(image_model, candidates)    # doctest: +SKIP
+    >>> while (xyz := search.next()) is not None:         # doctest: +SKIP
+    ...     robot.move_held_garment_to(xyz); robot.wait_until_still()
+    ...     search.observe(camera.depth_mm())
+    >>> xyz, p_hang = search.best()                       # doctest: +SKIP
+    """
+
+    def __init__(self, image_model, candidates: np.ndarray):
+        check_task(image_model, ("classification", "multi"), "the image planner")
+        self.model = image_model
+        self.candidates = np.atleast_2d(np.asarray(candidates, np.float64))
+        self.p_hang: list[float] = []
+
+    def next(self) -> np.ndarray | None:
+        """Where to move the held garment next, or None when every candidate is seen."""
+        k = len(self.p_hang)
+        return self.candidates[k] if k < len(self.candidates) else None
+
+    def observe(self, depth_mm: np.ndarray) -> float:
+        """P(hang) from the depth image [H, W] (uint16 mm) taken at the current candidate."""
+        if self.next() is None:
+            raise HangnetError("every candidate has been observed: call best()")
+        p = float(1 - self.model.predict_mm(depth_mm)["p_floor"][0])
+        self.p_hang.append(p)
+        return p
+
+    def best(self) -> tuple[np.ndarray, float]:
+        if not self.p_hang:
+            raise HangnetError("no candidate observed yet: call observe() first")
+        k = int(np.argmax(self.p_hang))
+        return self.candidates[k], self.p_hang[k]
+
+
+class _SimulatingPlanner(Planner):
+    """A planner that visits candidates in the simulator: the state model's top M."""
+
+    def __init__(self, cfg, sim, state, m: int, region=None):
+        super().__init__(cfg, region)
+        self.sim, self.state, self.m = sim, state, check_count("M", m)
+        self._grasp_choice = StatePlanner(cfg, state, region) if state is not None else None
+
+    def shortlist(self, vertex: int) -> tuple[int, np.ndarray]:
+        """(grasp, its M candidates): the state model's best, or a spread of the grid."""
+        if vertex < 0:
+            if self._grasp_choice is None:
+                raise HangnetError(f"planner {self.name} needs a state model to choose the grasp")
+            vertex = self._grasp_choice.decide(-1, 0)[0]
+        grid = self.candidates()
+        if self.state is None:
+            pick = np.linspace(0, len(grid) - 1, min(self.m, len(grid))).round().astype(int)
+            return vertex, grid[pick]
+        return vertex, top_candidates(self.state, vertex, grid, self.m)
+
+
+class ImagePlanner(_SimulatingPlanner):
+    """Photograph the garment settled at each of M candidates; the image model picks."""
+
+    name = "image"
+
+    def __init__(self, cfg, sim, image_model, state=None, m: int = 16, region=None):
+        super().__init__(cfg, sim, state, m, region)
+        self.image_model = image_model
+
+    def choose(self, vertex, seeds):
+        from hangnet.plan.execute import photograph, settle_at
+
+        out = []
+        for v in np.asarray(vertex):
+            t0 = time.perf_counter()
+            g, shortlist = self.shortlist(int(v))
+            search = ImageSearch(self.image_model, shortlist)
+            secs = time.perf_counter() - t0
+            released, settled = settle_at(self.sim, np.full(len(shortlist), g), shortlist)
+            images = photograph(self.sim, released)  # the robot's camera: not counted
+            t0 = time.perf_counter()
+            for image, ok in zip(images, settled):
+                search.observe(image)
+                if not ok:  # a garment that never got still cannot be released there
+                    search.p_hang[-1] = -1.0
+            xyz, p = search.best()
+            out.append((g, xyz, p, len(shortlist), secs + time.perf_counter() - t0))
+        return _choice(out)
+
+
+class SimulatePlanner(_SimulatingPlanner):
+    """The oracle: K simulated drops at each of M candidates, each with its own
+    placement noise; the candidate that hung most often wins."""
+
+    name = "simulate"
+
+    def __init__(self, cfg, sim, state=None, m: int = 16, k: int = 4, noise_m=0.005, region=None):
+        super().__init__(cfg, sim, state, m, region)
+        self.k, self.noise_m = check_count("K", k), noise_m
+
+    def choose(self, vertex, seeds):
+        from hangnet.plan.execute import simulate_releases
+
+        lists = [self.shortlist(int(v)) for v in np.asarray(vertex)]
+        grasps, points = [], []
+        for (g, shortlist), seed in zip(lists, np.asarray(seeds)):
+            rng = np.random.default_rng([int(seed), ORACLE_STREAM])
+            noise = rng.standard_normal((len(shortlist), self.k, 3)) * self.noise_m
+            points.append((shortlist[:, None] + noise).reshape(-1, 3))
+            grasps.append(np.full(len(points[-1]), g))
+        floor, status = simulate_releases(self.sim, np.concatenate(grasps), np.concatenate(points))
+        out, at = [], 0
+        for g, shortlist in lists:
+            n = len(shortlist) * self.k
+            hung = ((floor[at : at + n] == 0) & (status[at : at + n] == 1)).reshape(-1, self.k)
+            rate = hung.mean(1)
+            best = int(np.argmax(rate))  # ties: the state model's better candidate
+            out.append((g, shortlist[best], float(rate[best]), 0, 0.0))
+            at += n
+        return _choice(out)
+
+
+ORACLE_STREAM = 0x6F72_636C
+
+
+def _choice(rows) -> Choice:
+    g, xyz, p, images, secs = zip(*rows) if rows else ((),) * 5
+    return Choice(
+        np.array(g, np.int64), np.array(xyz, np.float64).reshape(-1, 3),
+        np.array(p, np.float32), np.array(images, np.int64), np.array(secs, np.float64),
+    )  # fmt: skip

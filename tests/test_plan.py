@@ -1,0 +1,210 @@
+"""The release planner: choices inside the region, outcomes that were really simulated,
+an oracle that agrees with direct simulation, determinism, resuming, and bad input."""
+
+import json
+
+import numpy as np
+import pytest
+from cli_helper import run_cli
+from test_state import synthetic_state_dataset
+from toy_dataset import write_toy_dataset
+
+from hangnet.errors import HangnetError
+from hangnet.models.files import load_model
+from hangnet.plan import closed_loop as loop
+from hangnet.plan import model_config, plan_release
+from hangnet.plan.execute import simulate_releases
+from hangnet.plan.planners import (
+    ORACLE_STREAM,
+    CentrePlanner,
+    ImagePlanner,
+    ImageSearch,
+    Planner,
+    SimulatePlanner,
+    StatePlanner,
+)
+from hangnet.plan.region import ReleaseRegion, candidate_points
+from hangnet.sim.trial import Simulator
+from hangnet.train.config import TrainConfig
+from hangnet.train.state import train_state
+from hangnet.train.trainer import train
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    """A state model and an image classifier of one setup: the 7 x 7 towel of the
+    tests, a 16 x 16 camera. (The state model learns a rule, not the physics.)"""
+    root = tmp_path_factory.mktemp("plan")
+    pins = synthetic_state_dataset(root / "pins.zarr", n=800)
+    train_state(pins, root / "state", TrainConfig.for_task("state", epochs=10, batch_size=64),
+                threads=1, progress=False)  # fmt: skip
+    toy = write_toy_dataset(root / "toy.zarr", n=64, hw=(16, 16))
+    cfg = TrainConfig.for_task("classification", epochs=1, batch_size=16)
+    train(toy, root / "image", cfg, threads=1, progress=False)
+    state, image = load_model(root / "state"), load_model(root / "image")
+    assert model_config(state).to_dict() == model_config(image).to_dict()
+    return root, state, image
+
+
+@pytest.fixture(scope="module")
+def sim(models):
+    return Simulator(model_config(models[1]))
+
+
+def test_every_planner_but_random_chooses_inside_the_region(models, sim):
+    """`random` is the paper's protocol (the dataset's whole distribution); the
+    others must choose among the region's reachable points."""
+    _, state, image = models
+    cfg = sim.cfg
+    region = ReleaseRegion.default(cfg)
+    planners = [
+        CentrePlanner(cfg),
+        StatePlanner(cfg, state),
+        ImagePlanner(cfg, sim, image, state, m=4),
+        SimulatePlanner(cfg, sim, state, m=3, k=2),
+    ]
+    vertex, seeds = np.array([3, 24, 45]), np.array([1, 2, 3], np.uint64)
+    for planner in planners:
+        for grasp in (vertex, np.full(3, -1)):
+            choice = planner.choose(grasp, seeds)
+            assert region.contains(choice.xyz).all(), planner.name
+            if grasp[0] >= 0:
+                np.testing.assert_array_equal(choice.vertex, vertex)
+            else:
+                assert ((choice.vertex >= 0) & (choice.vertex < 49)).all()
+    image_choice = planners[2].choose(vertex, seeds)
+    assert (image_choice.images == 4).all()
+
+
+def test_the_state_planner_takes_the_grid_point_the_model_rates_best(models, sim):
+    _, state, _ = models
+    grid = candidate_points(sim.cfg, ReleaseRegion.default(sim.cfg))
+    choice = StatePlanner(sim.cfg, state).choose(np.array([10]), np.array([0], np.uint64))
+    p_floor = state.predict(np.full(len(grid), 10), grid)["p_floor"]
+    np.testing.assert_allclose(choice.xyz[0], grid[np.argmin(p_floor)])
+    assert choice.p_hang[0] == pytest.approx(1 - p_floor.min(), abs=1e-6)
+
+
+def test_the_oracles_rate_is_that_of_direct_simulation_of_its_copies(models, sim):
+    """Each of the oracle's K drops at its chosen point, simulated again on its own,
+    gives the same outcomes: its estimate counts real releases."""
+    _, state, _ = models
+    oracle = SimulatePlanner(sim.cfg, sim, state, m=3, k=4, noise_m=0.005)
+    seed = 11
+    choice = oracle.choose(np.array([24]), np.array([seed], np.uint64))
+    shortlist = oracle.shortlist(24)[1]
+    best = int(np.flatnonzero((shortlist == choice.xyz[0]).all(1))[0])
+    rng = np.random.default_rng([seed, ORACLE_STREAM])
+    noise = rng.standard_normal((len(shortlist), 4, 3)) * 0.005
+    points = shortlist[best] + noise[best]
+    floor, status = simulate_releases(sim, np.full(4, 24), points)
+    assert choice.p_hang[0] == pytest.approx(((floor == 0) & (status == 1)).mean())
+
+
+class AlwaysFalls(Planner):
+    """Lets go half a metre in front of the bar: nothing under it but the floor."""
+
+    name = "random"
+
+    def decide(self, vertex, seed):
+        return max(vertex, 0), np.array([0.5, 0.0, 1.5]), float("nan"), 0
+
+
+def test_success_is_counted_from_simulated_releases(models, sim, tmp_path, monkeypatch):
+    monkeypatch.setattr(loop, "make_planners", lambda run, cfg, *a: {"random": AlwaysFalls(cfg)})
+    run = small_run(("random",))
+    result = loop.run_plan(run, tmp_path / "falls", sim, progress=False)
+    s = result["summary"]["planners"]["random"]
+    assert s["hanged"] == 0 and s["success_rate"] == 0.0
+    parts = result["parts"]["random"]
+    assert (parts["status"] == 1).all() and (parts["floor"] == 1).all()
+    np.testing.assert_allclose(parts["executed"] - parts["xyz"], noise_of(run), atol=1e-12)
+
+
+def small_run(planners, **update):
+    fields = dict(trials=6, seed=5, planners=planners, grasp="given", m=3, k=2, noise_mm=5.0,
+                  models=("x",), config={})  # fmt: skip
+    return loop.PlanRun(**{**fields, **update})
+
+
+def noise_of(run):
+    from hangnet.plan.execute import placement_noise
+
+    return np.stack(
+        [placement_noise(run.seed, i, run.noise_mm / 1000)[0] for i in range(run.trials)]
+    )
+
+
+def test_a_run_is_deterministic_and_resumes_to_the_same_result(models, sim, tmp_path):
+    _, state, image = models
+    run = small_run(("random", "state", "image"))
+    a = loop.run_plan(run, tmp_path / "a", sim, state, image, progress=False)["parts"]
+    b = loop.run_plan(run, tmp_path / "b", sim, state, image, progress=False)["parts"]
+    # A killed run: its last planner's chunk never written.
+    (tmp_path / "b" / "parts" / "image-000000.npz").unlink()
+    c = loop.run_plan(run, tmp_path / "b", sim, state, image, progress=False)["parts"]
+    for name in a:
+        for key in ("vertex", "xyz", "executed", "floor", "status", "p_hang", "images"):
+            np.testing.assert_array_equal(a[name][key], b[name][key], err_msg=f"{name} {key}")
+            np.testing.assert_array_equal(a[name][key], c[name][key], err_msg=f"{name} {key}")
+    with pytest.raises(HangnetError, match="another noise_mm"):
+        loop.run_plan(small_run(run.planners, noise_mm=1.0), tmp_path / "a", sim, state, image)
+
+
+def test_the_cli_plans_reports_and_refuses_bad_input(models, tmp_path, capsys):
+    root, _, _ = models
+    out = tmp_path / "cli"
+    args = ["plan", root / "state", root / "image", "--trials", 4, "--m", 2, "--k", 1,
+            "--out", out]  # fmt: skip
+    code, stdout, err = run_cli(args, capsys)
+    assert code == 0, err
+    summary = json.loads((out / "plan.json").read_text())
+    assert list(summary["planners"]) == ["random", "centre", "state", "image", "simulate"]
+    for name in ("report.md", "success.png", "maps.png", "grasp_map.png"):
+        assert (out / name).stat().st_size > 0
+    assert stdout.count("hanged") == 5
+    bad = [
+        (["--m", 0], "--m must be at least 1"),
+        (["--k", 0], "--k must be at least 1"),
+        (["--planners", "genius"], "unknown planner"),
+        (["--grasp", "maybe"], "--grasp must be given or choose"),
+    ]
+    for extra, message in bad:
+        code, _, err = run_cli([*args[:-1], tmp_path / "bad", *extra], capsys)
+        assert code == 1 and message in err and err.count("\n") == 1, err
+    code, _, err = run_cli(["plan", root / "image", "--planners", "state", "--out", tmp_path / "x"],
+                           capsys)  # fmt: skip
+    assert code == 1 and "needs a state model" in err
+
+
+def test_plan_release_and_the_image_search_refuse_bad_input(models, sim):
+    _, state, image = models
+    xyz, p = plan_release(state, 24)
+    assert ReleaseRegion.default(sim.cfg).contains(xyz).all() and 0 <= p <= 1
+    with pytest.raises(HangnetError, match="not a vertex of the garment"):
+        plan_release(state, 49)
+    with pytest.raises(HangnetError, match="needs a model of task state"):
+        plan_release(image, 0)
+    with pytest.raises(HangnetError, match="candidates must be"):
+        plan_release(state, 0, candidates=np.zeros((0, 3)))
+    inside_bar = ReleaseRegion((0.0, 0.0), (-0.1, 0.1), (1.0, 1.0))
+    with pytest.raises(HangnetError, match="reachable"):
+        candidate_points(sim.cfg, inside_bar)
+    with pytest.raises(HangnetError, match="empty along z"):
+        candidate_points(sim.cfg, ReleaseRegion((0, 0), (0, 0), (1.5, 1.2)))
+    with pytest.raises(HangnetError, match="needs a model of task classification or multi"):
+        ImageSearch(state, np.zeros((1, 3)))
+
+
+def test_the_image_search_visits_each_candidate_once_and_picks_the_best(models):
+    _, _, image = models
+    search = ImageSearch(image, np.array([[0, 0, 1.5], [0, 0.1, 1.5]]))
+    seen = []
+    while (xyz := search.next()) is not None:
+        seen.append(xyz)
+        search.observe(np.full((16, 16), 1500 - 400 * len(seen), np.uint16))
+    assert len(seen) == 2
+    best, p = search.best()
+    assert p == max(search.p_hang) and (best == seen[int(np.argmax(search.p_hang))]).all()
+    with pytest.raises(HangnetError, match="every candidate"):
+        search.observe(np.zeros((16, 16), np.uint16))
