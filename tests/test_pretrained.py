@@ -56,3 +56,15 @@ def test_the_examples_are_the_models_input_size():
     model = hangnet.load_model(PRETRAINED / "paper-classify")
     for path in (PRETRAINED / "examples").glob("*.png"):
         assert read_depth_file(path).shape == tuple(model.input_hw)
+
+
+def test_the_planner_answers_with_the_shipped_state_model_in_the_region():
+    """plan_release from a clone: a point of the default region, reachable from above,
+    and for vertex 10 (the middle of an edge, held so the towel folds over the bar
+    along its centre line) a confident P(hang)."""
+    from hangnet.plan.region import ReleaseRegion, reachable
+
+    xyz, p_hang = hangnet.plan_release(PRETRAINED / "paper-state", grasp_vertex=10)
+    assert ReleaseRegion.default(preset("paper")).contains(xyz).all()
+    assert reachable(preset("paper"), xyz[None]).all()
+    assert p_hang > 0.9
