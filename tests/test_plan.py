@@ -175,6 +175,12 @@ def test_the_cli_plans_reports_and_refuses_bad_input(models, tmp_path, capsys):
     code, _, err = run_cli(["plan", root / "image", "--planners", "state", "--out", tmp_path / "x"],
                            capsys)  # fmt: skip
     assert code == 1 and "needs a state model" in err
+    # With the image classifier alone, every planner that needs no state model runs.
+    code, stdout, err = run_cli(["plan", root / "image", "--trials", 2, "--m", 2, "--k", 1,
+                                 "--out", tmp_path / "image-only"], capsys)  # fmt: skip
+    assert code == 0, err
+    ran = json.loads((tmp_path / "image-only" / "plan.json").read_text())["planners"]
+    assert list(ran) == ["random", "centre", "image", "simulate"]
 
 
 def test_plan_release_and_the_image_search_refuse_bad_input(models, sim):

@@ -341,7 +341,10 @@ def plan_command(
     seed: int = typer.Option(0, "--seed", help="Draws the grasps and the placement noise"),
     out: Path = typer.Option(Path("plan"), "--out", help="Output folder (resumable)"),
     planners: str = typer.Option(
-        "", "--planners", help="Comma-separated: random,centre,state,image,simulate (default all)"
+        "",
+        "--planners",
+        help="Comma-separated: random,centre,state,image,simulate "
+        "(default: all that the models allow)",
     ),
     grasp: str = typer.Option("given", "--grasp", help="given: random grasps; choose: planned"),
     m: int = typer.Option(16, "--m", help="Candidates the image and simulate planners visit"),
@@ -350,10 +353,9 @@ def plan_command(
 ) -> None:
     """Where to let go: planners judged by simulating every release they choose."""
     from hangnet.plan.closed_loop import plan
-    from hangnet.plan.planners import PLANNERS
 
     check_seed(seed)
-    names = tuple(p.strip() for p in planners.split(",") if p.strip()) or PLANNERS
+    names = tuple(p.strip() for p in planners.split(",") if p.strip()) or None
     summary = plan(models, out, trials=trials, seed=seed, planners=names, grasp=grasp, m=m,
                    k=k, noise_mm=noise_mm)  # fmt: skip
     for name, s in summary["planners"].items():

@@ -212,7 +212,7 @@ def plan(
     *,
     trials: int = 500,
     seed: int = 0,
-    planners=PLANNERS,
+    planners=None,
     grasp: str = "given",
     m: int = 16,
     k: int = 4,
@@ -222,7 +222,8 @@ def plan(
     """Load the models, build the simulator of their setup, run the planners, report.
 
     `models`: directories of a state model and/or an image classifier
-    (classification or multi), trained on the same setup.
+    (classification or multi), trained on the same setup. `planners`: by
+    default every planner that the given models allow.
     """
     from hangnet.models.files import load_model
     from hangnet.plan import model_config
@@ -244,6 +245,10 @@ def plan(
     if any(c != configs[0] for c in configs[1:]):
         raise HangnetError("the models were trained on different setups: give models of one setup")
     cfg = model_config(loaded[0])
+    if planners is None:
+        planners = [p for p in PLANNERS if (p != "state" or state) and (p != "image" or image)]
+        if grasp == "choose" and not state:
+            planners = [p for p in planners if p in ("random", "centre")]
     run = PlanRun(trials, seed, tuple(planners), grasp, m, k, float(noise_mm),
                   tuple(str(Path(d)) for d in models), configs[0]).check()  # fmt: skip
     sim = Simulator(cfg, compile=True)
