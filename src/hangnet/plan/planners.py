@@ -121,12 +121,16 @@ class CentrePlanner(Planner):
         point = np.array(
             [np.mean(self.region.x), np.mean(self.region.y), self.cfg.sampling.pin_mean[2]]
         )
-        if vertex < 0:
+        return (self.centre_vertex() if vertex < 0 else vertex), point, float("nan"), 0
+
+    def centre_vertex(self) -> int:
+        """The vertex nearest the flat garment's centre (its rest pose is centred)."""
+        if not hasattr(self, "_centre"):
             from hangnet.sim.garment import build_garment
 
             rest = build_garment(self.cfg.garment, self.cfg.material).rest_positions.numpy()
-            vertex = int(np.argmin(np.linalg.norm(rest, axis=1)))
-        return vertex, point, float("nan"), 0
+            self._centre = int(np.argmin(np.linalg.norm(rest, axis=1)))
+        return self._centre
 
 
 class StatePlanner(Planner):
