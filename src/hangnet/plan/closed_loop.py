@@ -245,6 +245,11 @@ def plan(
     if any(c != configs[0] for c in configs[1:]):
         raise HangnetError("the models were trained on different setups: give models of one setup")
     cfg = model_config(loaded[0])
+    if cfg.sampling.yaw_range_deg > 0:
+        raise HangnetError(
+            "hangnet plan releases garments at the setup's one orientation; this setup turns "
+            f"them (sampling.yaw_range_deg = {cfg.sampling.yaw_range_deg}): use a fixed yaw"
+        )
     if planners is None:
         planners = [p for p in PLANNERS if (p != "state" or state) and (p != "image" or image)]
         if grasp == "choose" and not state:
