@@ -169,7 +169,8 @@ def plot_grasp_map(sim, state, path: Path) -> None:
     ax.set_aspect("equal")
     ax.set_xlabel("x on the flat garment (m)")
     ax.set_ylabel("y on the flat garment (m)")
-    ax.set_title(f"Where to grasp: {int((best >= 0.9).sum())} of {len(best)} vertices reach 0.9")
+    ax.set_title(f"Where to grasp\n{int((best >= 0.9).sum())} of {len(best)} vertices reach "
+                 "P(hang) 0.9", fontsize=10)  # fmt: skip
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
