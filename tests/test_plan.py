@@ -214,3 +214,22 @@ def test_the_image_search_visits_each_candidate_once_and_picks_the_best(models):
     assert p == max(search.p_hang) and (best == seen[int(np.argmax(search.p_hang))]).all()
     with pytest.raises(HangnetError, match="every candidate"):
         search.observe(np.zeros((16, 16), np.uint16))
+
+
+@pytest.mark.parametrize("hung, n", [(0, 500), (500, 500), (3, 7), (1, 1)])
+def test_the_wilson_interval_contains_the_rate_and_matches_a_hand_value(hung, n):
+    lo, hi = loop.wilson(hung, n)
+    assert 0 <= lo <= hung / n <= hi <= 1
+    if (hung, n) == (3, 7):  # by hand: (p + z^2/2n +- z sqrt(p q / n + z^2/4n^2)) / (1 + z^2/n)
+        assert (lo, hi) == (pytest.approx(0.1582, abs=1e-4), pytest.approx(0.7495, abs=1e-4))
+
+
+def test_the_success_plot_draws_rates_of_zero_and_one(tmp_path):
+    from hangnet.plan.report import plot_success
+
+    planners = {}
+    for name, hung in (("never", 0), ("always", 500)):
+        lo, hi = loop.wilson(hung, 500)
+        planners[name] = {"success_rate": hung / 500, "interval_95": [lo, hi]}
+    plot_success(planners, tmp_path / "success.png")
+    assert (tmp_path / "success.png").stat().st_size > 0

@@ -71,7 +71,8 @@ def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
     p = successes / n
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return (max(centre - half, 0.0), min(centre + half, 1.0))
+    # Clamped to contain p: at p = 0 or 1 rounding leaves a bound a hair inside it.
+    return (max(min(centre - half, p), 0.0), min(max(centre + half, p), 1.0))
 
 
 def make_planners(run: PlanRun, cfg, sim, state, image) -> dict:

@@ -89,7 +89,8 @@ def plot_success(planners: dict, path: Path) -> None:
     hi = np.array([planners[n]["interval_95"][1] for n in names])
     fig, ax = plt.subplots(figsize=(6, 3.5))
     ax.bar(names, rate * 100, color="tab:green", alpha=0.8)
-    ax.errorbar(names, rate * 100, yerr=[(rate - lo) * 100, (hi - rate) * 100], fmt="none",
+    below, above = np.clip(rate - lo, 0, None), np.clip(hi - rate, 0, None)
+    ax.errorbar(names, rate * 100, yerr=[below * 100, above * 100], fmt="none",
                 ecolor="k", capsize=4)  # fmt: skip
     ax.set_ylabel("garments hanged (%)")
     ax.set_ylim(0, 100)
