@@ -28,8 +28,9 @@ if TYPE_CHECKING:
     from hangnet.config import Config
 
 PLANNERS = ("random", "centre", "state", "image", "simulate")
-# Grasp choice scores every vertex on a coarser grid (441 vertices x this).
-GRASP_GRID = (3, 21, 17)
+# Grasp choice scores every vertex on a coarser grid (over the bar's centre line,
+# 5 cm steps), then refines the best on the full grid nearby.
+GRASP_GRID = (1, 21, 17)
 
 
 @dataclass
@@ -54,13 +55,33 @@ def best_release(
 
 
 def best_grasp(state, n_vertices: int, candidates: np.ndarray) -> tuple[int, np.ndarray, float]:
-    """The (vertex, release point) pair with the highest P(hang) over all vertices."""
+    """The (vertex, release point) pair with the highest P(hang) over all vertices.
+
+    The state model gives a vertex and its mirror images the same P(hang) at
+    mirrored points, so where the candidates are mirror-symmetric too, one
+    vertex per mirror orbit is enough (about a quarter of a square towel's).
+    """
     best = (-1, candidates[0], -1.0)
-    for v in range(n_vertices):
-        xyz, p, _ = best_release(state, v, candidates)
+    for v in grasp_representatives(state, n_vertices, candidates):
+        xyz, p, _ = best_release(state, int(v), candidates)
         if p > best[2]:
-            best = (v, xyz, p)
+            best = (int(v), xyz, p)
     return best
+
+
+def grasp_representatives(state, n_vertices: int, candidates: np.ndarray) -> np.ndarray:
+    """One vertex per mirror orbit if every mirror maps the candidates onto themselves,
+    else every vertex."""
+    mirrors = state.net.mirrors() if hasattr(state, "net") else {}
+    rounded = {tuple(p) for p in np.round(candidates, 9)}
+    for sx, sy in mirrors:
+        image = np.round(candidates * np.array([sx, sy, 1.0]), 9)
+        if any(tuple(p) not in rounded for p in image):
+            return np.arange(n_vertices)
+    orbit_min = np.arange(n_vertices)
+    for perm in mirrors.values():
+        orbit_min = np.minimum(orbit_min, perm[:n_vertices])
+    return np.unique(orbit_min)
 
 
 class Planner:

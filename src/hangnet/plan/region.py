@@ -59,9 +59,10 @@ class ReleaseRegion:
         return self
 
     def grid(self, shape: tuple[int, int, int] = GRID) -> np.ndarray:
-        """Points [K, 3] on a regular grid over the region (one point on a flat axis)."""
+        """Points [K, 3] on a regular grid over the region: one point, the middle, on a
+        flat axis or where the shape asks for one."""
         axes = [
-            np.linspace(lo, hi, n if hi > lo else 1)
+            np.linspace(lo, hi, n) if hi > lo and n > 1 else np.array([(lo + hi) / 2])
             for (lo, hi), n in zip((self.x, self.y, self.z), shape)
         ]
         return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
