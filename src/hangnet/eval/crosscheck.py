@@ -154,11 +154,8 @@ def compare(cfg: Config, runs: dict[str, TrialBatch]) -> dict:
 
 def _bar_end(world: World):
     """Where the highest horizontal capsule (the bar) ends along y, for the offset plot."""
-    bars = [c for c in world.capsules if abs(c.start[2] - c.end[2]) < 1e-9]
-    if not bars:
-        return None
-    bar = max(bars, key=lambda c: c.start[2])
-    return float(max(abs(bar.start[1]), abs(bar.end[1])))
+    bar = world.bar()
+    return None if bar is None else float(max(abs(bar.start[1]), abs(bar.end[1])))
 
 
 def _agreement(confusion: np.ndarray):

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from hangnet.errors import HangnetError
-from hangnet.plan.execute import placement_noise, simulate_releases
+from hangnet.plan.execute import hanged, placement_noise, simulate_releases
 from hangnet.plan.planners import (
     PLANNERS,
     CentrePlanner,
@@ -31,6 +31,7 @@ from hangnet.plan.planners import (
     StatePlanner,
     check_count,
 )
+from hangnet.sim.trial import STATUS_OK
 
 CHUNK = 64
 RUN_FILE = "plan_run.json"
@@ -75,16 +76,21 @@ def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return (max(min(centre - half, p), 0.0), min(max(centre + half, p), 1.0))
 
 
+def models_needed(planner: str, grasp: str) -> set[str]:
+    """The models ("state", "image") a planner cannot run without: choosing the grasp,
+    the image and simulate planners take the state model's."""
+    needed = {"state": {"state"}, "image": {"image"}}.get(planner, set())
+    if grasp == "choose" and planner in ("image", "simulate"):
+        needed = needed | {"state"}
+    return needed
+
+
 def make_planners(run: PlanRun, cfg, sim, state, image) -> dict:
     """The run's planners, each with the models it needs (a one-line error if absent)."""
-    needs = {"state": state, "image": image}
-    wanted = {"state": ["state"], "image": ["image"], "simulate": []}
-    if run.grasp == "choose":
-        wanted["image"].append("state")
-        wanted["simulate"].append("state")
+    given = {"state": state, "image": image}
     for name in run.planners:
-        for need in wanted.get(name, []):
-            if needs[need] is None:
+        for need in sorted(models_needed(name, run.grasp)):
+            if given[need] is None:
                 kind = "a state model" if need == "state" else "an image classifier"
                 raise HangnetError(f"planner {name} needs {kind}: add its MODEL_DIR")
     make = {
@@ -97,15 +103,13 @@ def make_planners(run: PlanRun, cfg, sim, state, image) -> dict:
     return {name: make[name]() for name in run.planners}
 
 
-def trial_grasps(cfg, seeds: np.ndarray, grasp: str) -> np.ndarray:
+def trial_grasps(sim, seeds: np.ndarray, grasp: str) -> np.ndarray:
     """Each trial's held vertex (the dataset's draw), or -1 where the planner chooses."""
-    from hangnet.sim.garment import build_garment
     from hangnet.sim.trial import sample_pins
 
     if grasp == "choose":
         return np.full(len(seeds), -1, np.int64)
-    n_vertices = build_garment(cfg.garment, cfg.material).n_vertices
-    return sample_pins(cfg, seeds, n_vertices)[0]
+    return sample_pins(sim.cfg, seeds, sim.garment.n_vertices)[0]
 
 
 def run_chunk(run: PlanRun, planner, sim, lo: int, hi: int) -> dict:
@@ -113,7 +117,7 @@ def run_chunk(run: PlanRun, planner, sim, lo: int, hi: int) -> dict:
     from hangnet.sim.trial import sample_seeds
 
     seeds = sample_seeds(run.seed, np.arange(lo, hi))
-    choice = planner.choose(trial_grasps(sim.cfg, seeds, run.grasp), seeds)
+    choice = planner.choose(trial_grasps(sim, seeds, run.grasp), seeds)
     noise = np.stack([placement_noise(run.seed, i, run.noise_mm / 1000)[0] for i in range(lo, hi)])
     executed = choice.xyz + noise
     floor, status = simulate_releases(sim, choice.vertex, executed)
@@ -125,14 +129,14 @@ def summarise(parts: dict) -> dict:
     out = {}
     for name, p in parts.items():
         n = len(p["status"])
-        hung = int(((p["status"] == 1) & (p["floor"] == 0)).sum())
+        hung = int(hanged(p["floor"], p["status"]).sum())
         lo, hi = wilson(hung, n)
         out[name] = {
             "trials": n,
             "hanged": hung,
             "success_rate": hung / n if n else math.nan,
             "interval_95": [lo, hi],
-            "failed_trials": int((p["status"] != 1).sum()),
+            "failed_trials": int((p["status"] != STATUS_OK).sum()),
             "images_per_decision": float(np.mean(p["images"])) if n else 0.0,
             "seconds_per_decision": float(np.mean(p["seconds"])) if n else 0.0,
             "seconds_per_decision_p95": float(np.quantile(p["seconds"], 0.95)) if n else 0.0,
@@ -252,9 +256,8 @@ def plan(
             f"them (sampling.yaw_range_deg = {cfg.sampling.yaw_range_deg}): use a fixed yaw"
         )
     if planners is None:
-        planners = [p for p in PLANNERS if (p != "state" or state) and (p != "image" or image)]
-        if grasp == "choose" and not state:
-            planners = [p for p in planners if p in ("random", "centre")]
+        given = {name for name, m in (("state", state), ("image", image)) if m}
+        planners = [p for p in PLANNERS if models_needed(p, grasp) <= given]
     run = PlanRun(trials, seed, tuple(planners), grasp, m, k, float(noise_mm),
                   tuple(str(Path(d)) for d in models), configs[0]).check()  # fmt: skip
     sim = Simulator(cfg, compile=True)

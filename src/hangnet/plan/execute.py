@@ -35,6 +35,11 @@ def photograph(sim: Simulator, released: torch.Tensor) -> np.ndarray:
     return sim.camera.depth_mm(released, sim.garment.triangles, sim.scene_depth)
 
 
+def hanged(floor: np.ndarray, status: np.ndarray) -> np.ndarray:
+    """bool: releases that settled, dropped without failing, and hung (eq. 2)."""
+    return (status == STATUS_OK) & (floor == 0)
+
+
 def simulate_releases(sim: Simulator, vertex, xyz, batch: int = 256):
     """Settle and drop garments held by `vertex` [N] at `xyz` [N, 3]; label them (eq. 2).
 

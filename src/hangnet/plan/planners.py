@@ -94,6 +94,15 @@ class Planner:
         self.region = region or ReleaseRegion.default(cfg)
         self._grid = {}
 
+    @property
+    def garment(self):
+        """The setup's garment, built once (its rest pose is centred on the origin)."""
+        if not hasattr(self, "_garment"):
+            from hangnet.sim.garment import build_garment
+
+            self._garment = build_garment(self.cfg.garment, self.cfg.material)
+        return self._garment
+
     def candidates(self, shape=GRID) -> np.ndarray:
         if shape not in self._grid:
             self._grid[shape] = candidate_points(self.cfg, self.region, shape)
@@ -120,16 +129,8 @@ class RandomPlanner(Planner):
     def decide(self, vertex, seed):
         from hangnet.sim.trial import sample_pins
 
-        drawn, xyz, _ = sample_pins(self.cfg, np.array([seed]), self.n_vertices)
+        drawn, xyz, _ = sample_pins(self.cfg, np.array([seed]), self.garment.n_vertices)
         return (int(drawn[0]) if vertex < 0 else vertex), xyz[0], float("nan"), 0
-
-    @property
-    def n_vertices(self) -> int:
-        if not hasattr(self, "_n_vertices"):
-            from hangnet.sim.garment import build_garment
-
-            self._n_vertices = build_garment(self.cfg.garment, self.cfg.material).n_vertices
-        return self._n_vertices
 
 
 class CentrePlanner(Planner):
@@ -142,16 +143,9 @@ class CentrePlanner(Planner):
         point = np.array(
             [np.mean(self.region.x), np.mean(self.region.y), self.cfg.sampling.pin_mean[2]]
         )
-        return (self.centre_vertex() if vertex < 0 else vertex), point, float("nan"), 0
-
-    def centre_vertex(self) -> int:
-        """The vertex nearest the flat garment's centre (its rest pose is centred)."""
-        if not hasattr(self, "_centre"):
-            from hangnet.sim.garment import build_garment
-
-            rest = build_garment(self.cfg.garment, self.cfg.material).rest_positions.numpy()
-            self._centre = int(np.argmin(np.linalg.norm(rest, axis=1)))
-        return self._centre
+        if vertex < 0:  # the vertex nearest the flat garment's centre
+            vertex = int(np.argmin(self.garment.rest_positions.norm(dim=1)))
+        return vertex, point, float("nan"), 0
 
 
 class StatePlanner(Planner):
@@ -308,7 +302,7 @@ class SimulatePlanner(_SimulatingPlanner):
         self.k, self.noise_m = check_count("K", k), noise_m
 
     def choose(self, vertex, seeds):
-        from hangnet.plan.execute import simulate_releases
+        from hangnet.plan.execute import hanged, simulate_releases
 
         lists = [self.shortlist(int(v)) for v in np.asarray(vertex)]
         grasps, points = [], []
@@ -321,7 +315,7 @@ class SimulatePlanner(_SimulatingPlanner):
         out, at = [], 0
         for g, shortlist in lists:
             n = len(shortlist) * self.k
-            hung = ((floor[at : at + n] == 0) & (status[at : at + n] == 1)).reshape(-1, self.k)
+            hung = hanged(floor[at : at + n], status[at : at + n]).reshape(-1, self.k)
             rate = hung.mean(1)
             best = int(np.argmax(rate))  # ties: the state model's better candidate
             out.append((g, shortlist[best], float(rate[best]), 0, 0.0))

@@ -97,14 +97,10 @@ def candidate_points(cfg: Config, region: ReleaseRegion, shape=GRID) -> np.ndarr
 
 
 def _bar(cfg: Config):
-    """((y0, y1), top z) of the highest horizontal capsule along y, or None."""
-    best = None
-    for p in cfg.scene.primitives:
-        if p.kind != "capsule" or abs(p.start[2] - p.end[2]) > 1e-9:
-            continue
-        if abs(p.start[0] - p.end[0]) > 1e-9:
-            continue  # not along y
-        top = p.start[2] + p.radius
-        if best is None or top > best[1]:
-            best = (tuple(sorted((p.start[1], p.end[1]))), top)
-    return best
+    """((y0, y1), top z) of the bar (`World.bar`) where it runs along y, or None."""
+    from hangnet.sim.world import World
+
+    bar = World.from_config(cfg.scene).bar()
+    if bar is None or abs(bar.start[0] - bar.end[0]) > 1e-9:
+        return None
+    return tuple(sorted((bar.start[1], bar.end[1]))), bar.start[2] + bar.radius

@@ -19,7 +19,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from hangnet.plan.execute import simulate_releases  # noqa: E402
+from hangnet.plan.execute import STATUS_OK, simulate_releases  # noqa: E402
 from hangnet.plan.planners import GRASP_GRID, best_release  # noqa: E402
 from hangnet.plan.region import ReleaseRegion, candidate_points, reachable  # noqa: E402
 
@@ -128,7 +128,7 @@ def plot_maps(out: Path, sim, state, grasps: list[int], parts: dict) -> None:
                   extent=(*region.y, *region.z), aspect="auto")  # fmt: skip
         floor, status = _outcomes(out, sim, g, coarse)
         for mask, marker, colour in ((floor == 0, "o", "w"), (floor == 1, "x", "r")):
-            sel = mask & (status == 1)
+            sel = mask & (status == STATUS_OK)
             ax.scatter(coarse[sel, 1], coarse[sel, 2], marker=marker, c=colour, s=18)
         for name, style in (("state", "*"), ("image", "P"), ("simulate", "D")):
             if name in parts and (parts[name]["vertex"] == g).any():

@@ -48,6 +48,11 @@ class World:
             gravity=tuple(scene.gravity),
         )
 
+    def bar(self) -> Capsule | None:
+        """The hanger's bar: the highest horizontal capsule (None without one)."""
+        bars = [c for c in self.capsules if abs(c.start[2] - c.end[2]) < 1e-9]
+        return max(bars, key=lambda c: c.start[2], default=None)
+
     def top(self) -> float:
         """Height of the highest point of any capsule or box (-inf with none)."""
         tops = [max(c.start[2], c.end[2]) + c.radius for c in self.capsules]
