@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from conftest import tiny_config
 
-from hangnet.config import ProtocolConfig, SolverConfig
+from hangnet.config import ProtocolConfig
 from hangnet.data.dataset import Dataset
 from hangnet.data.generate import generate
 from hangnet.data.split import NO_SPLIT, write_split
@@ -53,8 +53,8 @@ def test_a_blown_up_garment_fails_alone():
 def test_trials_over_the_speed_limit_fail_and_are_never_labelled():
     """With the blow-up limit below the speed a dropped garment reaches (about
     1.6 m/s after 0.17 s of free fall), every drop counts as exploded."""
-    cfg = tiny_config(solver=SolverConfig(substeps_per_frame=12, held_substeps_per_frame=24,
-                                          max_speed_m_s=1.0))  # fmt: skip
+    solver = tiny_config().solver.model_copy(update={"max_speed_m_s": 1.0})
+    cfg = tiny_config(solver=solver)
     batch = Simulator(cfg).run(sample_seeds(7, np.arange(N)))
     assert (batch.status == STATUS_FAILED).all()
     assert (batch.floor == 0).all()
