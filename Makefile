@@ -61,6 +61,7 @@ bench: $(VENV_STAMP) $(BLENDER_STAMP)
 	$(PY) benchmarks/generate_throughput.py
 	$(PY) benchmarks/train_throughput.py
 	$(PY) benchmarks/warp_vs_torch.py --substep
+	$(PY) benchmarks/plan_decision.py
 
 clean:
 	rm -rf .venv .venv-blender demo .pytest_cache
