@@ -52,8 +52,8 @@ chromium:
 # The Blender engine's and the browser's tests run for real: a missing Blender
 # or chromium fails them here instead of skipping.
 test: $(VENV_STAMP) $(BLENDER_STAMP) chromium
-	.venv/bin/ruff check src tests benchmarks
-	.venv/bin/ruff format --check src tests benchmarks
+	.venv/bin/ruff check src tests benchmarks examples
+	.venv/bin/ruff format --check src tests benchmarks examples
 	HANGNET_REQUIRE_BLENDER=1 HANGNET_REQUIRE_BROWSER=1 .venv/bin/pytest -q
 
 bench: $(VENV_STAMP) $(BLENDER_STAMP)

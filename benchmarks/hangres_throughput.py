@@ -28,9 +28,9 @@ from hangnet.config import preset
 from hangnet.models.files import Model
 from hangnet.models.nets import HANGres
 from hangnet.sim.camera import Camera
-from hangnet.train.config import TrainConfig
-from hangnet.train.data import ArrayImages, Split
-from hangnet.train.trainer import Runner, batch_gradient, make_optimizer, make_schedule, train
+from hangnet.training.config import TrainConfig
+from hangnet.training.data import ArrayImages, Split
+from hangnet.training.trainer import Runner, batch_gradient, make_optimizer, make_schedule, train
 
 GOAL_TRAIN_S = 60 * 60
 GOAL_LATENCY_S = 0.010

@@ -3,7 +3,7 @@ import os
 import pytest
 import torch
 
-from hangnet.config import Config, GarmentConfig, GenerationConfig, ProtocolConfig, SolverConfig
+from hangnet.config import Config, preset
 
 # One thread: the generator runs each worker on one thread, and the tests
 # check the same numbers.
@@ -25,19 +25,12 @@ def _restore_threads():
 
 
 def tiny_config(**update) -> Config:
-    """A 7 x 7 towel in the paper's scene: seconds per dataset instead of minutes.
+    """The "tiny" preset (a 7 x 7 towel, coarse steps): seconds per dataset.
 
-    Coarse time steps and a 3 s settle cap: these datasets test the generator
-    (layout, determinism, resume), not the physics, which tests/test_physics.py
-    checks with the paper's own settings.
+    These datasets test the generator (layout, determinism, resume), not the
+    physics, which tests/test_physics.py checks with the paper's own settings.
     """
-    cfg = Config(
-        garment=GarmentConfig(width_m=0.3, height_m=0.3, resolution=(7, 7), mass_kg=0.05),
-        solver=SolverConfig(substeps_per_frame=12, held_substeps_per_frame=24),
-        protocol=ProtocolConfig(settle_max_s=3.0),
-        generation=GenerationConfig(batch_size=8, chunk_size=8),
-    )
-    return cfg.model_copy(update=update)
+    return preset("tiny").model_copy(update=update)
 
 
 def pytest_addoption(parser):

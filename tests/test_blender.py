@@ -130,7 +130,7 @@ def test_a_blender_dataset_loads_with_the_common_reader(blender, blender_dataset
     assert com.shape == (8, 51, 3)
     floor = (com[:, -1, 2] < 0.81).astype(np.uint8)
     assert (ds["floor"][:][ok] == floor[ok]).all()
-    assert "engine    blender" in ds.describe()
+    assert "engine    blender" in ds.info()
 
 
 def test_blender_depth_equals_the_default_cameras_depth_for_the_same_geometry(blender_dataset):

@@ -19,8 +19,8 @@ from hangnet.data.dataset import DatasetWriter, dataset_attrs
 from hangnet.models.files import load_model
 from hangnet.sim.camera import Camera
 from hangnet.sim.trial import STATUS_FAILED, STATUS_OK, TrialBatch
-from hangnet.train.config import TrainConfig
-from hangnet.train.trainer import train, train_sweep
+from hangnet.training.config import TrainConfig
+from hangnet.training.trainer import train, train_sweep
 
 N = 40
 N_FAILED = 3  # toy_batch fails the last N_FAILED samples

@@ -142,7 +142,7 @@ def test_a_dataset_of_another_format_is_refused(reference, tmp_path):
 
 def test_info_and_show(reference, tmp_path):
     out, _ = reference
-    text = Dataset(out).describe()
+    text = Dataset(out).info()
     assert "hang rate" in text and "samples   24" in text
     res = subprocess.run(
         [sys.executable, "-m", "hangnet.cli", "show", str(out), "--n", "4",
@@ -256,7 +256,7 @@ def test_split_is_stratified_seeded_and_stored(reference, tmp_path):
     assert (ds["split"] == stored).all()
     parts = [split_indices(ds, name) for name in ("train", "val", "test")]
     assert sum(map(len, parts)) == (ds.status == 1).sum()
-    assert "split     train" in ds.describe()
+    assert "split     train" in ds.info()
 
 
 def test_cached_rest_shapes_are_keyed_by_the_solver_code(monkeypatch):

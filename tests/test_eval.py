@@ -13,8 +13,8 @@ from hangnet.errors import HangnetError
 from hangnet.eval.metrics import calibration, classification_metrics
 from hangnet.eval.report import evaluate
 from hangnet.models.files import load_model
-from hangnet.train.config import TrainConfig
-from hangnet.train.trainer import train, train_sweep
+from hangnet.training.config import TrainConfig
+from hangnet.training.trainer import train, train_sweep
 
 FAST = {"epochs": 2, "batch_size": 16, "lr": 1e-3}
 

@@ -17,7 +17,7 @@ from hangnet.models.nets import (
     count_parameters,
     parameter_report,
 )
-from hangnet.train.losses import (
+from hangnet.training.losses import (
     balanced_class_weights,
     kernels,
     l2_penalty,

@@ -25,9 +25,9 @@ from hangnet.plan.planners import (
 )
 from hangnet.plan.region import ReleaseRegion, candidate_points
 from hangnet.sim.trial import Simulator
-from hangnet.train.config import TrainConfig
-from hangnet.train.state import train_state
-from hangnet.train.trainer import train
+from hangnet.training.config import TrainConfig
+from hangnet.training.state import train_state
+from hangnet.training.trainer import train
 
 
 @pytest.fixture(scope="module")

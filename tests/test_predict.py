@@ -19,8 +19,8 @@ from hangnet.data.split import split_indices
 from hangnet.errors import HangnetError
 from hangnet.models.depth_input import metres_to_mm, read_depth_file, write_png_mm
 from hangnet.models.export import export_onnx
-from hangnet.train.config import TrainConfig
-from hangnet.train.trainer import train
+from hangnet.training.config import TrainConfig
+from hangnet.training.trainer import train
 
 FAST = {"epochs": 1, "batch_size": 16, "lr": 1e-3}
 

@@ -15,8 +15,8 @@ from hangnet.sim.camera import Camera
 from hangnet.sim.garment import build_garment
 from hangnet.sim.symmetry import canonical, image_mirror, scene_mirrors, trial_mirrors
 from hangnet.sim.trial import STATUS_OK, TrialBatch
-from hangnet.train.config import TrainConfig
-from hangnet.train.state import train_state
+from hangnet.training.config import TrainConfig
+from hangnet.training.state import train_state
 
 ALL = [(1, 1), (-1, 1), (1, -1), (-1, -1)]
 
@@ -157,7 +157,7 @@ def test_soft_labels_keep_the_label_where_every_re_drop_failed(tmp_path):
     would not give it one, so soft labels fall back to its observed label."""
     import zarr
 
-    from hangnet.train.data import soft_targets
+    from hangnet.training.data import soft_targets
 
     data = synthetic_state_dataset(tmp_path / "pins.zarr", n=64)
     failed, pending = split_indices(Dataset(data), "train")[:2]

@@ -21,10 +21,10 @@ from hangnet.data.split import split_indices
 from hangnet.errors import HangnetError
 from hangnet.models.files import Model, load_model
 from hangnet.models.nets import ARCHITECTURE_FOR_TASK, HANGnetMulti, build
-from hangnet.train.config import TrainConfig, native_bf16
-from hangnet.train.data import empty_scene, load_splits
-from hangnet.train.losses import balanced_class_weights
-from hangnet.train.trainer import (
+from hangnet.training.config import TrainConfig, native_bf16
+from hangnet.training.data import empty_scene, load_splits
+from hangnet.training.losses import balanced_class_weights
+from hangnet.training.trainer import (
     CHECKPOINT,
     Runner,
     batch_gradient,

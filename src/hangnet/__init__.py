@@ -1,17 +1,36 @@
-"""hangnet: will a garment dropped onto a hanger hang? Simulation, data and models."""
+"""hangnet: will a garment dropped onto a hanger hang? Simulation, data and models.
+
+The public API (docs/api.md) is `hangnet.api`, whose names are attributes of
+the package, imported on first use: `hangnet.generate(...)`, `hangnet.train(...)`.
+"""
 
 __version__ = "0.1.0"
-__all__ = ["load_model", "plan_release"]
+__all__ = [
+    "Config",
+    "preset",
+    "load_config",
+    "generate",
+    "resim",
+    "open_dataset",
+    "show",
+    "split",
+    "train",
+    "evaluate",
+    "load_model",
+    "plan_release",
+    "Simulator",
+]
 
 
 def __getattr__(name: str):
-    # Lazy, so that `import hangnet` stays light (no torch until a model is loaded).
-    if name == "load_model":
-        from hangnet.models.files import load_model
+    # Lazy, so that `import hangnet` stays light (no torch until a model or the
+    # simulator is used).
+    if name in __all__:
+        from hangnet import api
 
-        return load_model
-    if name == "plan_release":
-        from hangnet.plan import plan_release
-
-        return plan_release
+        return getattr(api, name)
     raise AttributeError(f"module 'hangnet' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted([*globals(), *__all__])

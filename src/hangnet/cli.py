@@ -41,31 +41,23 @@ def generate(
     sigma_mm: float = typer.Option(1.0, "--sigma-mm", help="With --resim: noise per vertex, mm"),
 ) -> None:
     """Simulate trials and write (or finish) a dataset."""
-    from hangnet.config import GenerationConfig, load_config
+    from hangnet import api
+
+    summary = api.generate(named_config(preset, config), n, out, seed=seed, workers=workers,
+                           batch=batch, engine=engine, device=device, executor=executor,
+                           address=address, compile=compile, resim=resim,
+                           sigma_mm=sigma_mm)  # fmt: skip
+    typer.echo(f"{out}: {summary}")
+
+
+def named_config(preset: str | None, config: Path | None):
+    """The config that --preset or --config names (default: the paper preset)."""
+    from hangnet.config import load_config
     from hangnet.config import preset as named
-    from hangnet.data.generate import generate as run
 
     if preset and config:
         raise HangnetError("give --preset or --config, not both")
-    cfg = load_config(config) if config else named(preset or "paper")
-    if engine is not None:
-        cfg = with_engine(cfg, engine)
-    if batch is None and cfg.engine.name == "blender":
-        batch = 64  # Blender runs trial by trial: small shards finish (and resume) sooner
-    if batch is not None:
-        # A batch smaller than a chunk becomes the chunk: each shard still owns its chunks.
-        chunk = min(cfg.generation.chunk_size, batch) if batch > 0 else cfg.generation.chunk_size
-        if batch <= 0 or batch % chunk:
-            raise HangnetError(f"--batch must be a positive multiple of the chunk size {chunk}")
-        gen = GenerationConfig(batch_size=batch, chunk_size=chunk)
-        cfg = cfg.model_copy(update={"generation": gen})
-    check_seed(seed)
-    from hangnet.data.resim import ResimSpec
-
-    spec = ResimSpec(resim, sigma_mm).check() if resim else None
-    summary = run(cfg.with_seed(seed), n, out, workers, device, executor, address, compile,
-                  resim=spec)  # fmt: skip
-    typer.echo(f"{out}: {summary}")
+    return load_config(config) if config else named(preset or "paper")
 
 
 @app.command("resim")
@@ -82,10 +74,11 @@ def resim_command(
     ),
 ) -> None:
     """Drop each garment again K times with noise: the outcome's probability, p_floor_sim."""
-    from hangnet.data.resim import resim as run
+    from hangnet import api
 
-    summary = run(dataset, k, sigma_mm, workers, executor, address, split=split,
-                  trajectories=trajectories)  # fmt: skip
+    summary = api.resim(dataset, k=k, sigma_mm=sigma_mm, workers=workers, split=split,
+                        trajectories=trajectories, executor=executor,
+                        address=address)  # fmt: skip
     typer.echo(f"{dataset}: {summary}")
 
 
@@ -102,15 +95,9 @@ def crosscheck(
     ),
 ) -> None:
     """Run the same trials in hangnet and in Blender, and compare (needs install-blender)."""
-    from hangnet.config import load_config
-    from hangnet.config import preset as named
     from hangnet.eval.crosscheck import crosscheck as run
 
-    if preset and config:
-        raise HangnetError("give --preset or --config, not both")
-    check_seed(seed)
-    cfg = load_config(config) if config else named(preset or "paper")
-    summary = run(cfg.with_seed(seed), n, out, workers, compile)
+    summary = run(named_config(preset, config).with_seed(seed), n, out, workers, compile)
     agreement = summary["agreement"]
     rates = "  ".join(
         f"{name} hang rate {s['hang_rate']:.1%}" if s["hang_rate"] is not None else f"{name} -"
@@ -123,28 +110,12 @@ def crosscheck(
     )
 
 
-def check_seed(seed: int) -> None:
-    """A dataset seed the config accepts: Config.with_seed copies without validating."""
-    if not 0 <= seed < 2**63:
-        raise HangnetError(f"--seed must lie in 0..2**63-1 (got {seed})")
-
-
-def with_engine(cfg, name: str):
-    """The config with `engine.name` set; an unknown name is a one-line error."""
-    from hangnet.config import EngineConfig
-
-    if name not in ("hangnet", "blender"):
-        raise HangnetError(f"unknown --engine {name!r}: use hangnet or blender")
-    engine = EngineConfig(name=name, version=cfg.engine.version, blender=cfg.engine.blender)
-    return cfg.model_copy(update={"engine": engine})
-
-
 @app.command()
 def info(dataset: Path) -> None:
     """Counts, hang rate, config summary and failures of a dataset."""
-    from hangnet.data.dataset import Dataset
+    from hangnet import api
 
-    typer.echo(Dataset(dataset).describe())
+    typer.echo(api.open_dataset(dataset).info())
 
 
 @app.command()
@@ -154,10 +125,9 @@ def show(
     out: Path = typer.Option(Path("grid.png"), "--out", help="PNG to write"),
 ) -> None:
     """Draw depth images (gist_stern) with labels, and CoM trajectories."""
-    from hangnet.data.dataset import Dataset
-    from hangnet.data.show import show as draw
+    from hangnet import api
 
-    typer.echo(f"wrote {draw(Dataset(dataset), n, out)}")
+    typer.echo(f"wrote {api.show(dataset, n=n, out=out)}")
 
 
 @app.command()
@@ -168,12 +138,11 @@ def split(
     val: float = typer.Option(0.2, "--val", help="Fraction of the rest for validation"),
 ) -> None:
     """Write stratified train/val/test splits into a finished dataset."""
-    import numpy as np
+    from hangnet import api
 
-    from hangnet.data.split import write_split
-
-    counts = np.bincount(write_split(dataset, seed, test, val), minlength=256)
-    typer.echo(f"{dataset}: train {counts[0]}  val {counts[1]}  test {counts[2]} (seed {seed})")
+    counts = api.split(dataset, seed=seed, test=test, val=val)
+    text = "  ".join(f"{name} {count}" for name, count in counts.items())
+    typer.echo(f"{dataset}: {text} (seed {seed})")
 
 
 def _echo_now(message: str) -> None:
@@ -232,7 +201,6 @@ def view(
     run_viewer(dataset, model, port, browser, _echo_now)
 
 
-@app.command()
 def train(
     dataset: Path,
     task: str = typer.Option(..., "--task", help="classification, regression, multi or state"),
@@ -240,86 +208,59 @@ def train(
     recipe: str = typer.Option(
         "paper", "--recipe", help="paper (the paper's nets and training) or res (HANGres, multi)"
     ),
-    soft_labels: bool = typer.Option(
-        None, "--soft-labels/--hard-labels", help="Train on p_floor_sim (needs hangnet resim)"
-    ),
-    mirror: str = typer.Option(
-        None, "--mirror", help="auto, on or off: flip images where the setup is mirror-symmetric"
-    ),
-    train_limit: int = typer.Option(
-        None, "--train-limit", help="Train on the first N training samples only (learning curves)"
-    ),
-    init: str = typer.Option(
-        None, "--init", help="Start from this model directory's weights (fine-tuning)"
-    ),
-    anchor: bool = typer.Option(
-        None,
-        "--anchor/--no-anchor",
-        help="HANGres: trajectory as offsets from the visible centroid",
-    ),
-    release_weight: float = typer.Option(
-        None, "--release-weight", help="multi: extra weight of the t = 0 frame's error"
-    ),
-    epochs: int = typer.Option(None, "--epochs", help="Epochs (default 10, paper 4.1.1)"),
-    batch_size: int = typer.Option(None, "--batch-size", help="Batch size (default 32)"),
-    lr: float = typer.Option(None, "--lr", help="Adam learning rate (default 1e-4)"),
-    micro_batch: int = typer.Option(
-        None, "--micro-batch", help="Images per pass, gradients summed (0: 8 on CPU, all on GPU)"
-    ),
-    seed: int = typer.Option(0, "--seed", help="Weights and batch order seed"),
-    time_step: int = typer.Option(None, "--time-step", help="Regression: frame (default 50)"),
     sweep: bool = typer.Option(False, "--sweep", help="Regression: one model per t=0,10,..,50"),
     all_steps: bool = typer.Option(False, "--all-steps", help="Regression: sweep all 51 steps"),
-    l2: float = typer.Option(None, "--l2", help="L2 strength (classification default 0.001)"),
-    channels_last: bool = typer.Option(
-        True,
-        "--channels-last/--no-channels-last",
-        help="NHWC memory layout (faster, same arithmetic)",
-    ),
-    bf16: bool = typer.Option(
-        None,
-        "--bf16/--no-bf16",
-        help="bfloat16 autocast for the forward pass (default: where the processor has it)",
-    ),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda"),
     threads: int = typer.Option(0, "--threads", help="CPU threads (0: all cores)"),
+    **options,
 ) -> None:
-    """Train HANGnet (regression), HANGnet_classify or the multi-head net; resumes if killed."""
-    from hangnet.models.nets import parameter_report
-    from hangnet.train.config import TrainConfig
-    from hangnet.train.trainer import train as run
-    from hangnet.train.trainer import train_sweep
+    """Train HANGnet (regression), HANGnet_classify, the multi-head net or the state
+    model; resumes if killed. The options after --threads are TrainConfig's."""
+    from hangnet import api
 
-    if (sweep or all_steps) and task != "regression":
-        raise HangnetError("--sweep and --all-steps apply to --task regression only")
-    if (sweep or all_steps) and time_step is not None:
-        raise HangnetError("give --time-step or --sweep/--all-steps, not both")
-    cfg = TrainConfig.for_task(task, recipe, epochs=epochs, batch_size=batch_size, lr=lr,
-                               seed=seed, time_step=time_step, l2=l2, channels_last=channels_last,
-                               bf16=bf16, micro_batch=micro_batch, soft_labels=soft_labels,
-                               mirror=mirror, train_limit=train_limit, init=init,
-                               anchor=anchor, release_weight=release_weight)  # fmt: skip
-    if task == "state":
-        from hangnet.train.state import train_state
-
-        typer.echo(f"wrote {train_state(dataset, out, cfg, threads or None)}")
-        return
-    from hangnet.data.dataset import Dataset
-
-    cam = Dataset(dataset).attrs["camera"]
-    params = cfg.architecture_params(mirror=False, camera=cam)
-    try:
-        typer.echo(
-            parameter_report(cfg.architecture_name(), (cam["height"], cam["width"]), **params)
-        )
-    except ValueError as exc:  # the images do not fit the network
-        raise HangnetError(f"{dataset}: {exc}") from None
-    if sweep or all_steps:
-        steps = list(range(51)) if all_steps else [0, 10, 20, 30, 40, 50]
-        dirs = train_sweep(dataset, out, steps, cfg, device, threads or None)
-        typer.echo(f"wrote {len(dirs)} models under {out}")
+    which = "all" if all_steps else "paper" if sweep else None
+    result = api.train(dataset, task, out, recipe=recipe, sweep=which, device=device,
+                       threads=threads or None, **options)  # fmt: skip
+    if isinstance(result, list):
+        typer.echo(f"wrote {len(result)} models under {out}")
     else:
-        typer.echo(f"wrote {run(dataset, out, cfg, device, threads or None)}")
+        typer.echo(f"wrote {result}")
+
+
+def with_train_options(command):
+    """`command` with one option per TrainConfig field made by `option`, in
+    place of its **options: the training options are declared once, there.
+    Each defaults to None, which leaves the recipe's value."""
+    import inspect
+    import typing
+    from dataclasses import fields
+
+    from hangnet.training.config import TrainConfig, recipe_dependent
+
+    hints = typing.get_type_hints(TrainConfig)
+    varies = recipe_dependent()
+    own = list(inspect.signature(command, eval_str=True).parameters.values())[:-1]
+    annotations = {p.name: p.annotation for p in own} | {"return": None}
+    for f in fields(TrainConfig):
+        if "help" not in f.metadata:
+            continue
+        kind = next(t for t in typing.get_args(hints[f.name]) or (hints[f.name],)
+                    if t is not type(None))  # fmt: skip
+        name = "--" + f.name.replace("_", "-")
+        flag = f.metadata["flag"] or (f"{name}/--no-{name[2:]}" if kind is bool else name)
+        if f.name in varies:
+            default = " (default: the task's or recipe's)"
+        else:
+            default = "" if f.default is None else f" (default {f.default})"
+        info = typer.Option(None, flag, help=f.metadata["help"] + default)
+        own.append(inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=info))
+        annotations[f.name] = kind | None
+    command.__signature__ = inspect.Signature(own)
+    command.__annotations__ = annotations
+    return command
+
+
+app.command()(with_train_options(train))
 
 
 @app.command()
@@ -354,7 +295,6 @@ def plan_command(
     """Where to let go: planners judged by simulating every release they choose."""
     from hangnet.plan.closed_loop import plan
 
-    check_seed(seed)
     names = tuple(p.strip() for p in planners.split(",") if p.strip()) or None
     summary = plan(models, out, trials=trials, seed=seed, planners=names, grasp=grasp, m=m,
                    k=k, noise_mm=noise_mm)  # fmt: skip

@@ -286,6 +286,17 @@ class EngineConfig(_Strict):
 
 
 class Config(_Strict):
+    """A whole setup: scene, garment, material, sampling, camera, solver,
+    protocol and generation (docs/config.md has every key). A config and a
+    seed reproduce a dataset bit for bit. Copies are made with `model_copy`,
+    `with_seed`, `with_engine` and `with_batch`.
+
+    >>> cfg = Config()  # the paper preset
+    >>> wide = cfg.model_copy(update={"garment": GarmentConfig(width_m=0.6)})
+    >>> wide.garment.width_m, cfg.garment.width_m
+    (0.6, 0.5)
+    """
+
     engine: EngineConfig = EngineConfig()
     scene: SceneConfig = SceneConfig()
     garment: GarmentConfig = GarmentConfig()
@@ -312,7 +323,34 @@ class Config(_Strict):
         return self
 
     def with_seed(self, seed: int) -> Config:
-        return self.model_copy(update={"seed": seed})
+        """A copy with another dataset seed (checked: model_copy does not validate)."""
+        return self.model_copy(update={"seed": check_seed(seed)})
+
+    def with_engine(self, name: str) -> Config:
+        """A copy run by another engine: "hangnet" (its own solver) or "blender"."""
+        if name not in ("hangnet", "blender"):
+            raise HangnetError(f"unknown --engine {name!r}: use hangnet or blender")
+        engine = self.engine.model_copy(update={"name": name})
+        return self.model_copy(update={"engine": engine})
+
+    def with_batch(self, batch: int | None) -> Config:
+        """A copy whose shards hold `batch` trials; None keeps the config's own,
+        except under Blender, which runs trial by trial: its shards of 64 finish
+        (and resume) sooner.
+
+        A batch smaller than a chunk becomes the chunk, so that each shard still
+        owns whole chunks and has one writer.
+        """
+        if batch is None:
+            if self.engine.name != "blender":
+                return self
+            batch = BLENDER_BATCH
+        chunk = self.generation.chunk_size
+        chunk = min(chunk, batch) if batch > 0 else chunk
+        if batch <= 0 or batch % chunk:
+            raise HangnetError(f"--batch must be a positive multiple of the chunk size {chunk}")
+        generation = GenerationConfig(batch_size=batch, chunk_size=chunk)
+        return self.model_copy(update={"generation": generation})
 
     def to_dict(self) -> dict:
         return json.loads(self.model_dump_json())
@@ -326,6 +364,13 @@ class Config(_Strict):
             path.write_text(tomli_w.dumps(_drop_none(data)))
         else:
             path.write_text(yaml.safe_dump(data, sort_keys=False))
+
+
+def check_seed(seed: int) -> int:
+    """A seed for numpy's SeedSequence and the dataset's attributes: 0..2**63-1."""
+    if not 0 <= seed < 2**63:
+        raise HangnetError(f"--seed must lie in 0..2**63-1 (got {seed})")
+    return seed
 
 
 def _unit(v: Vec3) -> Vec3:
@@ -342,10 +387,31 @@ def _drop_none(data):
     return data
 
 
-PRESETS: dict[str, Config] = {"paper": Config()}
+BLENDER_BATCH = 64  # trials per shard under Blender, unless --batch says otherwise
+
+
+def tiny() -> Config:
+    """A 7 x 7 towel in the paper's scene, with coarse time steps and a 3 s
+    settle cap: seconds per dataset instead of minutes. For trying the
+    pipeline, the examples and the tests; its physics is not converged
+    (use "paper" for results)."""
+    return Config(
+        garment=GarmentConfig(width_m=0.3, height_m=0.3, resolution=(7, 7), mass_kg=0.05),
+        solver=SolverConfig(substeps_per_frame=12, held_substeps_per_frame=24),
+        protocol=ProtocolConfig(settle_max_s=3.0),
+        generation=GenerationConfig(batch_size=8, chunk_size=8),
+    )
+
+
+PRESETS: dict[str, Config] = {"paper": Config(), "tiny": tiny()}
 
 
 def preset(name: str) -> Config:
+    """A named config: "paper" (the default everywhere) or "tiny" (a quick try).
+
+    >>> preset("paper").garment.resolution
+    (21, 21)
+    """
     if name not in PRESETS:
         raise HangnetError(f"unknown preset {name!r}: choose one of {', '.join(PRESETS)}")
     return PRESETS[name]
@@ -373,7 +439,12 @@ def describe_validation_error(exc: ValidationError) -> str:
 
 
 def load_config(path: str | Path) -> Config:
-    """Read a YAML or TOML config; keys left out take the paper defaults."""
+    """Read a YAML or TOML config; keys left out take the paper defaults.
+
+    >>> _ = Path("towel.yaml").write_text("garment:\\n  width_m: 0.45\\n")
+    >>> load_config("towel.yaml").garment.width_m
+    0.45
+    """
     path = Path(path)
     if not path.is_file():
         raise HangnetError(f"config file {path} does not exist")

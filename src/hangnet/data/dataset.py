@@ -182,6 +182,17 @@ class Dataset:
     def status(self) -> np.ndarray:
         return self["status"]
 
+    @property
+    def arrays(self) -> list[str]:
+        """The names of the arrays stored (docs/dataset.md says what each holds)."""
+        return sorted(self.group.array_keys())
+
+    def split_indices(self, name: str) -> np.ndarray:
+        """The ok samples of split `name` ("train", "val" or "test"), in order."""
+        from hangnet.data.split import split_indices
+
+        return split_indices(self, name)
+
     def summary(self) -> dict:
         status = self.status
         ok = status == STATUS_OK
@@ -194,7 +205,8 @@ class Dataset:
             "hang_rate": float(1.0 - floor.mean()) if ok.any() else float("nan"),
         }
 
-    def describe(self) -> str:
+    def info(self) -> str:
+        """What `hangnet info` prints: counts, hang rate, the config's gist, failures."""
         s = self.summary()
         cfg = self.config
         cam = self.attrs["camera"]

@@ -72,7 +72,8 @@ def roc_pr_curves(scores: dict[str, tuple[np.ndarray, np.ndarray]], path: Path) 
     pr.set(xlabel="recall (hanged)", ylabel="precision (hanged)",
            title="Precision-recall, hanged class", xlim=(0, 1), ylim=(0, 1.01))  # fmt: skip
     for ax in (roc, pr):
-        ax.legend(fontsize=8, loc="best")
+        if ax.get_legend_handles_labels()[0]:  # none when no model classifies
+            ax.legend(fontsize=8, loc="best")
         ax.grid(alpha=0.3)
     return _save(fig, path)
 

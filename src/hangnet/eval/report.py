@@ -30,7 +30,7 @@ from hangnet.eval.metrics import (
     regression_errors,
 )
 from hangnet.models.files import META, Model, load_model, update_metrics
-from hangnet.train.data import in_order, load_splits, require_nonempty
+from hangnet.training.data import in_order, load_splits, require_nonempty
 
 PAPER_TABLE_1 = {  # paper, Table 1: 3000 test items
     "hanged": {"precision": 0.51, "recall": 0.32, "f1": 0.39, "support": 819},

@@ -230,11 +230,13 @@ def plan(
     (classification or multi), trained on the same setup. `planners`: by
     default every planner that the given models allow.
     """
+    from hangnet.config import check_seed
     from hangnet.models.files import load_model
     from hangnet.plan import model_config
     from hangnet.plan.report import write_report
     from hangnet.sim.trial import Simulator
 
+    check_seed(seed)
     loaded = [load_model(d) for d in models]
     if not loaded:
         raise HangnetError("give at least one MODEL_DIR (a state model or an image classifier)")

@@ -25,9 +25,6 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-REGRESSION_WEIGHTS = (0.033, 0.033, 0.33)
-L2_STRENGTH = 0.001  # the paper's published code; its text says 0.01
-
 
 def weighted_squared_error(
     pred: torch.Tensor, target: torch.Tensor, weights: tuple[float, float, float]

@@ -20,9 +20,9 @@ from hangnet.data.split import split_indices
 from hangnet.errors import HangnetError
 from hangnet.models.files import save_model
 from hangnet.models.state import HANGstate, canonical_inputs
-from hangnet.train.config import TrainConfig
-from hangnet.train.data import content_hash, soft_targets
-from hangnet.train.trainer import make_optimizer, make_schedule, set_threads
+from hangnet.training.config import TrainConfig
+from hangnet.training.data import content_hash, soft_targets
+from hangnet.training.trainer import make_optimizer, make_schedule, set_threads
 
 
 def state_net(ds: Dataset) -> HANGstate:

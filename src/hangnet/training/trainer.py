@@ -26,8 +26,8 @@ from hangnet.data.dataset import Dataset, config_difference
 from hangnet.errors import HangnetError
 from hangnet.models.files import save_model
 from hangnet.models.nets import build
-from hangnet.train.config import TrainConfig, native_bf16
-from hangnet.train.data import (
+from hangnet.training.config import TrainConfig, native_bf16
+from hangnet.training.data import (
     LoadedData,
     Split,
     batches,
@@ -38,7 +38,7 @@ from hangnet.train.data import (
     require_nonempty,
     soft_targets,
 )
-from hangnet.train.losses import (
+from hangnet.training.losses import (
     balanced_class_weights,
     l2_penalty,
     weighted_bce,

@@ -7,74 +7,88 @@ The device and thread count are *how* it runs, not *what*, and are left out.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
-
-import torch
+from dataclasses import asdict, dataclass, field, fields
+from typing import TYPE_CHECKING
 
 from hangnet.errors import HangnetError
-from hangnet.train.losses import L2_STRENGTH, REGRESSION_WEIGHTS
+
+if TYPE_CHECKING:  # torch is imported where a device is asked about, not to read a config
+    import torch
 
 TASKS = ("classification", "regression", "multi", "state")
 RECIPES = ("paper", "res")
+REGRESSION_WEIGHTS = (0.033, 0.033, 0.33)  # eq. 1: Z, which decides the label, counts 10x
+L2_STRENGTH = 0.001  # the paper's published code; its text says 0.01
+
+
+def option(default, help: str, flag: str | None = None):
+    """A field that is also a `hangnet train` option: `help` is its help text,
+    `flag` its switch pair where the default "--name/--no-name" reads badly."""
+    return field(default=default, metadata={"help": help, "flag": flag})
 
 
 @dataclass(frozen=True)
 class TrainConfig:
+    """Every setting of a training run. The fields made with `option` are
+    `hangnet train`'s options (cli.py builds them from here) and the keyword
+    options of `hangnet.train`."""
+
     task: str
-    epochs: int = 10  # paper, 4.1.1
-    batch_size: int = 32  # paper, 4.1.1
-    lr: float = 1e-4  # paper, 4.1.1 and 4.2.1
-    seed: int = 0
-    time_step: int | None = None  # regression: the frame whose CoM is predicted
+    epochs: int = option(10, "Epochs (paper 4.1.1)")
+    batch_size: int = option(32, "Batch size (paper 4.1.1)")
+    lr: float = option(1e-4, "Learning rate (paper 4.1.1 and 4.2.1)")
+    seed: int = option(0, "Weights and batch order seed")
+    time_step: int | None = option(None, "Regression: the frame whose CoM is predicted")
     loss_weights: tuple[float, float, float] = REGRESSION_WEIGHTS  # eq. 1
     # Classification: 0.001, the paper's published training code (its text says
     # 0.01, which stops learning: docs/models.md).
-    l2: float = 0.0
-    floor_loss_weight: float = 1.0  # multi: BCE weight beside the trajectory loss
-    trajectory_weight: float = 1.0  # multi: eq. 1's weight beside the BCE
+    l2: float = option(0.0, "L2 strength on the kernels (classification: 0.001)")
+    floor_loss_weight: float = option(1.0, "multi: the BCE's weight beside the trajectory loss")
+    trajectory_weight: float = option(1.0, "multi: eq. 1's weight beside the BCE")
     # multi: eq. 1 at t = 0 once more, with this weight beside the whole
     # trajectory's mean. The release frame is certain while later frames are
     # partly chance, whose errors would otherwise drown its own.
-    release_weight: float = 0.0
+    release_weight: float = option(0.0, "multi: extra weight of the t = 0 frame's error")
     # The network: None is the paper's for the task; "HANGres" with its width
     # and downsampling (models/nets.py).
-    architecture: str | None = None
-    width: int = 16
-    crop: int = 112  # HANGres: the garment's crop, in pixels of the image
-    downsample: int = 1
-    anchor: bool = False  # HANGres: the trajectory as offsets from the visible centroid
-    # Start from this model directory's weights (same architecture), not at random.
-    init: str | None = None
-    optimizer: str = "adam"  # the paper's Adam, or "adamw" (decoupled weight decay)
-    weight_decay: float = 0.0  # adamw only
+    architecture: str | None = option(None, "HANGres, or none: the paper's net for the task")
+    width: int = option(16, "HANGres: filters of its first stage")
+    crop: int = option(112, "HANGres: the garment's crop, in pixels of the image")
+    downsample: int = option(1, "HANGres: image pixels per input pixel")
+    anchor: bool = option(False, "HANGres: the trajectory as offsets from the visible centroid")
+    init: str | None = option(None, "Start from this model directory's weights (fine-tuning)")
+    optimizer: str = option("adam", "adam (the paper's) or adamw (decoupled weight decay)")
+    weight_decay: float = option(0.0, "adamw's weight decay")
     # "constant" (the paper), or "onecycle": the rate rises for the first 20 %
     # of the steps to `lr`, then falls along a cosine to nearly 0.
-    schedule: str = "constant"
+    schedule: str = option("constant", "constant (the paper's) or onecycle")
     # "balanced" (the paper: N / (2 N_c) per class), or "none": plain BCE,
     # whose probabilities are calibrated.
-    class_weights: str = "balanced"
+    class_weights: str = option("balanced", "balanced (the paper's) or none (calibrated)")
     # "off", or "on": flip each training image left to right at random, its
     # targets mirrored, and average each test image with its flip. Valid
     # only where the setup is mirror-symmetric as the camera sees it
     # (sim/symmetry.py); "auto" decides that from the dataset's config.
-    mirror: str = "off"
-    soft_labels: bool = False  # BCE against the dataset's p_floor_sim, not the label
+    mirror: str = option("off", "auto, on or off: flip images where the setup is symmetric")
+    soft_labels: bool = option(
+        False, "Train on p_floor_sim (needs hangnet resim)", "--soft-labels/--hard-labels"
+    )
     # Train on the first N training samples only (0: all), e.g. for a learning curve.
-    train_limit: int = 0
-    select: str = "last"  # "best_val": keep the epoch with the lowest validation loss
+    train_limit: int = option(0, "Train on the first N training samples only (0: all)")
+    select: str = option("last", "last, or best_val: keep the epoch of lowest validation loss")
     # NHWC: the same float32 arithmetic, 2-2.5x faster on the CPU (docs/models.md).
-    channels_last: bool = True
+    channels_last: bool = option(True, "NHWC memory layout (faster, same arithmetic)")
     # bfloat16 autocast for the forward pass (weights, loss and Adam stay float32):
     # 1.6-2.2x faster at the same validation accuracy where the processor does
     # bfloat16 itself (AMX or AVX-512 BF16, or a GPU), 9x slower where it must
     # emulate it (AVX2 only; docs/models.md). None: use it where it is native.
-    bf16: bool | None = None
+    bf16: bool | None = option(None, "bfloat16 autocast (default: where the processor has it)")
     # Images per forward/backward pass. Each batch's gradient is accumulated over
     # pieces of this size: the losses are means over the batch, so the update is
     # the batch's (up to float rounding). 0: 8 on the CPU, where a piece's
     # full-resolution activations then stay in cache (1.5-1.7x faster than 32 at
     # once, docs/models.md), and the whole batch on a GPU.
-    micro_batch: int = 0
+    micro_batch: int = option(0, "Images per pass, gradients summed (0: 8 on CPU, all on GPU)")
 
     @staticmethod
     def for_task(task: str, recipe: str = "paper", **overrides) -> TrainConfig:
@@ -88,19 +102,9 @@ class TrainConfig:
             raise HangnetError(f"unknown task {task!r}: use one of {', '.join(TASKS)}")
         if recipe not in RECIPES:
             raise HangnetError(f"unknown recipe {recipe!r}: use one of {', '.join(RECIPES)}")
-        defaults: dict = {"task": task}
-        if task == "regression":
-            defaults["time_step"] = 50  # the last frame: hanged or floor
-        if task == "classification":
-            defaults |= {"l2": L2_STRENGTH, "select": "best_val"}  # paper, 4.2.1
-        if task == "multi":
-            defaults["select"] = "best_val"
-        if task == "state":
-            defaults |= STATE_RECIPE
-        if recipe == "res":
-            if task != "multi":
-                raise HangnetError("--recipe res trains the multi task: use --task multi")
-            defaults |= RES_RECIPE
+        if recipe == "res" and task != "multi":
+            raise HangnetError("--recipe res trains the multi task: use --task multi")
+        defaults = {"task": task, **TASK_DEFAULTS[task], **(RES_RECIPE if recipe == "res" else {})}
         defaults |= {k: v for k, v in overrides.items() if v is not None}
         cfg = TrainConfig(**defaults)
         cfg.check()
@@ -172,6 +176,11 @@ class TrainConfig:
         return TrainConfig(**values)
 
 
+def recipe_dependent() -> set[str]:
+    """The fields whose default a task or a recipe sets (`for_task`)."""
+    return set().union(*TASK_DEFAULTS.values(), RES_RECIPE)
+
+
 # The "res" recipe (docs/models.md, "HANGres"): batch norm over whole batches
 # of 64 (so no micro-batches), AdamW with a one-cycle schedule, calibrated
 # plain BCE, mirrored images where the setup allows them.
@@ -207,6 +216,15 @@ STATE_RECIPE = {
 }
 
 
+# Each task's own settings, beside the fields' defaults.
+TASK_DEFAULTS = {
+    "regression": {"time_step": 50},  # the last frame: hanged or floor
+    "classification": {"l2": L2_STRENGTH, "select": "best_val"},  # paper, 4.2.1
+    "multi": {"select": "best_val"},
+    "state": STATE_RECIPE,
+}
+
+
 def native_bf16(device: str | torch.device) -> bool:
     """Whether `device` computes in bfloat16 natively, so that bf16 autocast pays.
 
@@ -214,6 +232,8 @@ def native_bf16(device: str | torch.device) -> bool:
     convolutions, 9x slower than float32 (measured: HANGres's training step,
     17 against 160 img/s on a 2-core AMD EPYC).
     """
+    import torch
+
     device = torch.device(device)
     if device.type == "cuda":
         return torch.cuda.is_bf16_supported()
