@@ -16,9 +16,9 @@ from toy_dataset import N_VERTICES, toy_batch, write_toy_dataset
 import hangnet.eval.crosscheck as crosscheck_module
 from hangnet.config import Config, config_from_dict, load_config
 from hangnet.data.dataset import DatasetWriter, dataset_attrs
+from hangnet.data.records import STATUS_FAILED, STATUS_OK, TrialBatch
 from hangnet.models.files import load_model
 from hangnet.sim.camera import Camera
-from hangnet.sim.trial import STATUS_FAILED, STATUS_OK, TrialBatch
 from hangnet.train.config import TrainConfig
 from hangnet.train.trainer import train, train_sweep
 

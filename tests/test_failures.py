@@ -8,9 +8,10 @@ from conftest import tiny_config
 from hangnet.config import ProtocolConfig
 from hangnet.data.dataset import Dataset
 from hangnet.data.generate import generate
+from hangnet.data.records import STATUS_FAILED, STATUS_OK
 from hangnet.data.split import NO_SPLIT, write_split
 from hangnet.errors import HangnetError
-from hangnet.sim.trial import STATUS_FAILED, STATUS_OK, Simulator, sample_seeds
+from hangnet.sim.trial import Simulator, sample_seeds
 
 N = 8
 

@@ -8,13 +8,13 @@ from conftest import tiny_config
 
 from hangnet.config import CameraConfig, Capsule, SceneConfig, preset
 from hangnet.data.dataset import Dataset, DatasetWriter, dataset_attrs
+from hangnet.data.records import STATUS_OK, TrialBatch
 from hangnet.data.split import split_indices, write_split
 from hangnet.errors import HangnetError
 from hangnet.models.files import load_model
 from hangnet.sim.camera import Camera
 from hangnet.sim.garment import build_garment
 from hangnet.sim.symmetry import canonical, image_mirror, scene_mirrors, trial_mirrors
-from hangnet.sim.trial import STATUS_OK, TrialBatch
 from hangnet.train.config import TrainConfig
 from hangnet.train.state import train_state
 

@@ -16,9 +16,9 @@ from conftest import tiny_config
 
 from hangnet.config import CameraConfig
 from hangnet.data.dataset import DatasetWriter, dataset_attrs
+from hangnet.data.records import STATUS_FAILED, STATUS_OK, TrialBatch
 from hangnet.data.split import write_split
 from hangnet.sim.camera import Camera
-from hangnet.sim.trial import STATUS_FAILED, STATUS_OK, TrialBatch
 
 N_FRAMES = 51
 N_VERTICES = 49

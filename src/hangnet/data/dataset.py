@@ -16,8 +16,8 @@ import numpy as np
 import zarr
 
 from hangnet.config import Config, config_from_dict
+from hangnet.data.records import STATUS_EMPTY, STATUS_FAILED, STATUS_OK, TrialBatch
 from hangnet.errors import HangnetError
-from hangnet.sim.trial import STATUS_EMPTY, STATUS_FAILED, STATUS_OK, TrialBatch
 
 FORMAT = 1
 

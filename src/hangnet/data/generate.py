@@ -19,7 +19,7 @@ import os
 import queue
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -34,7 +34,7 @@ from hangnet.errors import HangnetError
 from hangnet.sim.camera import Camera
 from hangnet.sim.garment import build_garment
 from hangnet.sim.solver import resolve_backend
-from hangnet.sim.trial import RestShapes, Simulator, TrialBatch, sample_seeds
+from hangnet.sim.trial import RestShapes, Simulator, sample_seeds
 
 
 @dataclass
@@ -104,7 +104,7 @@ class ShardWorker:
             if job.resim is not None:
                 outcomes = self._replicate(batch.released[:n], batch.seed[:n],
                                            batch.status[:n] == 1, job.resim)  # fmt: skip
-            batch = _take(batch, n)
+            batch = batch.head(n)
             if outcomes is None:
                 writer.write(start, batch)
             else:
@@ -190,10 +190,6 @@ def _init_process(cfg_json: str, device: str, compile: bool) -> None:
 
 def _call(method: str, *args):
     return getattr(_WORKER, method)(*args)
-
-
-def _take(batch: TrialBatch, n: int) -> TrialBatch:
-    return TrialBatch(**{f.name: getattr(batch, f.name)[:n] for f in fields(batch)})
 
 
 def _open_group(out: str):

@@ -13,8 +13,8 @@ import numpy as np
 import zarr
 
 from hangnet.data.dataset import Dataset
+from hangnet.data.records import STATUS_EMPTY, STATUS_OK
 from hangnet.errors import HangnetError
-from hangnet.sim.trial import STATUS_EMPTY, STATUS_OK
 
 TRAIN, VAL, TEST = 0, 1, 2
 NO_SPLIT = 255  # failed samples: kept on disk, never trained or evaluated on

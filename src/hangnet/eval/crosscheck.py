@@ -11,7 +11,6 @@ goal: Blender agreed with itself on 28 of 30 labels between quality 3 and 5.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import time
 from pathlib import Path
@@ -25,7 +24,8 @@ import torch  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from hangnet.config import Config  # noqa: E402
-from hangnet.sim.trial import STATUS_OK, TrialBatch, sample_seeds  # noqa: E402
+from hangnet.data.records import STATUS_OK, TrialBatch  # noqa: E402
+from hangnet.sim.trial import sample_seeds  # noqa: E402
 from hangnet.sim.world import World  # noqa: E402
 
 ENGINES = ("hangnet", "blender")
@@ -68,10 +68,8 @@ def run_blender(cfg: Config, seeds, workers: int, progress: bool) -> TrialBatch:
 
 
 def _concat(parts: list[TrialBatch]) -> TrialBatch:
-    # The dataclass's own fields only: a batch also carries extras (frames,
-    # the released shape for re-drops) that are set after it is made.
-    names = [f.name for f in dataclasses.fields(TrialBatch)]
-    batch = TrialBatch(**{k: np.concatenate([getattr(p, k) for p in parts]) for k in names})
+    """The parts' trials and their frames, in order."""
+    batch = TrialBatch.concat(parts)
     batch.frames = np.concatenate([p.frames for p in parts], axis=1)
     return batch
 

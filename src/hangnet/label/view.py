@@ -14,11 +14,11 @@ from functools import lru_cache
 import numpy as np
 
 from hangnet.data.dataset import Dataset
+from hangnet.data.records import STATUS_OK
 from hangnet.data.split import NO_SPLIT, SPLIT_NAMES
 from hangnet.label.images import colorbar_png, depth_png
 from hangnet.label.model import FloorProbability
 from hangnet.label.server import App, HttpError, Request, Response, int_arg
-from hangnet.sim.trial import STATUS_OK
 
 DEPTH_PATH = re.compile(r"^/api/depth/(\d+)\.png$")
 SPLIT_OF_CODE = {code: name for name, code in SPLIT_NAMES.items()} | {NO_SPLIT: "none"}

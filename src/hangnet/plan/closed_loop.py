@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hangnet.data.records import STATUS_OK
 from hangnet.errors import HangnetError
 from hangnet.plan.execute import hanged, placement_noise, simulate_releases
 from hangnet.plan.planners import (
@@ -31,7 +32,6 @@ from hangnet.plan.planners import (
     StatePlanner,
     check_count,
 )
-from hangnet.sim.trial import STATUS_OK
 
 CHUNK = 64
 RUN_FILE = "plan_run.json"

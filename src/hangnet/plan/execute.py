@@ -11,7 +11,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from hangnet.sim.trial import STATUS_FAILED, STATUS_OK, Simulator, label_floor
+from hangnet.data.records import STATUS_FAILED, STATUS_OK, label_floor
+from hangnet.sim.trial import Simulator
 
 # Independent of the streams that draw pins and re-drop noise.
 PLACEMENT_STREAM = 0x706C_616E

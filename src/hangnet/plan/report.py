@@ -19,7 +19,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from hangnet.plan.execute import STATUS_OK, simulate_releases  # noqa: E402
+from hangnet.data.records import STATUS_OK  # noqa: E402
+from hangnet.plan.execute import simulate_releases  # noqa: E402
 from hangnet.plan.planners import GRASP_GRID, best_release  # noqa: E402
 from hangnet.plan.region import ReleaseRegion, candidate_points, reachable  # noqa: E402
 

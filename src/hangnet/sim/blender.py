@@ -26,18 +26,11 @@ import numpy as np
 import torch
 
 from hangnet.config import Config
+from hangnet.data.records import STATUS_FAILED, STATUS_OK, TrialBatch, label_floor
 from hangnet.errors import HangnetError
 from hangnet.sim.camera import Camera
 from hangnet.sim.garment import build_garment
-from hangnet.sim.trial import (
-    STATUS_FAILED,
-    STATUS_OK,
-    TrialBatch,
-    _turn_about_z,
-    first_contact_lift,
-    label_floor,
-    sample_pins,
-)
+from hangnet.sim.trial import _turn_about_z, first_contact_lift, sample_pins
 from hangnet.sim.world import World
 
 WORKER = Path(__file__).with_name("blender_worker.py")

@@ -25,41 +25,13 @@ import numpy as np
 import torch
 
 from hangnet.config import Config, SceneConfig
+from hangnet.data.records import STATUS_FAILED, STATUS_OK, TrialBatch, label_floor
 from hangnet.errors import HangnetError
 from hangnet.sim import kernels
 from hangnet.sim.camera import Camera
 from hangnet.sim.garment import Garment, build_garment
 from hangnet.sim.solver import ClothState, Solver
 from hangnet.sim.world import World
-
-STATUS_EMPTY, STATUS_OK, STATUS_FAILED = 0, 1, 2
-
-
-@dataclass
-class TrialBatch:
-    """Everything the dataset stores for a batch of trials, as numpy arrays."""
-
-    depth_mm: np.ndarray  # uint16 [B, H, W]
-    com: np.ndarray  # float32 [B, T, 3]
-    floor: np.ndarray  # uint8 [B]
-    pin_vertex: np.ndarray  # int32 [B]
-    pin_xyz: np.ndarray  # float32 [B, 3]
-    pin_yaw_deg: np.ndarray  # float32 [B], the garment's turn about the vertical
-    seed: np.ndarray  # uint64 [B]
-    status: np.ndarray  # uint8 [B]
-    settle_s: np.ndarray  # float32 [B]
-    verts_release: np.ndarray  # float16 [B, V, 3]
-    verts_final: np.ndarray  # float16 [B, V, 3]
-
-
-def label_floor(com: np.ndarray, status: np.ndarray, threshold_m: float) -> np.ndarray:
-    """The paper's label (eq. 2): 1 where the final CoM is below the threshold.
-
-    Failed trials carry no label (0), and are excluded by their status.
-    """
-    floor = (com[:, -1, 2] < threshold_m).astype(np.uint8)
-    floor[status != STATUS_OK] = 0
-    return floor
 
 
 def sample_seeds(seed: int, indices: np.ndarray) -> np.ndarray:

@@ -1,0 +1,51 @@
+"""What a trial leaves behind: the record of a batch of trials, its status codes and its label.
+
+numpy only, so that reading a dataset (`hangnet info`, `show`, `view`,
+`split`) never imports the simulator's torch and Numba.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+# A sample's status: not yet written, simulated, or failed (diverged or never static).
+STATUS_EMPTY, STATUS_OK, STATUS_FAILED = 0, 1, 2
+
+
+@dataclass
+class TrialBatch:
+    """Everything the dataset stores for a batch of trials, as numpy arrays."""
+
+    depth_mm: np.ndarray  # uint16 [B, H, W]
+    com: np.ndarray  # float32 [B, T, 3]
+    floor: np.ndarray  # uint8 [B]
+    pin_vertex: np.ndarray  # int32 [B]
+    pin_xyz: np.ndarray  # float32 [B, 3]
+    pin_yaw_deg: np.ndarray  # float32 [B], the garment's turn about the vertical
+    seed: np.ndarray  # uint64 [B]
+    status: np.ndarray  # uint8 [B]
+    settle_s: np.ndarray  # float32 [B]
+    verts_release: np.ndarray  # float16 [B, V, 3]
+    verts_final: np.ndarray  # float16 [B, V, 3]
+
+    def head(self, n: int) -> TrialBatch:
+        """The first n trials, stored fields only (extras such as `frames` are not kept)."""
+        return TrialBatch(**{f.name: getattr(self, f.name)[:n] for f in fields(self)})
+
+    @staticmethod
+    def concat(parts: list[TrialBatch]) -> TrialBatch:
+        """The trials of `parts`, in order, stored fields only."""
+        names = [f.name for f in fields(TrialBatch)]
+        return TrialBatch(**{k: np.concatenate([getattr(p, k) for p in parts]) for k in names})
+
+
+def label_floor(com: np.ndarray, status: np.ndarray, threshold_m: float) -> np.ndarray:
+    """The paper's label (eq. 2): 1 where the final CoM is below the threshold.
+
+    Failed trials carry no label (0), and are excluded by their status.
+    """
+    floor = (com[:, -1, 2] < threshold_m).astype(np.uint8)
+    floor[status != STATUS_OK] = 0
+    return floor
