@@ -24,7 +24,9 @@ import torch
 
 from hangnet.config import Config, GenerationConfig
 from hangnet.data.dataset import DatasetWriter, dataset_attrs
-from hangnet.sim.trial import RestShapes, Simulator, sample_seeds
+from hangnet.sim.rest import RestShapes
+from hangnet.sim.sampling import sample_seeds
+from hangnet.sim.trial import Simulator
 
 BLENDER_PER_CORE = 1 / 1.43  # trials/s, the figure (Blender 5.0.1, quality 5)
 GOAL_PER_CORE = 50 / 2  # the goal: 50 trials/s on this 2-core machine

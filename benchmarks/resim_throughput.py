@@ -19,7 +19,8 @@ import torch
 
 from hangnet.config import preset
 from hangnet.sim.replicas import replicate_outcomes
-from hangnet.sim.trial import Simulator, sample_seeds
+from hangnet.sim.sampling import sample_seeds
+from hangnet.sim.trial import Simulator
 
 GOAL_S = 20 * 60
 SAMPLES, CORES = 15_000, 2

@@ -17,7 +17,7 @@ from conftest import tiny_config
 from hangnet.config import CameraConfig, Config, SceneConfig
 from hangnet.data.dataset import Dataset
 from hangnet.errors import HangnetError
-from hangnet.sim.trial import sample_seeds
+from hangnet.sim.sampling import sample_seeds
 
 
 def _blender_or_skip():

@@ -290,7 +290,7 @@ def pins_and_paths(seed: int, n: int, clearance: float):
     import numpy as np
     import torch
 
-    from hangnet.sim.trial import sample_pins, sample_seeds
+    from hangnet.sim.sampling import sample_pins, sample_seeds
     from hangnet.sim.world import World
 
     base = Config()
@@ -318,7 +318,7 @@ def test_pins_are_reachable_from_above_and_a_redraw_changes_only_its_own_trial()
 
 
 def test_a_pin_distribution_inside_the_hanger_is_refused_in_one_line():
-    from hangnet.sim.trial import sample_pins
+    from hangnet.sim.sampling import sample_pins
 
     cfg = config_from_dict(
         {"sampling": {"pin_mean": [0.0, 0.0, 1.0], "pin_std": [0, 0, 0], "pin_clearance_m": 0.02}}

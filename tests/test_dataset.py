@@ -261,13 +261,13 @@ def test_split_is_stratified_seeded_and_stored(reference, tmp_path):
 
 def test_cached_rest_shapes_are_keyed_by_the_solver_code(monkeypatch):
     """A hanging towel is chaotic: shapes cached by older kernels must not be reused."""
-    from hangnet.data import generate as gen
+    from hangnet.sim import rest
 
     cfg = tiny_config()
-    path = gen.rest_cache_path(cfg)
-    assert gen.rest_cache_path(cfg) == path
-    monkeypatch.setattr(gen, "_solver_code_digest", lambda: "another kernel")
-    assert gen.rest_cache_path(cfg) != path
+    path = rest.rest_cache_path(cfg)
+    assert rest.rest_cache_path(cfg) == path
+    monkeypatch.setattr(rest, "solver_code_digest", lambda: "another kernel")
+    assert rest.rest_cache_path(cfg) != path
 
 
 def test_the_depth_image_is_the_render_of_the_released_vertices(reference):

@@ -11,7 +11,8 @@ from hangnet.data.generate import generate
 from hangnet.data.records import STATUS_FAILED, STATUS_OK
 from hangnet.data.split import NO_SPLIT, write_split
 from hangnet.errors import HangnetError
-from hangnet.sim.trial import Simulator, sample_seeds
+from hangnet.sim.sampling import sample_seeds
+from hangnet.sim.trial import Simulator
 
 N = 8
 

@@ -17,8 +17,8 @@ import torch
 from hangnet.config import Box, Capsule, Config, Plane, SceneConfig
 from hangnet.sim.garment import build_garment
 from hangnet.sim.kernels import LANES
+from hangnet.sim.rest import first_contact_lift, first_contact_lift_torch
 from hangnet.sim.solver import ClothState, Solver
-from hangnet.sim.trial import _first_contact_lift_torch, first_contact_lift
 from hangnet.sim.world import World
 
 PAPER = Config()
@@ -95,7 +95,8 @@ def both_solvers(garment, substeps: int, scene=SCENE):
 def test_batches_that_settle_together_equal_batches_run_alone():
     """run_batches lets a batch's slow settlers share blocks with the next batches'
     garments; each garment keeps its own clock, so every array is as run alone."""
-    from hangnet.sim.trial import Simulator, sample_seeds
+    from hangnet.sim.sampling import sample_seeds
+    from hangnet.sim.trial import Simulator
 
     sim = Simulator(PAPER)
     batches = [(k, sample_seeds(11, np.arange(12 * k, 12 * k + 12))) for k in range(3)]
@@ -114,7 +115,8 @@ def test_the_torch_solver_runs_the_protocol_one_batch_at_a_time():
     independent, so each batch settles alone, and batches come back in order."""
     from conftest import tiny_config
 
-    from hangnet.sim.trial import Simulator, sample_seeds
+    from hangnet.sim.sampling import sample_seeds
+    from hangnet.sim.trial import Simulator
 
     cfg = tiny_config()
     torch_sim = Simulator(cfg, backend="torch")
@@ -263,7 +265,8 @@ def test_damping_matches_torch():
 
 def test_a_trials_arrays_do_not_depend_on_its_batch():
     """On the CPU a trial's result is its own: same arrays alone, in a wider batch, reversed."""
-    from hangnet.sim.trial import Simulator, sample_seeds
+    from hangnet.sim.sampling import sample_seeds
+    from hangnet.sim.trial import Simulator
 
     sim = Simulator(PAPER)
     seeds = sample_seeds(7, np.arange(2 * LANES))
@@ -299,7 +302,7 @@ def test_the_first_contact_sweep_matches_torch(scene):
     reach, step = thickness + edge + 0.01, 0.01
     max_lift = (world.top() + reach - shape[..., 2].amin(-1)).clamp_min(0.0)
     n_lifts = int(max_lift.max().item() / step) + 2
-    slow = _first_contact_lift_torch(shape, world, reach, step, max_lift, n_lifts)
+    slow = first_contact_lift_torch(shape, world, reach, step, max_lift, n_lifts)
     np.testing.assert_array_equal(fast, np.where(slow >= 0, slow, np.inf))
     touching = np.isfinite(fast)
     assert 0.2 < touching.mean() < 0.9 and (fast[touching] > 0.05).any()

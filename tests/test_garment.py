@@ -179,7 +179,8 @@ def test_a_mesh_garment_falls_freely_and_drapes_over_the_bar(backend, tmp_path):
 def test_a_mesh_garment_runs_whole_trials(tmp_path):
     """The paper's trial with a mesh garment: every trial settles and drops, and its
     label follows its final centre of mass (eq. 2)."""
-    from hangnet.sim.trial import Simulator, sample_seeds
+    from hangnet.sim.sampling import sample_seeds
+    from hangnet.sim.trial import Simulator
 
     verts, tris = triangulated_grid(7, 0.3)
     path = write_obj(tmp_path / "small.obj", verts, tris)

@@ -179,7 +179,8 @@ def paper_trials(request):
     """Random paper trials with every frame recorded: 200 on the fused kernels, 16 on
     torch (about 80 s on one core). Torch starts from the fused kernels' rest shapes,
     which the drop does not depend on: it tests the trial, not the cache."""
-    from hangnet.sim.trial import Simulator, sample_seeds
+    from hangnet.sim.sampling import sample_seeds
+    from hangnet.sim.trial import Simulator
 
     n = 200 if request.param == "fused" else 16
     cfg = PAPER.model_copy(
@@ -244,7 +245,8 @@ def test_paper_hang_rate_is_near_the_papers_27_percent():
     the rate must lie within 3.5 standard errors of that, counting both samples'
     errors: 27.3 % +- 7.4 points (about 20-35 %). The default engine hangs 22.5 %
     of 15,000 trials (docs/simulator.md): inside, but below the paper's."""
-    from hangnet.sim.trial import Simulator, sample_seeds
+    from hangnet.sim.sampling import sample_seeds
+    from hangnet.sim.trial import Simulator
 
     sim = Simulator(PAPER, compile=True)
     floors = []

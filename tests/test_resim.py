@@ -171,8 +171,9 @@ def test_the_early_stop_never_decides_a_drop_that_ends_hanged():
 
     from hangnet.config import preset
     from hangnet.sim.replicas import DECIDED_MARGIN_M, reachable_height
+    from hangnet.sim.sampling import sample_seeds
     from hangnet.sim.solver import ClothState
-    from hangnet.sim.trial import Simulator, sample_seeds
+    from hangnet.sim.trial import Simulator
 
     cfg = preset("paper")
     sim = Simulator(cfg)

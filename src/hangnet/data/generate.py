@@ -13,9 +13,6 @@ running the same command again finishes only the missing ones.
 from __future__ import annotations
 
 import errno
-import hashlib
-import json
-import os
 import queue
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -23,7 +20,6 @@ from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
 
-import numba
 import numpy as np
 import torch
 from tqdm import tqdm
@@ -33,8 +29,9 @@ from hangnet.data.dataset import Dataset, DatasetWriter, dataset_attrs
 from hangnet.errors import HangnetError
 from hangnet.sim.camera import Camera
 from hangnet.sim.garment import build_garment
-from hangnet.sim.solver import resolve_backend
-from hangnet.sim.trial import RestShapes, Simulator, sample_seeds
+from hangnet.sim.rest import RestShapes, load_rest, rest_cache_path, save_rest
+from hangnet.sim.sampling import sample_seeds
+from hangnet.sim.trial import Simulator
 
 
 @dataclass
@@ -118,7 +115,7 @@ class ShardWorker:
 
     def _simulator(self, rest) -> Simulator:
         if self.sim is None:
-            shapes, secs = _load_rest(rest) if isinstance(rest, str) else rest
+            shapes, secs = load_rest(rest) if isinstance(rest, str) else rest
             rest_shapes = RestShapes.from_arrays(shapes, secs, self.device)
             self.sim = Simulator(self.cfg, self.device, self.compile, rest_shapes=rest_shapes)
         return self.sim
@@ -311,45 +308,9 @@ def _collect(done, n: int, check):
 # --- rest-shape cache ----------------------------------------------------------
 
 
-# Bump when the rest-shape computation changes, so old caches are not reused.
-REST_SHAPES_VERSION = 2
-
-
-def _solver_code_digest() -> str:
-    """A digest of the code a rest shape comes from. A hanging towel is chaotic
-    (its fold is a broken symmetry), so a change of rounding alone moved
-    cached shapes by up to 12 cm; a stale cache would break determinism."""
-    sim = Path(__file__).resolve().parent.parent / "sim"
-    sources = ("garment.py", "kernels.py", "solver.py", "trial.py", "world.py")
-    return hashlib.sha256(b"".join((sim / name).read_bytes() for name in sources)).hexdigest()
-
-
-def rest_cache_path(cfg: Config, device: str = "cpu") -> Path:
-    """Rest shapes depend on the garment, material, solver and protocol only.
-
-    And on the code that computed them: the fused and torch solvers agree to
-    rounding only, and rounding decides the last bits of a dataset.
-    """
-    key = cfg.to_dict()
-    relevant = {k: key[k] for k in ("garment", "material", "solver", "protocol", "generation")}
-    relevant["gravity"] = key["scene"]["gravity"]
-    relevant["torch"] = torch.__version__
-    relevant["backend"] = resolve_backend("auto", device)
-    if relevant["backend"] == "fused":
-        relevant["numba"] = numba.__version__
-    relevant["algorithm"] = REST_SHAPES_VERSION
-    relevant["code"] = _solver_code_digest()
-    digest = hashlib.sha256(json.dumps(relevant, sort_keys=True).encode()).hexdigest()[:16]
-    root = Path(os.environ.get("HANGNET_CACHE", Path.home() / ".cache" / "hangnet"))
-    return root / f"rest-{digest}.npz"
-
-
-def _load_rest(path: str):
-    data = np.load(path)
-    return data["shapes"], data["settle_s"]
-
-
 def ensure_rest_shapes(cfg: Config, executor, progress: bool, device: str = "cpu") -> Path:
+    """The rest shapes' cache file for `cfg`, computed first by the executor's workers
+    (a group of pins each) if it is not there yet."""
     path = rest_cache_path(cfg, device)
     if path.exists():
         return path
@@ -361,11 +322,7 @@ def ensure_rest_shapes(cfg: Config, executor, progress: bool, device: str = "cpu
         parts.append(part)
         bar.update(len(part[0]))
     bar.close()
-    shapes, secs = RestShapes.assemble(garment, parts)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, shapes=shapes, settle_s=secs)
-    tmp.replace(path)  # atomic: a killed run never leaves half a cache
+    save_rest(path, *RestShapes.assemble(garment, parts))
     return path
 
 
@@ -465,7 +422,7 @@ def with_engine_version(cfg: Config) -> Config:
 
 def rest_argument(rest: Path, executor: str):
     """How workers get the rest shapes: a path on this machine, or the arrays for Ray."""
-    return str(rest) if executor == "local" else _load_rest(str(rest))
+    return str(rest) if executor == "local" else load_rest(str(rest))
 
 
 def make_executor(cfg, workers, device, compile, kind, address):

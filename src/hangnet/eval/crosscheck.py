@@ -25,7 +25,7 @@ from tqdm import tqdm  # noqa: E402
 
 from hangnet.config import Config  # noqa: E402
 from hangnet.data.records import STATUS_OK, TrialBatch  # noqa: E402
-from hangnet.sim.trial import sample_seeds  # noqa: E402
+from hangnet.sim.sampling import sample_seeds  # noqa: E402
 from hangnet.sim.world import World  # noqa: E402
 
 ENGINES = ("hangnet", "blender")
@@ -37,16 +37,17 @@ OFFSET_BINS = np.arange(0.0, 1.3, 0.1)  # |y| of the pin, m: the paper's spread 
 
 def run_hangnet(cfg: Config, seeds, workers: int, compile: bool, progress: bool) -> TrialBatch:
     """The default engine on `seeds`, with every frame kept, in batches of the config's size."""
-    from hangnet.data.generate import LocalExecutor, _load_rest, ensure_rest_shapes
-    from hangnet.sim.trial import RestShapes, Simulator
+    from hangnet.data.generate import LocalExecutor, ensure_rest_shapes
+    from hangnet.sim.rest import RestShapes
+    from hangnet.sim.trial import Simulator
 
     pool = LocalExecutor(cfg, workers, "cpu", compile)
     try:
-        shapes, secs = _load_rest(str(ensure_rest_shapes(cfg, pool, progress)))
+        rest = RestShapes.load(ensure_rest_shapes(cfg, pool, progress))
     finally:
         pool.shutdown()
     torch.set_num_threads(workers)
-    sim = Simulator(cfg, "cpu", compile, rest_shapes=RestShapes.from_arrays(shapes, secs, "cpu"))
+    sim = Simulator(cfg, "cpu", compile, rest_shapes=rest)
     size = cfg.generation.batch_size
     parts = []
     bar = tqdm(total=len(seeds), desc="hangnet trials", unit="trial", disable=not progress)

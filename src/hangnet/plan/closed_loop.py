@@ -105,7 +105,7 @@ def make_planners(run: PlanRun, cfg, sim, state, image) -> dict:
 
 def trial_grasps(sim, seeds: np.ndarray, grasp: str) -> np.ndarray:
     """Each trial's held vertex (the dataset's draw), or -1 where the planner chooses."""
-    from hangnet.sim.trial import sample_pins
+    from hangnet.sim.sampling import sample_pins
 
     if grasp == "choose":
         return np.full(len(seeds), -1, np.int64)
@@ -114,7 +114,7 @@ def trial_grasps(sim, seeds: np.ndarray, grasp: str) -> np.ndarray:
 
 def run_chunk(run: PlanRun, planner, sim, lo: int, hi: int) -> dict:
     """Plan, execute with placement noise and simulate trials lo..hi-1 for one planner."""
-    from hangnet.sim.trial import sample_seeds
+    from hangnet.sim.sampling import sample_seeds
 
     seeds = sample_seeds(run.seed, np.arange(lo, hi))
     choice = planner.choose(trial_grasps(sim, seeds, run.grasp), seeds)

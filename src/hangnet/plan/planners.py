@@ -127,7 +127,7 @@ class RandomPlanner(Planner):
     name = "random"
 
     def decide(self, vertex, seed):
-        from hangnet.sim.trial import sample_pins
+        from hangnet.sim.sampling import sample_pins
 
         drawn, xyz, _ = sample_pins(self.cfg, np.array([seed]), self.garment.n_vertices)
         return (int(drawn[0]) if vertex < 0 else vertex), xyz[0], float("nan"), 0

@@ -77,7 +77,7 @@ class ReleaseRegion:
 
 def reachable(cfg: Config, xyz: np.ndarray) -> np.ndarray:
     """bool [K]: the gripper can bring a garment down from above to each point."""
-    from hangnet.sim.trial import path_clearance
+    from hangnet.sim.sampling import path_clearance
     from hangnet.sim.world import World
 
     clearance = max(cfg.sampling.pin_clearance_m, 1e-6)

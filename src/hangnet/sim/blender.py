@@ -30,7 +30,8 @@ from hangnet.data.records import STATUS_FAILED, STATUS_OK, TrialBatch, label_flo
 from hangnet.errors import HangnetError
 from hangnet.sim.camera import Camera
 from hangnet.sim.garment import build_garment
-from hangnet.sim.trial import _turn_about_z, first_contact_lift, sample_pins
+from hangnet.sim.rest import first_contact_lift, lowering_frames, turn_about_z
+from hangnet.sim.sampling import sample_pins
 from hangnet.sim.world import World
 
 WORKER = Path(__file__).with_name("blender_worker.py")
@@ -143,7 +144,7 @@ class BlenderSimulator:
         """World positions of the raised hanging sheet, and frames of lowering to the pin."""
         p = self.cfg.protocol
         sheet = torch.tensor(hanging_sheet(self.rest, vertex), dtype=torch.float32)
-        sheet = _turn_about_z(sheet[None], torch.tensor([math.radians(yaw_deg)]))[0]
+        sheet = turn_about_z(sheet[None], torch.tensor([math.radians(yaw_deg)]))[0]
         at_pin = sheet + torch.tensor(xyz, dtype=torch.float32)
         # Blender's sheet sags and stretches as it settles: test a longer one.
         longer = at_pin.clone()
@@ -152,7 +153,8 @@ class BlenderSimulator:
             longer[None], self.world, self.cfg.material.thickness_m, self.garment.max_edge_length
         )[0]
         step = p.lower_speed_m_s * p.frame_dt_s
-        n_lower = int(math.floor(lift / step)) + 2 if math.isfinite(lift) else 1
+        # One frame more than the default engine's, for the longer sheet's sag.
+        n_lower = int(lowering_frames(lift, step)) + 1 if math.isfinite(lift) else 1
         start = at_pin.numpy().astype(np.float64)
         start[:, 2] += n_lower * step
         return start, n_lower

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import torch
 
-from hangnet.config import MaterialConfig
+from hangnet.config import Config, MaterialConfig
 from hangnet.sim.compiling import compile_dynamic
 from hangnet.sim.contact import Contacts
 from hangnet.sim.garment import Garment
@@ -295,6 +295,15 @@ class Solver:
             x.index_copy_(1, i, xi + (wi * scale) * d)
             x.index_copy_(1, j, xj - (wj * scale) * d)
         return x
+
+
+def make_solver(
+    cfg: Config, garment: Garment, world: World, held: bool, compile: bool, backend: str = "auto"
+) -> Solver:
+    """The solver for the free drop, or the one for a held garment."""
+    substeps = cfg.solver.held_substeps_per_frame if held else cfg.solver.substeps_per_frame
+    frame_dt = cfg.protocol.frame_dt_s
+    return Solver(garment, world, cfg.material, frame_dt, substeps, compile, backend=backend)
 
 
 def _hold_yaw(x, v, pivot, mass):

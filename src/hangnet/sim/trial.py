@@ -7,10 +7,11 @@ bring it, then held until it is static. A depth image is taken, the pin is
 released, and the centre of mass is recorded for `n_frames` frames.
 
 A garment hanging freely from a vertex has the same static shape wherever it
-is, so that shape is computed once per pin vertex (`RestShapes`). When the
-lowered garment would touch nothing on its way down, it arrives already static
-and needs no simulation before release; only trials that meet the hanger while
-being lowered are simulated from the height of first contact.
+is, so that shape is computed once per pin vertex (`RestShapes`, sim/rest.py).
+When the lowered garment would touch nothing on its way down, it arrives
+already static and needs no simulation before release; only trials that meet
+the hanger while being lowered are simulated from the height of first
+contact. The pins come from sim/sampling.py.
 """
 
 from __future__ import annotations
@@ -24,93 +25,15 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from hangnet.config import Config, SceneConfig
+from hangnet.config import Config
 from hangnet.data.records import STATUS_FAILED, STATUS_OK, TrialBatch, label_floor
-from hangnet.errors import HangnetError
 from hangnet.sim import kernels
 from hangnet.sim.camera import Camera
 from hangnet.sim.garment import Garment, build_garment
-from hangnet.sim.solver import ClothState, Solver
+from hangnet.sim.rest import RestShapes, first_contact_lift, lowering_frames
+from hangnet.sim.sampling import sample_pins
+from hangnet.sim.solver import ClothState, make_solver
 from hangnet.sim.world import World
-
-
-def sample_seeds(seed: int, indices: np.ndarray) -> np.ndarray:
-    """Per-sample seeds: sample i's randomness depends only on (seed, i)."""
-    return np.array(
-        [
-            np.random.SeedSequence(seed, spawn_key=(int(i),)).generate_state(1, np.uint64)[0]
-            for i in indices
-        ],
-        dtype=np.uint64,
-    )
-
-
-def sample_pins(cfg: Config, seeds: np.ndarray, n_vertices: int):
-    """Pin vertex, pin location and garment yaw (degrees) for each per-sample seed.
-
-    Each sample draws from its own generator, in this order: the vertex, the
-    location (again while its way down from above passes within
-    `pin_clearance_m` of a primitive), the yaw. So a redrawn location changes
-    that sample only.
-    """
-    allowed = (
-        np.arange(n_vertices)
-        if cfg.sampling.pin_vertices == "all"
-        else np.array(cfg.sampling.pin_vertices)
-    )
-    if allowed.max() >= n_vertices:
-        raise HangnetError(
-            f"sampling.pin_vertices names vertex {allowed.max()}, but the garment has {n_vertices}"
-        )
-    rngs = [np.random.default_rng(int(s)) for s in seeds]
-    vertex = np.array([allowed[rng.integers(len(allowed))] for rng in rngs], dtype=np.int64)
-    xyz = pin_locations(cfg, rngs)
-    half = cfg.sampling.yaw_range_deg / 2
-    yaw = np.array([rng.uniform(-half, half) for rng in rngs], dtype=np.float64)
-    return vertex, xyz, yaw
-
-
-MAX_PIN_DRAWS = 100
-PATH_STEP_M = 0.005  # spacing of the points tested along a gripper's way down
-
-
-def pin_locations(cfg: Config, rngs: list[np.random.Generator]) -> np.ndarray:
-    """One location per generator from N(pin_mean, pin_std), reachable from above.
-
-    The garment is brought down vertically in a pinch grip (see the module
-    doc), so the grip's whole way down, not just its end, must keep
-    `pin_clearance_m` from every primitive: a pin just under the bar would
-    drag the held vertex through it. A location that fails is drawn again.
-    """
-    s = cfg.sampling
-    xyz = np.array([rng.normal(s.pin_mean, s.pin_std) for rng in rngs], dtype=np.float64)
-    if s.pin_clearance_m == 0 or not len(rngs):
-        return xyz
-    world = World.from_config(cfg.scene)
-    for _ in range(MAX_PIN_DRAWS):
-        close = np.flatnonzero(path_clearance(world, xyz) < s.pin_clearance_m)
-        if not len(close):
-            return xyz
-        for k in close:
-            xyz[k] = rngs[k].normal(s.pin_mean, s.pin_std)
-    raise HangnetError(
-        f"{len(close)} pin locations stayed within sampling.pin_clearance_m = "
-        f"{s.pin_clearance_m} m of the scene after {MAX_PIN_DRAWS} draws: move "
-        "sampling.pin_mean away from the hanger, or lower pin_clearance_m"
-    )
-
-
-def path_clearance(world: World, xyz: np.ndarray) -> np.ndarray:
-    """Distance [K] from the scene of the vertical path from above down to each pin [K, 3].
-
-    Sampled every PATH_STEP_M from the pin up to the top of the scene, so it
-    is exact to within half a step. Above the top the distance only grows.
-    """
-    rise = max(world.top() - xyz[:, 2].min(), 0.0)
-    heights = np.arange(0.0, rise + 2 * PATH_STEP_M, PATH_STEP_M)
-    points = xyz[:, None, :] + heights[None, :, None] * np.array([0.0, 0.0, 1.0])  # [K, H, 3]
-    sd, _ = world.signed_distance(torch.as_tensor(points.transpose(2, 0, 1)))
-    return sd.numpy().min(1)
 
 
 class Simulator:
@@ -221,10 +144,7 @@ class Simulator:
         """
         p = self.cfg.protocol
         vertex, xyz, yaw = drawn or sample_pins(self.cfg, seeds, self.garment.n_vertices)
-        pins = torch.tensor(xyz, dtype=torch.float32, device=self.device)
-        shape = self.rest.shapes[torch.as_tensor(vertex, device=self.device)]
-        shape = _turn_about_z(shape, torch.tensor(np.radians(yaw), device=self.device))
-        shape = shape + pins[:, None]
+        shape, pins = self.rest.placed(vertex, xyz, yaw)
         pending = _Pending(
             batch_id, key, seeds, vertex, xyz, yaw, shape,
             self.rest.settle_s[vertex].astype(np.float64), self.rest.settled[vertex].copy(),
@@ -234,9 +154,7 @@ class Simulator:
         )
         touching = np.flatnonzero(np.isfinite(lift))
         if len(touching):
-            step = p.lower_speed_m_s * p.frame_dt_s
-            # Start above first contact, a whole number of frames of lowering away.
-            n_lower = np.floor(lift[touching] / step).astype(np.int64) + 1
+            n_lower = lowering_frames(lift[touching], p.lower_speed_m_s * p.frame_dt_s)
             settling.add(batch_id, touching, shape[touching], vertex[touching], pins[touching],
                          n_lower)  # fmt: skip
             pending.unsettled = len(touching)
@@ -403,13 +321,6 @@ class _Settling:
         self.age, self.owner = self.age[rows], self.owner[rows]
 
 
-def _turn_about_z(points: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
-    """Rotate points [B, V, 3] about the z axis by angle [B] (radians)."""
-    c, s = torch.cos(angle)[:, None].float(), torch.sin(angle)[:, None].float()
-    x, y = points[..., 0], points[..., 1]
-    return torch.stack([c * x - s * y, s * x + c * y, points[..., 2]], -1)
-
-
 class _PhaseClock:
     """`with clock("name"):` adds the block's wall time to timings["name"]."""
 
@@ -424,181 +335,5 @@ class _PhaseClock:
             self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t
 
 
-def make_solver(
-    cfg: Config, garment: Garment, world: World, held: bool, compile: bool, backend: str = "auto"
-) -> Solver:
-    """The solver for the free drop, or the one for a held garment."""
-    substeps = cfg.solver.held_substeps_per_frame if held else cfg.solver.substeps_per_frame
-    frame_dt = cfg.protocol.frame_dt_s
-    return Solver(garment, world, cfg.material, frame_dt, substeps, compile, backend=backend)
-
-
 def _half(x: torch.Tensor) -> np.ndarray:
     return torch.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0).cpu().numpy().astype(np.float16)
-
-
-def first_contact_lift(
-    shape: torch.Tensor, world: World, thickness: float, edge: float, step: float = 0.01
-):
-    """Highest lift (m) at which `shape` [B, V, 3], raised by it, is near any primitive.
-
-    Samples lifts from 0 up to where the garment clears the top of every
-    capsule and box, every `step` m. "Near" is conservative: within the cloth
-    thickness plus an edge length plus a step, so a miss here is a sure miss
-    for the cloth's edges and triangles on the whole way down. Returns inf for
-    garments that touch nothing.
-    """
-    lowest = shape[..., 2].amin(-1)
-    reach = thickness + edge + step
-    max_lift = (world.top() + reach - lowest).clamp_min(0.0)
-    n = int(max_lift.max().item() / step) + 2
-    if shape.device.type == "cpu":  # the same sweep as a kernel: 4.5 ms, not 0.75 s, for 256
-        best = kernels.first_contact_lifts(
-            np.ascontiguousarray(shape.numpy(), dtype=np.float32),
-            kernels.Scene.pack(world, thickness, 0.0),
-            np.float32(reach),
-            np.float32(step),
-            max_lift.numpy().astype(np.float32),
-            n,
-        )
-    else:
-        best = _first_contact_lift_torch(shape, world, reach, step, max_lift, n)
-    best = best.astype(np.float64)
-    return np.where(best >= 0, best, math.inf)
-
-
-def _first_contact_lift_torch(shape, world, reach, step, max_lift, n):
-    """first_contact_lift's sweep on any device: every lift tested, 16 at a time.
-
-    Returns the highest near lift per trial [B] as numpy, -inf where none is.
-    """
-    lifts = torch.arange(n, device=shape.device, dtype=shape.dtype) * step
-    best = torch.full((shape.shape[0],), -math.inf, device=shape.device)
-    for chunk in torch.split(torch.arange(n, device=shape.device), 16):
-        pts = (
-            shape[:, None]
-            + torch.stack([torch.zeros_like(lifts[chunk])] * 2 + [lifts[chunk]], -1)[None, :, None]
-        )
-        sd, _ = world.signed_distance(pts.permute(3, 0, 1, 2))  # [B, K, V]
-        near = (sd.amin(-1) < reach) & (lifts[chunk] <= max_lift[:, None])
-        best = torch.maximum(best, torch.where(near, lifts[chunk], -math.inf).amax(-1))
-    return best.cpu().numpy()
-
-
-@dataclass
-class RestShapes:
-    """Free-hanging static shape of the garment for every pin vertex, pin at the origin."""
-
-    shapes: torch.Tensor  # [V, V, 3]
-    settle_s: np.ndarray  # [V] seconds to reach the static state (inf: never)
-
-    @property
-    def settled(self) -> np.ndarray:
-        return np.isfinite(self.settle_s)
-
-    @staticmethod
-    def representatives(garment: Garment) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Pin vertices that need simulating, and how every vertex maps onto one.
-
-        A symmetry of the garment maps its free-hanging shapes onto each other,
-        so only one vertex per symmetry orbit is simulated (66 of a 21 x 21
-        square towel's 441). Returns (representatives, for each vertex the
-        symmetry index g and its representative u = g(v)).
-        """
-        n = garment.n_vertices
-        if garment.symmetries is None:
-            return np.arange(n), np.zeros(n, dtype=np.int64), np.arange(n)
-        perms = garment.symmetries[0].cpu().numpy()  # [G, V]
-        which = perms.argmin(axis=0)  # the symmetry taking v to its smallest image
-        rep_of = perms[which, np.arange(n)]
-        return np.unique(rep_of), which, rep_of
-
-    @staticmethod
-    def groups(cfg: Config, garment: Garment) -> list[np.ndarray]:
-        """Representative pins in fixed groups of one batch: each group is reproducible."""
-        reps = RestShapes.representatives(garment)[0]
-        # Small fixed groups, so that several workers share the work; the size
-        # must not depend on the worker count.
-        size = min(cfg.generation.batch_size, 32)
-        return [reps[s : s + size] for s in range(0, len(reps), size)]
-
-    @staticmethod
-    def assemble(garment: Garment, parts) -> tuple[np.ndarray, np.ndarray]:
-        """Shapes [V, V, 3] and settle times [V] for every pin vertex.
-
-        `parts` are (rows, shapes, secs) results of `compute_group` for the
-        representatives, in any order. If u = g(v), the garment pinned at v is
-        the one pinned at u seen through g: S_v[k] = T_g^-1 S_u[g(k)], with
-        T_g the XY isometry.
-        """
-        parts = list(parts)
-        rows = np.concatenate([p[0] for p in parts])
-        shapes = np.concatenate([p[1] for p in parts])
-        secs = np.concatenate([p[2] for p in parts])
-        _, which, rep_of = RestShapes.representatives(garment)
-        slot = {int(u): k for k, u in enumerate(rows)}
-        idx = np.array([slot[int(u)] for u in rep_of])
-        if garment.symmetries is None:
-            return shapes[idx], secs[idx]
-        perms = garment.symmetries[0].cpu().numpy()
-        isos = garment.symmetries[1].cpu().numpy()
-        out = np.empty((len(rep_of), shapes.shape[1], 3), dtype=np.float32)
-        for v in range(len(rep_of)):
-            g = which[v]
-            s = shapes[idx[v]][perms[g]]
-            # Row vectors and an orthogonal T: (T^-1 x)^T = x^T T.
-            out[v, :, :2] = s[:, :2] @ isos[g]
-            out[v, :, 2] = s[:, 2]
-        return out, secs[idx]
-
-    @staticmethod
-    def compute_group(
-        cfg: Config,
-        rows: np.ndarray,
-        device: str = "cpu",
-        compile: bool = False,
-        backend: str = "auto",
-    ):
-        """Hang the flat garment from each vertex in `rows` in empty space until static.
-
-        Returns (shapes [R, V, 3] as numpy, settle seconds [R], inf where the
-        garment never became static within the cap).
-        """
-        garment = build_garment(cfg.garment, cfg.material).to(device)
-        empty = World.from_config(SceneConfig(primitives=[], gravity=cfg.scene.gravity))
-        solver = make_solver(cfg, garment, empty, True, compile, backend)
-        p = cfg.protocol
-        rows_t = torch.as_tensor(rows, device=device)
-        state = ClothState.from_positions(
-            garment.rest_positions[None] - garment.rest_positions[rows_t][:, None]
-        )
-        pin = solver.pin(rows_t, torch.zeros(len(rows), 3, device=device))
-        shapes = state.positions().clone()
-        secs = np.full(len(rows), math.inf)
-        for frame in range(int(math.ceil(p.settle_max_s / p.frame_dt_s))):
-            speed = solver.step_frame(state, pin, p.pinned_damping_per_s).cpu().numpy()
-            new = (speed < p.settle_speed_m_s) & ~np.isfinite(secs)
-            if new.any():
-                idx = np.flatnonzero(new)
-                shapes[idx] = state.positions()[idx]
-                secs[idx] = (frame + 1) * p.frame_dt_s
-            if np.isfinite(secs).all():
-                break
-        unsettled = np.flatnonzero(~np.isfinite(secs))
-        shapes[unsettled] = state.positions()[unsettled]
-        return shapes.cpu().numpy(), secs
-
-    @staticmethod
-    def compute(
-        cfg: Config, device: str = "cpu", compile: bool = False, backend: str = "auto"
-    ) -> RestShapes:
-        garment = build_garment(cfg.garment, cfg.material)
-        parts = (
-            (rows, *RestShapes.compute_group(cfg, rows, device, compile, backend))
-            for rows in RestShapes.groups(cfg, garment)
-        )
-        return RestShapes.from_arrays(*RestShapes.assemble(garment, parts), device)
-
-    @staticmethod
-    def from_arrays(shapes: np.ndarray, settle_s: np.ndarray, device: str = "cpu") -> RestShapes:
-        return RestShapes(torch.as_tensor(shapes, device=device), np.asarray(settle_s))

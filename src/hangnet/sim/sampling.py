@@ -1,0 +1,94 @@
+"""A trial's random draws: its seed, its pin vertex, its pin location and its yaw.
+
+Sample i's randomness depends only on (dataset seed, i), so a dataset is the
+same whatever its batches or workers, and a pin location is drawn again only
+while the gripper's vertical way down to it passes too close to the scene.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from hangnet.config import Config
+from hangnet.errors import HangnetError
+from hangnet.sim.world import World
+
+
+def sample_seeds(seed: int, indices: np.ndarray) -> np.ndarray:
+    """Per-sample seeds: sample i's randomness depends only on (seed, i)."""
+    return np.array(
+        [
+            np.random.SeedSequence(seed, spawn_key=(int(i),)).generate_state(1, np.uint64)[0]
+            for i in indices
+        ],
+        dtype=np.uint64,
+    )
+
+
+def sample_pins(cfg: Config, seeds: np.ndarray, n_vertices: int):
+    """Pin vertex, pin location and garment yaw (degrees) for each per-sample seed.
+
+    Each sample draws from its own generator, in this order: the vertex, the
+    location (again while its way down from above passes within
+    `pin_clearance_m` of a primitive), the yaw. So a redrawn location changes
+    that sample only.
+    """
+    allowed = (
+        np.arange(n_vertices)
+        if cfg.sampling.pin_vertices == "all"
+        else np.array(cfg.sampling.pin_vertices)
+    )
+    if allowed.max() >= n_vertices:
+        raise HangnetError(
+            f"sampling.pin_vertices names vertex {allowed.max()}, but the garment has {n_vertices}"
+        )
+    rngs = [np.random.default_rng(int(s)) for s in seeds]
+    vertex = np.array([allowed[rng.integers(len(allowed))] for rng in rngs], dtype=np.int64)
+    xyz = pin_locations(cfg, rngs)
+    half = cfg.sampling.yaw_range_deg / 2
+    yaw = np.array([rng.uniform(-half, half) for rng in rngs], dtype=np.float64)
+    return vertex, xyz, yaw
+
+
+MAX_PIN_DRAWS = 100
+PATH_STEP_M = 0.005  # spacing of the points tested along a gripper's way down
+
+
+def pin_locations(cfg: Config, rngs: list[np.random.Generator]) -> np.ndarray:
+    """One location per generator from N(pin_mean, pin_std), reachable from above.
+
+    The garment is brought down vertically in a pinch grip (sim/trial.py),
+    so the grip's whole way down, not just its end, must keep
+    `pin_clearance_m` from every primitive: a pin just under the bar would
+    drag the held vertex through it. A location that fails is drawn again.
+    """
+    s = cfg.sampling
+    xyz = np.array([rng.normal(s.pin_mean, s.pin_std) for rng in rngs], dtype=np.float64)
+    if s.pin_clearance_m == 0 or not len(rngs):
+        return xyz
+    world = World.from_config(cfg.scene)
+    for _ in range(MAX_PIN_DRAWS):
+        close = np.flatnonzero(path_clearance(world, xyz) < s.pin_clearance_m)
+        if not len(close):
+            return xyz
+        for k in close:
+            xyz[k] = rngs[k].normal(s.pin_mean, s.pin_std)
+    raise HangnetError(
+        f"{len(close)} pin locations stayed within sampling.pin_clearance_m = "
+        f"{s.pin_clearance_m} m of the scene after {MAX_PIN_DRAWS} draws: move "
+        "sampling.pin_mean away from the hanger, or lower pin_clearance_m"
+    )
+
+
+def path_clearance(world: World, xyz: np.ndarray) -> np.ndarray:
+    """Distance [K] from the scene of the vertical path from above down to each pin [K, 3].
+
+    Sampled every PATH_STEP_M from the pin up to the top of the scene, so it
+    is exact to within half a step. Above the top the distance only grows.
+    """
+    rise = max(world.top() - xyz[:, 2].min(), 0.0)
+    heights = np.arange(0.0, rise + 2 * PATH_STEP_M, PATH_STEP_M)
+    points = xyz[:, None, :] + heights[None, :, None] * np.array([0.0, 0.0, 1.0])  # [K, H, 3]
+    sd, _ = world.signed_distance(torch.as_tensor(points.transpose(2, 0, 1)))
+    return sd.numpy().min(1)
