@@ -282,8 +282,7 @@ def fake_engines(monkeypatch, tmp_path):
     """
     runs = {}
     monkeypatch.setattr("hangnet.sim.blender.blender_version", lambda python=None: "5.0.1")
-    monkeypatch.setattr(crosscheck_module, "run_hangnet", lambda cfg, seeds, *a: runs["hangnet"])
-    monkeypatch.setattr(crosscheck_module, "run_blender", lambda cfg, seeds, *a: runs["blender"])
+    monkeypatch.setattr(crosscheck_module, "run_engine", lambda cfg, name, *a: runs[name])
     tiny = tmp_path / "tiny.yaml"
     tiny_config().save(tiny)
     return runs, ["crosscheck", "--config", tiny, "--n", 4, "--out", tmp_path / "cc"]

@@ -10,8 +10,9 @@ import pytest
 import torch
 
 from hangnet.config import Config, GarmentConfig, MaterialConfig, SceneConfig
+from hangnet.sim.engine import BACKENDS
 from hangnet.sim.garment import build_garment
-from hangnet.sim.solver import BACKENDS, ClothState, Solver
+from hangnet.sim.solver import ClothState, Solver
 from hangnet.sim.world import World
 
 PAPER = Config()

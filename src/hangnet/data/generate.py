@@ -28,10 +28,10 @@ from hangnet.config import Config
 from hangnet.data.dataset import Dataset, DatasetWriter, dataset_attrs
 from hangnet.errors import HangnetError
 from hangnet.sim.camera import Camera
+from hangnet.sim.engine import Engine, check_device, make_engine
 from hangnet.sim.garment import build_garment
 from hangnet.sim.rest import RestShapes, load_rest, rest_cache_path, save_rest
 from hangnet.sim.sampling import sample_seeds
-from hangnet.sim.trial import Simulator
 
 
 @dataclass
@@ -78,7 +78,7 @@ class ShardWorker:
         self.cfg = Config.model_validate_json(cfg_json)
         self.device = device
         self.compile = compile
-        self.sim: Simulator | None = None
+        self.sim: Engine | None = None
 
     def rest_group(self, rows: np.ndarray):
         shapes, secs = RestShapes.compute_group(self.cfg, rows, self.device, self.compile)
@@ -113,11 +113,15 @@ class ShardWorker:
         for counts in self.shards(out, tasks, rest, job):
             done.put(counts)
 
-    def _simulator(self, rest) -> Simulator:
+    def _engine(self, rest) -> Engine:
+        """The config's engine, made once; `rest` (hangnet's engine only) is the rest
+        shapes' cache path or its arrays (`rest_argument`)."""
         if self.sim is None:
-            shapes, secs = load_rest(rest) if isinstance(rest, str) else rest
-            rest_shapes = RestShapes.from_arrays(shapes, secs, self.device)
-            self.sim = Simulator(self.cfg, self.device, self.compile, rest_shapes=rest_shapes)
+            rest_shapes = None
+            if rest is not None:
+                shapes, secs = load_rest(rest) if isinstance(rest, str) else rest
+                rest_shapes = RestShapes.from_arrays(shapes, secs, self.device)
+            self.sim = make_engine(self.cfg, self.device, self.compile, rest_shapes=rest_shapes)
         return self.sim
 
     def _shard_seeds(self, shards):
@@ -125,21 +129,13 @@ class ShardWorker:
         so that every shard runs the same kernels."""
         for shard in shards:
             seeds = sample_seeds(self.cfg.seed, np.arange(*shard))
-            if self.cfg.engine.name == "hangnet" and not self.sim.trials_are_independent:
+            if not self.sim.trials_are_independent:
                 seeds = np.resize(seeds, self.cfg.generation.batch_size)
             yield shard, seeds
 
     def _simulate(self, shards, rest):
         """(shard, TrialBatch) for each shard, in the order they finish."""
-        if self.cfg.engine.name == "blender":
-            from hangnet.sim.blender import BlenderSimulator
-
-            self.sim = self.sim or BlenderSimulator(self.cfg)
-            seeds = ((shard, sample_seeds(self.cfg.seed, np.arange(*shard))) for shard in shards)
-            yield from ((shard, self.sim.run(s)) for shard, s in seeds)  # trial by trial
-            return
-        sim = self._simulator(rest)
-        yield from sim.run_batches(self._shard_seeds(shards))
+        yield from self._engine(rest).run_batches(self._shard_seeds(shards))
 
     def _replicate(self, released, seeds, ok, spec):
         from hangnet.sim.replicas import replicate_outcomes
@@ -151,7 +147,7 @@ class ShardWorker:
         """Re-run each shard's trials up to the release, check them, and drop copies."""
         from hangnet.data.resim import check_release, selected
 
-        sim = self._simulator(rest)
+        sim = self._engine(rest)  # hangnet's: --resim needs it
         group = writer.group
         ds = Dataset(writer.path)
         for pending in sim.settle_batches(self._shard_seeds(shards)):
@@ -355,8 +351,7 @@ def generate(
         raise HangnetError(f"--n must be positive (got {n})")
     if workers <= 0:
         raise HangnetError(f"--workers must be positive (got {workers})")
-    if device == "cuda" and not torch.cuda.is_available():
-        raise HangnetError("--device cuda: no CUDA device is available here; use --device cpu")
+    check_device(device)
     out = str(out)
     t0 = time.perf_counter()
     cfg = with_engine_version(cfg)

@@ -35,37 +35,36 @@ OFFSET_BINS = np.arange(0.0, 1.3, 0.1)  # |y| of the pin, m: the paper's spread 
 # --- running both engines --------------------------------------------------------
 
 
-def run_hangnet(cfg: Config, seeds, workers: int, compile: bool, progress: bool) -> TrialBatch:
-    """The default engine on `seeds`, with every frame kept, in batches of the config's size."""
-    from hangnet.data.generate import LocalExecutor, ensure_rest_shapes
-    from hangnet.sim.rest import RestShapes
-    from hangnet.sim.trial import Simulator
+def run_engine(cfg: Config, name: str, seeds, workers: int, compile: bool, progress: bool):
+    """Engine `name` on `seeds`, with every frame kept, in batches of the config's size.
 
-    pool = LocalExecutor(cfg, workers, "cpu", compile)
-    try:
-        rest = RestShapes.load(ensure_rest_shapes(cfg, pool, progress))
-    finally:
-        pool.shutdown()
-    torch.set_num_threads(workers)
-    sim = Simulator(cfg, "cpu", compile, rest_shapes=rest)
+    hangnet's engine takes its rest shapes from the cache (computed first, by
+    `workers` processes, if missing) and runs on `workers` threads; Blender
+    runs `workers` processes.
+    """
+    from hangnet.sim.engine import make_engine
+    from hangnet.sim.rest import RestShapes
+
+    cfg = _with_engine(cfg, name)
+    rest = None
+    if name == "hangnet":
+        from hangnet.data.generate import LocalExecutor, ensure_rest_shapes
+
+        pool = LocalExecutor(cfg, workers, "cpu", compile)
+        try:
+            rest = RestShapes.load(ensure_rest_shapes(cfg, pool, progress))
+        finally:
+            pool.shutdown()
+        torch.set_num_threads(workers)
+    engine = make_engine(cfg, "cpu", compile, rest_shapes=rest, workers=workers)
     size = cfg.generation.batch_size
-    parts = []
-    bar = tqdm(total=len(seeds), desc="hangnet trials", unit="trial", disable=not progress)
-    for k in range(0, len(seeds), size):
-        parts.append(sim.run(seeds[k : k + size], record_frames=True))
-        bar.update(len(seeds[k : k + size]))
+    bar = tqdm(total=len(seeds), desc=f"{name} trials", unit="trial", disable=not progress)
+    parts = [
+        engine.run(seeds[k : k + size], record_frames=True, on_done=bar.update)
+        for k in range(0, len(seeds), size)
+    ]
     bar.close()
     return _concat(parts)
-
-
-def run_blender(cfg: Config, seeds, workers: int, progress: bool) -> TrialBatch:
-    from hangnet.sim.blender import BlenderSimulator
-
-    sim = BlenderSimulator(cfg)
-    bar = tqdm(total=len(seeds), desc="blender trials", unit="trial", disable=not progress)
-    batch = sim.run(seeds, record_frames=True, workers=workers, on_done=bar.update)
-    bar.close()
-    return batch
 
 
 def _concat(parts: list[TrialBatch]) -> TrialBatch:
@@ -320,17 +319,14 @@ def crosscheck(
         raise HangnetError(f"--n must be positive (got {n})")
     if workers <= 0:
         raise HangnetError(f"--workers must be positive (got {workers})")
-    cfg = with_engine_version(cfg.model_copy(update={"engine": _blender_engine(cfg)}))
+    cfg = with_engine_version(_with_engine(cfg, "blender"))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     seeds = sample_seeds(cfg.seed, np.arange(n))
     runs, wall = {}, {}
     for name in ENGINES:
         t0 = time.perf_counter()
-        if name == "hangnet":
-            runs[name] = run_hangnet(cfg, seeds, workers, compile, progress)
-        else:
-            runs[name] = run_blender(cfg, seeds, workers, progress)
+        runs[name] = run_engine(cfg, name, seeds, workers, compile, progress)
         wall[name] = time.perf_counter() - t0
     summary = compare(cfg, runs)
     summary["wall_s"] = wall
@@ -344,5 +340,6 @@ def crosscheck(
     return summary
 
 
-def _blender_engine(cfg: Config):
-    return cfg.engine.model_copy(update={"name": "blender"})
+def _with_engine(cfg: Config, name: str) -> Config:
+    """The config with `engine.name` set to `name`, the rest of `engine` kept."""
+    return cfg.model_copy(update={"engine": cfg.engine.model_copy(update={"name": name})})

@@ -1,4 +1,4 @@
-"""Blender's cloth as a second engine behind the same trial interface.
+"""Blender's cloth as a second engine behind the same trial interface (sim/engine.py).
 
 `BlenderSimulator(cfg).run(seeds)` returns the same `TrialBatch` as
 `hangnet.sim.trial.Simulator`, from the same sampled pins (vertex, location,
@@ -130,11 +130,16 @@ def garment_faces(cfg: Config, triangles: np.ndarray) -> list[list[int]]:
 
 
 class BlenderSimulator:
-    """Runs trials in Blender's cloth; the same `run` as `trial.Simulator`."""
+    """Runs trials in Blender's cloth, in `workers` Blender processes at once: an `Engine`
+    (sim/engine.py), as `trial.Simulator` is."""
 
-    def __init__(self, cfg: Config, python: str | None = None):
+    # Each trial runs on its own in Blender, so its arrays do not depend on its batch.
+    trials_are_independent = True
+
+    def __init__(self, cfg: Config, python: str | None = None, workers: int = 1):
         self.cfg = cfg
         self.python = python or blender_python()
+        self.workers = workers
         self.garment = build_garment(cfg.garment, cfg.material)
         self.world = World.from_config(cfg.scene)
         self.camera = Camera.from_config(cfg.camera)
@@ -192,16 +197,16 @@ class BlenderSimulator:
         }
 
     def run(
-        self, seeds: np.ndarray, record_frames: bool = False, timings=None, workers=1, on_done=None
+        self, seeds: np.ndarray, record_frames: bool = False, timings=None, on_done=None
     ) -> TrialBatch:
         """One trial per seed, from the same sampled pins as the default engine.
 
-        `workers` Blender processes share the trials; `on_done(k)` is called
-        as each group of k trials finishes (for a progress bar).
+        The `workers` Blender processes share the trials; `on_done(k)` is
+        called as each group of k trials finishes (for a progress bar).
         """
         t0 = time.perf_counter()
         vertex, xyz, yaw = sample_pins(self.cfg, seeds, self.garment.n_vertices)
-        results = self.simulate(self.trials(vertex, xyz, yaw), workers, on_done)
+        results = self.simulate(self.trials(vertex, xyz, yaw), self.workers, on_done)
         batch = self._batch(results, seeds, vertex, xyz, yaw)
         if record_frames:
             batch.frames = np.stack([r["frames"] for r in results], 1)  # [T, B, V, 3]
@@ -209,6 +214,11 @@ class BlenderSimulator:
         if timings is not None:  # Blender runs the phases in one process: one figure
             timings["blender"] = timings.get("blender", 0.0) + time.perf_counter() - t0
         return batch
+
+    def run_batches(self, batches, record_frames: bool = False, timings=None):
+        """`run` on each (key, seeds) of `batches` in turn; yields (key, TrialBatch)."""
+        for key, seeds in batches:
+            yield key, self.run(seeds, record_frames, timings)
 
     def drop(self, positions: np.ndarray, n_frames: int) -> np.ndarray:
         """Free drops, no pin: positions [B, V, 3] -> frames [B, n_frames, V, 3] (NaN: failed)."""

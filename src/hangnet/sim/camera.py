@@ -17,6 +17,7 @@ import torch
 
 from hangnet.config import CameraConfig
 from hangnet.sim import kernels
+from hangnet.sim.engine import uses_kernels
 from hangnet.sim.world import World
 
 
@@ -94,7 +95,7 @@ class Camera:
     def garment_depth(self, points: torch.Tensor, triangles: torch.Tensor) -> torch.Tensor:
         """Z-buffer depth [B, H, W] of triangle meshes with vertices [B, V, 3]; inf = empty."""
         u, v, z = self.project(points)
-        if points.device.type == "cpu":  # the same z-buffer as a kernel, 10x faster
+        if uses_kernels(points.device.type):  # the same z-buffer as a kernel, 10x faster
             zbuf = kernels.rasterise(
                 *(np.ascontiguousarray(a.numpy(), dtype=np.float32) for a in (u, v, z)),
                 np.ascontiguousarray(triangles.numpy(), dtype=np.int64),

@@ -24,8 +24,9 @@ import torch
 
 from hangnet.config import Config, SceneConfig
 from hangnet.sim import kernels
+from hangnet.sim.engine import resolve_backend, uses_kernels
 from hangnet.sim.garment import Garment, build_garment
-from hangnet.sim.solver import ClothState, make_solver, resolve_backend
+from hangnet.sim.solver import ClothState, make_solver
 from hangnet.sim.world import World
 
 
@@ -193,7 +194,7 @@ def first_contact_lift(
     reach = thickness + edge + step
     max_lift = (world.top() + reach - lowest).clamp_min(0.0)
     n = int(max_lift.max().item() / step) + 2
-    if shape.device.type == "cpu":  # the same sweep as a kernel: 4.5 ms, not 0.75 s, for 256
+    if uses_kernels(shape.device.type):  # the same sweep as a kernel: 4.5 ms, not 0.75 s, for 256
         best = kernels.first_contact_lifts(
             np.ascontiguousarray(shape.numpy(), dtype=np.float32),
             kernels.Scene.pack(world, thickness, 0.0),

@@ -27,28 +27,10 @@ import torch
 from hangnet.config import Config, MaterialConfig
 from hangnet.sim.compiling import compile_dynamic
 from hangnet.sim.contact import Contacts
+from hangnet.sim.engine import resolve_backend
 from hangnet.sim.garment import Garment
 from hangnet.sim.kernels import FusedSolver
 from hangnet.sim.world import World
-
-BACKENDS = ("fused", "torch")
-
-
-def resolve_backend(backend: str, device: str) -> str:
-    """The solver code that runs: "auto" is "fused" on the CPU and "torch" elsewhere.
-
-    "fused": the Numba kernels of sim/kernels.py, a whole frame per call (on
-    the CPU 5-6x faster than compiled torch, end to end). "torch": tensor
-    operations, the readable reference and the GPU path. They agree to float
-    rounding.
-    """
-    if backend == "auto":
-        return "fused" if device == "cpu" else "torch"
-    if backend not in BACKENDS:
-        raise ValueError(f"unknown solver backend {backend!r}: use auto, fused or torch")
-    if backend == "fused" and device != "cpu":
-        raise ValueError("the fused solver runs on the CPU only: use backend torch on a GPU")
-    return backend
 
 
 @dataclass

@@ -29,6 +29,7 @@ from hangnet.config import Config
 from hangnet.data.records import STATUS_FAILED, STATUS_OK, TrialBatch, label_floor
 from hangnet.sim import kernels
 from hangnet.sim.camera import Camera
+from hangnet.sim.engine import resolve_backend
 from hangnet.sim.garment import Garment, build_garment
 from hangnet.sim.rest import RestShapes, first_contact_lift, lowering_frames
 from hangnet.sim.sampling import sample_pins
@@ -37,7 +38,7 @@ from hangnet.sim.world import World
 
 
 class Simulator:
-    """The solver, camera and cached rest shapes for one config."""
+    """The solver, camera and cached rest shapes for one config: hangnet's `Engine`."""
 
     def __init__(
         self,
@@ -49,16 +50,17 @@ class Simulator:
     ):
         self.cfg = cfg
         self.device = torch.device(device)
+        self.backend = resolve_backend(backend, self.device.type)
         self.garment: Garment = build_garment(cfg.garment, cfg.material).to(self.device)
         self.world = World.from_config(cfg.scene)
-        self.solver = make_solver(cfg, self.garment, self.world, False, compile, backend)
-        self.held_solver = make_solver(cfg, self.garment, self.world, True, compile, backend)
+        self.solver = make_solver(cfg, self.garment, self.world, False, compile, self.backend)
+        self.held_solver = make_solver(cfg, self.garment, self.world, True, compile, self.backend)
         self.camera = Camera.from_config(cfg.camera)
         self.scene_depth = self.camera.scene_depth(self.world).to(self.device)
         self.rest = (
             rest_shapes
             if rest_shapes is not None
-            else RestShapes.compute(cfg, device, compile, backend)
+            else RestShapes.compute(cfg, device, compile, self.backend)
         )
 
     @property
@@ -69,17 +71,22 @@ class Simulator:
         round differently with a batch's width, so there a batch is simulated
         as a whole, on its own.
         """
-        return self.solver.backend == "fused"
+        return self.backend == "fused"
 
     # --- the trial -------------------------------------------------------------
 
-    def run(self, seeds: np.ndarray, record_frames: bool = False, timings=None) -> TrialBatch:
-        """Run one trial per seed.
+    def run(
+        self, seeds: np.ndarray, record_frames: bool = False, timings=None, on_done=None
+    ) -> TrialBatch:
+        """Run one trial per seed, as one batch.
 
         With `record_frames`, also keeps every frame's vertices (`batch.frames`).
         A `timings` dict accumulates seconds per phase: settle, depth, drop.
+        `on_done(len(seeds))` is called once the batch is done.
         """
         ((_, batch),) = self.run_batches([(None, seeds)], record_frames, timings)
+        if on_done is not None:
+            on_done(len(seeds))
         return batch
 
     def run_batches(

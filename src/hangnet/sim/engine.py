@@ -1,0 +1,134 @@
+"""The engines' common interface, and the one place that decides how a simulation runs.
+
+Two engines run trials: hangnet's own solver (`sim.trial.Simulator`) and
+Blender's cloth (`sim.blender.BlenderSimulator`). Both implement `Engine`, so
+the generator and the cross-check take either from `make_engine`, which picks
+it from the config's `engine.name`.
+
+Within hangnet's engine, the code that runs is chosen here too:
+- `check_device`: the device exists;
+- `resolve_backend`: the solver's backend, "fused" (the Numba kernels of
+  sim/kernels.py) or "torch";
+- `uses_kernels`: whether the helper sweeps (the camera's z-buffer, the
+  first-contact sweep) run as Numba kernels.
+
+This module imports neither torch nor Numba: the engines are imported only
+when `make_engine` makes one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Iterator
+from typing import TYPE_CHECKING, Protocol
+
+import numpy as np
+
+from hangnet.errors import HangnetError
+
+if TYPE_CHECKING:
+    from hangnet.config import Config
+    from hangnet.data.records import TrialBatch
+
+ENGINES = ("hangnet", "blender")
+BACKENDS = ("fused", "torch")
+
+
+class Engine(Protocol):
+    """What the generator and the cross-check ask of an engine."""
+
+    cfg: Config
+
+    @property
+    def trials_are_independent(self) -> bool:
+        """Whether a trial's arrays are its own, bit for bit, whatever batch it runs in."""
+        ...
+
+    def run(
+        self,
+        seeds: np.ndarray,
+        record_frames: bool = False,
+        timings: dict | None = None,
+        on_done: Callable[[int], object] | None = None,
+    ) -> TrialBatch:
+        """One trial per seed, from the pins `sim.sampling.sample_pins` draws for it.
+
+        With `record_frames`, the batch also carries every frame's vertices
+        (`batch.frames`, [T, B, V, 3]). `timings` accumulates seconds per
+        phase; `on_done(k)` is called as k more trials finish.
+        """
+        ...
+
+    def run_batches(
+        self,
+        batches: Iterable[tuple[object, np.ndarray]],
+        record_frames: bool = False,
+        timings: dict | None = None,
+    ) -> Iterator[tuple[object, TrialBatch]]:
+        """`run` over (key, seeds) batches, taken lazily; yields (key, TrialBatch)
+        as each batch is done, in any order."""
+        ...
+
+
+def make_engine(
+    cfg: Config,
+    device: str = "cpu",
+    compile: bool = False,
+    *,
+    rest_shapes=None,
+    backend: str = "auto",
+    workers: int = 1,
+) -> Engine:
+    """The engine `cfg.engine.name` names, for `cfg`.
+
+    hangnet's engine runs on `device` with the solver `backend`
+    (`resolve_backend`), from the given `sim.rest.RestShapes` (computed here
+    when None); `compile` applies torch.compile to the torch backend. Blender
+    runs on the CPU in `workers` processes at once; it takes no device,
+    backend or rest shapes.
+    """
+    name = cfg.engine.name
+    if name == "hangnet":
+        from hangnet.sim.trial import Simulator
+
+        return Simulator(cfg, device, compile, rest_shapes=rest_shapes, backend=backend)
+    if name == "blender":
+        from hangnet.sim.blender import BlenderSimulator
+
+        return BlenderSimulator(cfg, workers=workers)
+    raise HangnetError(f"unknown engine {name!r}: use {' or '.join(ENGINES)}")
+
+
+def check_device(device: str) -> None:
+    """A one-line error for a CUDA device that this machine does not have."""
+    if device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise HangnetError("--device cuda: no CUDA device is available here; use --device cpu")
+
+
+def resolve_backend(backend: str, device: str) -> str:
+    """The solver code that runs: "auto" is "fused" on the CPU and "torch" elsewhere.
+
+    "fused": the Numba kernels of sim/kernels.py, a whole frame per call (on
+    the CPU 5-6x faster than compiled torch, end to end). "torch": tensor
+    operations, the readable reference and the GPU path. They agree to float
+    rounding.
+    """
+    if backend == "auto":
+        return "fused" if device == "cpu" else "torch"
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown solver backend {backend!r}: use auto, fused or torch")
+    if backend == "fused" and device != "cpu":
+        raise ValueError("the fused solver runs on the CPU only: use backend torch on a GPU")
+    return backend
+
+
+def uses_kernels(device_type: str) -> bool:
+    """Whether tensors on `device_type` go through the Numba kernels for the camera's
+    z-buffer and the first-contact sweep, whatever the solver's backend.
+
+    On the CPU they do: the kernels run the torch code's arithmetic 10x or
+    more faster, without its temporaries. Elsewhere the torch code runs.
+    """
+    return device_type == "cpu"
