@@ -20,6 +20,8 @@ HANG_COLOR, FLOOR_COLOR = "tab:green", "tab:red"
 
 def show(dataset: Dataset, n: int, out: str | Path, seed: int = 0) -> Path:
     """Write a PNG: `n` depth images (gist_stern) labelled, and every CoM height vs time."""
+    if n < 1:
+        raise HangnetError(f"--n must be at least 1 (got {n})")
     ok = np.flatnonzero(dataset.status == STATUS_OK)
     if len(ok) == 0:
         raise HangnetError(f"{dataset.path} has no finished samples to show")
