@@ -2,6 +2,8 @@
 
 import json
 import re
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -153,6 +155,30 @@ def test_info_on_a_half_written_dataset_counts_only_what_is_written(tmp_path, ca
     assert f"hang rate {1 - batch.floor[ok].mean():.1%} of ok samples" in out
     assert "failures  1: samples 17\n" in out
     assert not any(line.startswith("split") for line in out.splitlines())  # none yet
+
+
+# --- hangnet show ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("n", [0, -3])
+def test_show_with_no_images_is_a_one_line_error(toy, tmp_path, capsys, n):
+    out = tmp_path / "grid.png"
+    code, stdout, err = run_cli(["show", toy, "--n", n, "--out", out], capsys)
+    assert code == 1
+    assert err == f"hangnet: error: --n must be at least 1 (got {n})\n"
+    assert not out.exists()
+
+
+def test_reading_a_dataset_imports_neither_torch_nor_numba():
+    """`hangnet info`, `show`, `split` and `view` start fast: they read records, not the solver."""
+    code = (
+        "import sys; import hangnet.cli, hangnet.data.dataset, hangnet.data.show, "
+        "hangnet.label.view, hangnet.data.split; "
+        "assert 'torch' not in sys.modules and 'numba' not in sys.modules, "
+        "sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'numba'))[:5]"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
 
 
 # --- hangnet evaluate -----------------------------------------------------------------
