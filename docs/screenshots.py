@@ -13,8 +13,8 @@ from playwright.sync_api import expect, sync_playwright
 
 from hangnet.data.dataset import Dataset
 from hangnet.label.labelling import LabelApp
-from hangnet.label.labels import open_session
 from hangnet.label.server import Server
+from hangnet.label.session import open_session
 from hangnet.label.view import ViewApp
 
 DOCS = Path(__file__).parent

@@ -15,7 +15,8 @@ from hangnet.label.compare import (
     human_comparison,
     write_report,
 )
-from hangnet.label.labels import open_session, pick_subset
+from hangnet.label.labels_file import pick_subset
+from hangnet.label.session import open_session
 
 
 @pytest.fixture(scope="module")

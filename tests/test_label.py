@@ -14,8 +14,9 @@ from hangnet.data.dataset import Dataset
 from hangnet.data.split import split_indices
 from hangnet.errors import HangnetError
 from hangnet.label.labelling import LabelApp
-from hangnet.label.labels import WITHDRAWN, open_session, pick_subset, read_labels
+from hangnet.label.labels_file import WITHDRAWN, pick_subset, read_labels
 from hangnet.label.server import Server
+from hangnet.label.session import open_session
 
 
 @pytest.fixture(scope="module")

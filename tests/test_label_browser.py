@@ -13,7 +13,7 @@ import pytest
 from labelkit import CHROMIUM, CHROMIUM_ARGS, CliServer, hangnet, labelled_dataset
 
 from hangnet.data.dataset import Dataset
-from hangnet.label.labels import WITHDRAWN, pick_subset, read_labels
+from hangnet.label.labels_file import WITHDRAWN, pick_subset, read_labels
 from hangnet.label.server import Server
 from hangnet.label.view import ViewApp
 

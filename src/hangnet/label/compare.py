@@ -19,7 +19,7 @@ import numpy as np  # noqa: E402
 from hangnet.data.dataset import Dataset  # noqa: E402
 from hangnet.errors import HangnetError  # noqa: E402
 from hangnet.label.images import depth_png  # noqa: E402
-from hangnet.label.labels import LabelsFile, load_answers  # noqa: E402
+from hangnet.label.labels_file import LabelsFile, load_answers  # noqa: E402
 
 CLASSES = ("Hanged", "Floor")  # class 0 and 1 of `floor`, in the paper's row order
 # Table 2 of the paper (200 items): precision, recall, F1, support.

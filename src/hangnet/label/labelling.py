@@ -13,8 +13,9 @@ from functools import lru_cache
 
 from hangnet.data.dataset import Dataset
 from hangnet.label.images import colorbar_png, depth_png
-from hangnet.label.labels import ANSWERS, LabelSession, open_session
+from hangnet.label.labels_file import ANSWERS
 from hangnet.label.server import App, HttpError, Request, Response, int_arg
+from hangnet.label.session import LabelSession, open_session
 
 IMAGE_PATH = re.compile(r"^/api/image/(\d+)\.png$")
 
