@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from hangnet.config import CameraConfig
-from hangnet.sim import kernels
+from hangnet.sim import raster
 from hangnet.sim.engine import uses_kernels
 from hangnet.sim.world import World
 
@@ -96,7 +96,7 @@ class Camera:
         """Z-buffer depth [B, H, W] of triangle meshes with vertices [B, V, 3]; inf = empty."""
         u, v, z = self.project(points)
         if uses_kernels(points.device.type):  # the same z-buffer as a kernel, 10x faster
-            zbuf = kernels.rasterise(
+            zbuf = raster.rasterise(
                 *(np.ascontiguousarray(a.numpy(), dtype=np.float32) for a in (u, v, z)),
                 np.ascontiguousarray(triangles.numpy(), dtype=np.int64),
                 self.height,

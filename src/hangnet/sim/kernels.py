@@ -41,9 +41,18 @@ that breaks one runs 5-10x slower):
   (`_Lanes`): the distance constraints, whose two rows LLVM cannot prove
   apart.
 
-The depth camera's z-buffer (`rasterise`) and the settle's first-contact
-sweep (`first_contact_lifts`) live here too: torch's versions of both spent
-most of their time in temporaries.
+The settle's first-contact sweep (`first_contact_lifts`) lives here too:
+torch's version spent most of its time in temporaries.
+
+Why one file: Numba's on-disk cache (`cache=True`) checks only the source
+file of the kernel it compiled, and freezes the module globals a kernel
+reads. A kernel in another file that called a helper, or
+read a constant, from this one would keep a stale compiled copy after an
+edit here. The frame loop, the constraint pass, the contacts and the
+first-contact sweep call each other's helpers (`_capsule_sd`, `_box_sd`,
+`_Lanes`) and share the constants, so they stay together. A kernel that
+shares nothing lives in its own file: the camera's z-buffer is
+sim/raster.py.
 """
 
 from __future__ import annotations
@@ -1188,43 +1197,3 @@ def _scene_distance(points, lift, scene):
         for b in range(scene.boxes.shape[0]):
             least = min(least, _box_sd(p0, p1, p2, scene.boxes[b])[0])
     return least
-
-
-# --- the depth camera's z-buffer ------------------------------------------------------
-
-
-@numba.njit(error_model="numpy", cache=True, nogil=True)  # no fastmath: torch's rounding
-def rasterise(u, v, z, triangles, height, width):
-    """Z-buffer depth [B, H * W] of triangles [F, 3] projected to pixels u, v [B, V]
-    at depths z [B, V]; inf where no triangle covers a pixel centre.
-
-    Camera.rasterise's arithmetic, operation for operation, in float32:
-    barycentrics in screen space and 1/depth interpolated.
-    """
-    zbuf = np.full((u.shape[0], height * width), INF, F32)
-    for b in range(u.shape[0]):
-        for f in range(triangles.shape[0]):
-            i0, i1, i2 = triangles[f, 0], triangles[f, 1], triangles[f, 2]
-            z0, z1, z2 = z[b, i0], z[b, i1], z[b, i2]
-            if not (z0 > F32(1e-3) and z1 > F32(1e-3) and z2 > F32(1e-3)):
-                continue  # behind or at the camera
-            u0, u1, u2, v0, v1, v2 = u[b, i0], u[b, i1], u[b, i2], v[b, i0], v[b, i1], v[b, i2]
-            area = (u1 - u0) * (v2 - v0) - (u2 - u0) * (v1 - v0)
-            if not abs(area) > F32(1e-12):
-                continue
-            lo_u = max(int(math.ceil(min(u0, u1, u2) - HALF)), 0)
-            hi_u = min(int(math.floor(max(u0, u1, u2) - HALF)), width - 1)
-            lo_v = max(int(math.ceil(min(v0, v1, v2) - HALF)), 0)
-            hi_v = min(int(math.floor(max(v0, v1, v2) - HALF)), height - 1)
-            for py in range(lo_v, hi_v + 1):
-                pv = F32(py) + HALF
-                for px in range(lo_u, hi_u + 1):
-                    pu = F32(px) + HALF
-                    b0 = ((u1 - pu) * (v2 - pv) - (u2 - pu) * (v1 - pv)) / area
-                    b1 = ((u2 - pu) * (v0 - pv) - (u0 - pu) * (v2 - pv)) / area
-                    b2 = ONE - b0 - b1
-                    inv_z = b0 / z0 + b1 / z1 + b2 / z2
-                    if b0 >= ZERO and b1 >= ZERO and b2 >= ZERO and inv_z > ZERO:
-                        k = py * width + px
-                        zbuf[b, k] = min(zbuf[b, k], ONE / inv_z)
-    return zbuf
