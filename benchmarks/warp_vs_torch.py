@@ -163,10 +163,8 @@ class WarpPass:
         def floats(t):
             return wp.from_torch(t.reshape(-1).contiguous().float(), dtype=wp.float32)
 
-        self.colors = [
-            (ints(i), ints(j), floats(r), floats(a)) for i, j, r, a in solver.color_order
-        ]
-        cat = [torch.cat([c[n].reshape(-1) for c in solver.color_order]) for n in range(4)]
+        self.colors = [(ints(i), ints(j), floats(r), floats(a)) for i, j, r, a in solver.colors]
+        cat = [torch.cat([c[n].reshape(-1) for c in solver.colors]) for n in range(4)]
         self.flat = (ints(cat[0]), ints(cat[1]), floats(cat[2]), floats(cat[3]))
         self.gravity = wp.vec3(*solver.gravity)
         self.dt = float(solver.dt)
@@ -356,8 +354,8 @@ def main() -> None:
 
     solver = make_solver(cfg)
     warp_pass = WarpPass(solver)
-    n = sum(len(c[0]) for c in solver.color_order)
-    colours = len(solver.color_order)
+    n = sum(len(c[0]) for c in solver.colors)
+    colours = len(solver.colors)
     print(f"garment: {solver.garment.n_vertices} vertices, {colours} colours, {n} constraints")
 
     eager = solver._project_distances

@@ -97,9 +97,6 @@ def crosscheck(
     preset: str = typer.Option(None, "--preset", help="Named config (default: paper)"),
     config: Path = typer.Option(None, "--config", help="YAML or TOML config file"),
     workers: int = typer.Option(1, "--workers", help="Processes per engine"),
-    compile: bool = typer.Option(
-        False, "--compile/--no-compile", help="torch.compile hangnet's torch solver (GPU only)"
-    ),
 ) -> None:
     """Run the same trials in hangnet and in Blender, and compare (needs install-blender)."""
     from hangnet.config import load_config
@@ -110,7 +107,7 @@ def crosscheck(
         raise HangnetError("give --preset or --config, not both")
     check_seed(seed)
     cfg = load_config(config) if config else named(preset or "paper")
-    summary = run(cfg.with_seed(seed), n, out, workers, compile)
+    summary = run(cfg.with_seed(seed), n, out, workers)
     agreement = summary["agreement"]
     rates = "  ".join(
         f"{name} hang rate {s['hang_rate']:.1%}" if s["hang_rate"] is not None else f"{name} -"

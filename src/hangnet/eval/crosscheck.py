@@ -35,7 +35,7 @@ OFFSET_BINS = np.arange(0.0, 1.3, 0.1)  # |y| of the pin, m: the paper's spread 
 # --- running both engines --------------------------------------------------------
 
 
-def run_engine(cfg: Config, name: str, seeds, workers: int, compile: bool, progress: bool):
+def run_engine(cfg: Config, name: str, seeds, workers: int, progress: bool):
     """Engine `name` on `seeds`, with every frame kept, in batches of the config's size.
 
     hangnet's engine takes its rest shapes from the cache (computed first, by
@@ -50,13 +50,13 @@ def run_engine(cfg: Config, name: str, seeds, workers: int, compile: bool, progr
     if name == "hangnet":
         from hangnet.data.generate import LocalExecutor, ensure_rest_shapes
 
-        pool = LocalExecutor(cfg, workers, "cpu", compile)
+        pool = LocalExecutor(cfg, workers, "cpu", compile=False)
         try:
             rest = RestShapes.load(ensure_rest_shapes(cfg, pool, progress))
         finally:
             pool.shutdown()
         torch.set_num_threads(workers)
-    engine = make_engine(cfg, "cpu", compile, rest_shapes=rest, workers=workers)
+    engine = make_engine(cfg, "cpu", rest_shapes=rest, workers=workers)
     size = cfg.generation.batch_size
     bar = tqdm(total=len(seeds), desc=f"{name} trials", unit="trial", disable=not progress)
     parts = [
@@ -308,7 +308,6 @@ def crosscheck(
     n: int,
     out: str | Path,
     workers: int = 1,
-    compile: bool = False,
     progress: bool = True,
 ) -> dict:
     """Run both engines on the same n trials and write the report to `out`."""
@@ -326,7 +325,7 @@ def crosscheck(
     runs, wall = {}, {}
     for name in ENGINES:
         t0 = time.perf_counter()
-        runs[name] = run_engine(cfg, name, seeds, workers, compile, progress)
+        runs[name] = run_engine(cfg, name, seeds, workers, progress)
         wall[name] = time.perf_counter() - t0
     summary = compare(cfg, runs)
     summary["wall_s"] = wall

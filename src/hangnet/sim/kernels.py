@@ -199,9 +199,9 @@ _SPLAT = ir.Constant(ir.VectorType(ir.IntType(32), LANES), [0] * LANES)
 class FusedSolver:
     """One solver's constant arrays, packed for the kernels, and its scratch space."""
 
-    def __init__(self, garment, world, material, color_order, dt: float):
+    def __init__(self, garment, world, material, colors, dt: float):
         def flat(k):
-            return np.concatenate([c[k].reshape(-1).cpu().numpy() for c in color_order])
+            return np.concatenate([c[k].reshape(-1).cpu().numpy() for c in colors])
 
         edges = garment.edges.cpu().numpy()
         self.constraints = (

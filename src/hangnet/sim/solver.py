@@ -109,7 +109,6 @@ class Solver:
         frame_dt: float,
         substeps: int,
         compile: bool = False,
-        symmetric: bool = False,
         backend: str = "auto",
     ):
         self.garment = garment
@@ -125,7 +124,6 @@ class Solver:
         self.colors = [
             (c.i, c.j, c.rest[:, None], c.compliance[:, None] / self.dt**2) for c in garment.colors
         ]
-        self.color_order = self.colors + self.colors[::-1] if symmetric else self.colors
         self.contacts = Contacts(garment, world, material)
         self.collides = not world.empty  # a plain bool: torch.compile cannot test tuples
         # Contact candidates are found every `refresh` substeps, with a margin
@@ -136,7 +134,7 @@ class Solver:
         self.refresh = max(1, substeps // 12)
         self.backend = resolve_backend(backend, garment.mass.device.type)
         self.fused = (
-            FusedSolver(garment, world, material, self.color_order, self.dt)
+            FusedSolver(garment, world, material, self.colors, self.dt)
             if self.backend == "fused"
             else None
         )
@@ -265,7 +263,7 @@ class Solver:
         are written with plain indexed stores.
         """
         x = x.clone()
-        for i, j, rest, alpha in self.color_order:
+        for i, j, rest, alpha in self.colors:
             # index_select/index_copy_: plain x[:, i] indexing is ~8x slower on the CPU.
             xi, xj = x.index_select(1, i), x.index_select(1, j)
             wi, wj = w.index_select(0, i), w.index_select(0, j)
