@@ -11,15 +11,26 @@ from __future__ import annotations
 import json
 from dataclasses import fields
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import zarr
 
-from hangnet.config import Config, config_from_dict
+from hangnet.data import plain_zarr
 from hangnet.data.records import STATUS_EMPTY, STATUS_FAILED, STATUS_OK, TrialBatch
 from hangnet.errors import HangnetError
 
+if TYPE_CHECKING:
+    import zarr
+
+    from hangnet.config import Config
+
 FORMAT = 1
+# The config keys `Dataset.describe` prints, by section.
+DESCRIBED = {
+    "engine": ("name", "version"),
+    "garment": ("kind", "width_m", "height_m", "resolution", "mass_kg"),
+    "sampling": ("pin_mean", "pin_std"),
+}
 
 
 def array_specs(n: int, height: int, width: int, n_vertices: int, n_frames: int) -> dict:
@@ -68,6 +79,8 @@ class DatasetWriter:
         if path.exists():
             group = _open_existing_for_resume(path, cfg, n)
             return DatasetWriter(group, cfg)
+        import zarr
+
         group = zarr.open_group(str(path), mode="w-", zarr_format=3)
         cam = attrs["camera"]
         specs = array_specs(n, cam["height"], cam["width"], n_vertices, cfg.protocol.n_frames)
@@ -122,6 +135,8 @@ class DatasetWriter:
 
 
 def _open_existing_for_resume(path: Path, cfg: Config, n: int) -> zarr.Group:
+    import zarr
+
     try:
         group = zarr.open_group(str(path), mode="r+")
         attrs = dict(group.attrs)
@@ -149,17 +164,25 @@ def _open_existing_for_resume(path: Path, cfg: Config, n: int) -> zarr.Group:
 
 
 class Dataset:
-    """Read access to a dataset; arrays load lazily through `dataset[name]`."""
+    """Read access to a dataset; arrays load lazily through `dataset[name]`.
+
+    Opening one reads only its attributes. The Zarr group (`group`) and the
+    validated config (`config`) are made on first use, and whole arrays in
+    the plain layout are read without zarr (data/plain_zarr.py), so that
+    `hangnet info` imports neither zarr nor the config's pydantic models.
+    """
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
         if not self.path.exists():
             raise HangnetError(f"dataset {self.path} does not exist")
-        try:
-            self.group = zarr.open_group(str(self.path), mode="r")
-            self.attrs = dict(self.group.attrs)
-        except Exception as exc:  # noqa: BLE001
-            raise HangnetError(f"{self.path} is not a readable Zarr dataset ({exc})") from None
+        self._group = None
+        self._config: Config | None = None
+        attrs = plain_zarr.group_attrs(self.path)
+        self._plain = attrs is not None
+        if not self._plain:  # not a plain Zarr v3 group: let zarr read it, or say why not
+            attrs = dict(self.group.attrs)
+        self.attrs = attrs
         fmt = self.attrs.get("hangnet_format")
         if fmt is None:
             raise HangnetError(
@@ -170,10 +193,36 @@ class Dataset:
                 f"{self.path} is hangnet format {fmt}; this version reads format {FORMAT}: "
                 "regenerate it with this version"
             )
-        self.config: Config = config_from_dict(self.attrs["config"], source=f"{self.path} config")
+
+    @property
+    def group(self) -> zarr.Group:
+        """The dataset's Zarr group, opened read-only on first use."""
+        if self._group is None:
+            import zarr
+
+            try:
+                self._group = zarr.open_group(str(self.path), mode="r")
+            except Exception as exc:  # noqa: BLE001
+                raise HangnetError(f"{self.path} is not a readable Zarr dataset ({exc})") from None
+        return self._group
+
+    @property
+    def config(self) -> Config:
+        """The generation config, validated on first use."""
+        if self._config is None:
+            from hangnet.config import config_from_dict
+
+            self._config = config_from_dict(self.attrs["config"], source=f"{self.path} config")
+        return self._config
 
     def __getitem__(self, name: str) -> np.ndarray:
-        return self.group[name][:]
+        whole = plain_zarr.read_array(self.path / name)
+        return whole if whole is not None else self.group[name][:]
+
+    def __contains__(self, name: str) -> bool:
+        if self._plain:  # every node of a v3 store has its zarr.json
+            return plain_zarr.has_array(self.path / name)
+        return name in self.group
 
     def __len__(self) -> int:
         return int(self.attrs["n"])
@@ -182,8 +231,9 @@ class Dataset:
     def status(self) -> np.ndarray:
         return self["status"]
 
-    def summary(self) -> dict:
-        status = self.status
+    def summary(self, status: np.ndarray | None = None) -> dict:
+        """Counts and hang rate; `status` saves a read where the caller has it."""
+        status = self.status if status is None else status
         ok = status == STATUS_OK
         floor = self["floor"][ok]
         return {
@@ -195,42 +245,57 @@ class Dataset:
         }
 
     def describe(self) -> str:
-        s = self.summary()
-        cfg = self.config
+        status = self.status
+        s = self.summary(status)
+        c = self._described_config()
         cam = self.attrs["camera"]
-        g = cfg.garment
+        g = c["garment"]
         version = self.attrs["hangnet_version"]
         fps = 1 / self.attrs["frame_dt_s"]
         lines = [
             f"dataset   {self.path}  (hangnet format {FORMAT}, written by {version})",
-            f"engine    {cfg.engine.name} {cfg.engine.version or version}",
+            f"engine    {c['engine']['name']} {c['engine']['version'] or version}",
             f"samples   {s['n']}  written {s['written']}  ok {s['ok']}  failed {s['failed']}",
             f"hang rate {s['hang_rate']:.1%} of ok samples "
             f"(floor threshold {self.attrs['floor_threshold_m']} m)",
-            f"garment   {g.kind} {g.width_m}x{g.height_m} m, "
-            f"{g.resolution[0]}x{g.resolution[1]} vertices, {g.mass_kg} kg",
-            f"pins      mean {cfg.sampling.pin_mean} m, std {cfg.sampling.pin_std} m",
+            f"garment   {g['kind']} {g['width_m']}x{g['height_m']} m, "
+            f"{g['resolution'][0]}x{g['resolution'][1]} vertices, {g['mass_kg']} kg",
+            f"pins      mean {tuple(c['sampling']['pin_mean'])} m, "
+            f"std {tuple(c['sampling']['pin_std'])} m",
             f"camera    {cam['width']}x{cam['height']} px, range {cam['max_range_m']} m",
-            f"frames    {self.attrs['n_frames']} at {fps:.0f} fps; seed {cfg.seed}",
+            f"frames    {self.attrs['n_frames']} at {fps:.0f} fps; seed {c['seed']}",
         ]
-        if "split" in self.group:
-            counts = np.bincount(self["split"][self.status == STATUS_OK], minlength=3)
+        if "split" in self:
+            counts = np.bincount(self["split"][status == STATUS_OK], minlength=3)
             lines.append(f"split     train {counts[0]}  val {counts[1]}  test {counts[2]}")
-        if "resim" in self.attrs and "resim_status" in self.group:
-            lines += self._describe_redrops()
+        if "resim" in self.attrs and "resim_status" in self:
+            lines += self._describe_redrops(status)
         if s["failed"]:
-            failed = np.flatnonzero(self.status == STATUS_FAILED)
+            failed = np.flatnonzero(status == STATUS_FAILED)
             lines.append(
                 f"failures  {s['failed']}: samples {', '.join(map(str, failed[:10]))}"
                 + (" ..." if len(failed) > 10 else "")
             )
         return "\n".join(lines)
 
-    def _describe_redrops(self) -> list[str]:
+    def _described_config(self) -> dict:
+        """The config as `describe` prints it: the stored dict, a full dump of the config,
+        where it holds every key printed (no pydantic import); else the validated config."""
+        c = self.attrs["config"]
+        try:
+            for section, keys in DESCRIBED.items():
+                for key in keys:
+                    c[section][key]  # noqa: B018 - a missing key raises
+            c["seed"]  # noqa: B018
+        except (KeyError, TypeError):
+            c = self.config.to_dict()
+        return c
+
+    def _describe_redrops(self, status: np.ndarray) -> list[str]:
         from hangnet.data.resim import agreement
 
         r = self.attrs["resim"]
-        ok = self.status == STATUS_OK
+        ok = status == STATUS_OK
         a = agreement(self["floor"][ok], self["p_floor_sim"][ok])
         todo = int(((self["resim_status"] == 0) & ok).sum())
         line = f"re-drops  {r['k']} per sample, {r['sigma_mm']} mm noise"
