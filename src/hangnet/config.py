@@ -130,8 +130,8 @@ class MaterialConfig(_Strict):
     bend_compliance: NonNeg = 2e-1
     thickness_m: PositiveFloat = 0.004
     # Coulomb coefficient against the bar and floor: cotton on a smooth metal
-    # tube (about 0.2-0.5). With it the paper preset hangs 23 % of 1,000
-    # garments (the paper: about 27 %); on 256 of them 0.3 hung 16 %, 0.4 27 %
+    # tube (about 0.2-0.5). With it the paper preset hangs 22 % of 1,000
+    # garments (the paper: about 27 %); on 256 of them 0.3 hangs 16 %, 0.4 27 %
     # and 0.5 29 % (docs/simulator.md, "Convergence in the time step").
     friction: NonNeg = 0.4
     # Internal damping (1/s): decays deformation velocities, never rigid motion,
@@ -151,8 +151,8 @@ class SamplingConfig(_Strict):
     # through the bar: a pin location whose way down from above comes closer
     # than this to any primitive is drawn again (from the trial's own
     # generator, so other trials are unchanged). The paper's spread puts about
-    # 1 % of pins under or in the bar; there the held vertex was dragged
-    # through it, stretching edges by up to 30 % (docs/simulator.md).
+    # 1 % of pins under or in the bar; from there the held vertex would be
+    # dragged through it, stretching edges by up to 30 % (docs/simulator.md).
     # 0 keeps the plain normal distribution.
     pin_clearance_m: NonNeg = 0.02
     pin_vertices: Literal["all"] | list[Annotated[int, Field(ge=0)]] = "all"
@@ -249,8 +249,8 @@ class BlenderConfig(_Strict):
     collision_quality: PositiveInt = 2
     # Contact distance (m) of the cloth (None: material.thickness_m; Blender's
     # default is 0.015) and the hanger's and floor's outer thickness. Below
-    # Blender's default 0.02 for the latter, cloth sank up to 28 cm into the
-    # floor, and a sheet falling flat from 1 m went through it.
+    # 0.02 (Blender's default) for the latter, cloth sinks up to 28 cm into
+    # the floor, and a sheet falling flat from 1 m goes through it.
     collision_distance_m: PositiveFloat | None = None
     obstacle_thickness_m: PositiveFloat = 0.02
     # Self collision from the release on. Without it, Blender's cloth dropped

@@ -6,7 +6,7 @@ report says how often their labels agree, how their hang rates and centre-of-
 mass trajectories differ, how deep each lets the cloth sink into the floor and
 the hanger, and how the hang probability falls with the pin's offset along
 the bar. Cloth dropping onto a bar is chaotic, so full agreement is not the
-goal: Blender agreed with itself on 28 of 30 labels between quality 3 and 5.
+goal: Blender agrees with itself on 28 of 30 labels between quality 3 and 5.
 """
 
 from __future__ import annotations

@@ -14,13 +14,13 @@ trials of its block or batch, bit for bit.
 
 Contacts with capsules are few and differ from trial to trial, so they are
 not run across the block's lanes: the candidates are (edge, trial) and
-(vertex, trial) pairs. (Across lanes, a block of 16 paper drops held 5-8x
-the candidates of its trials taken one by one, every one of them computed in
-all 16 lanes.) Edge contacts, the costliest, are packed: a chunk of pairs is
-copied into contiguous arrays, computed across pairs in SIMD, and its terms
-added back to the vertices one by one.
+(vertex, trial) pairs. (Across lanes, every candidate of any trial in a
+block would be computed in all of the block's lanes: several times the
+candidates of its trials taken one by one.) Edge contacts, the costliest,
+are packed: a chunk of pairs is copied into contiguous arrays, computed
+across pairs in SIMD, and its terms added back to the vertices one by one.
 
-How the code is shaped for LLVM's vectoriser (each rule was measured: a loop
+How the code is shaped for LLVM's vectoriser (each rule is measured: a loop
 that breaks one runs 5-10x slower):
 - a block array holds one row per vertex: positions are [V, 4 * LANES] with
   x, y, z and the inverse mass at offsets X, Y, Z and W. What a lane loop
@@ -42,7 +42,7 @@ that breaks one runs 5-10x slower):
   apart.
 
 The settle's first-contact sweep (`first_contact_lifts`) lives here too:
-torch's version spent most of its time in temporaries.
+torch's version spends most of its time in temporaries.
 
 Why one file: Numba's on-disk cache (`cache=True`) checks only the source
 file of the kernel it compiled, and freezes the module globals a kernel
@@ -67,10 +67,10 @@ from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-# Trials per block. The lane loops' run-time aliasing checks are shared by a
-# block's trials, so wide blocks pay: 32 ran 8-20 % faster a drop frame than 16
-# while the constraint pass still had them. Without them (the
-# intrinsic below) 16 and 32 run within noise, and 8 runs 1.6-1.9x slower.
+# Trials per block. A lane loop's run-time aliasing checks are shared by the
+# block's trials, so wide blocks pay where a loop has them; with the distance
+# constraints written as vector code (`_Lanes`), 16 and 32 run a drop frame
+# within noise of each other, and 8 runs 1.6-1.9x slower.
 LANES = 32
 X, Y, Z, W = 0, LANES, 2 * LANES, 3 * LANES  # offsets in a vertex's row
 
@@ -84,7 +84,7 @@ MARGIN, SLACK = F32(1.5), F32(1e-4)
 # Planes and boxes get 1 cm more. The search bounds a vertex's travel by its
 # velocity, but a constraint or contact correction can move it further within
 # a substep; torch tests planes densely, so a miss here would differ from it.
-# (Garments laid crumpled on the floor showed such misses at the bare margin.)
+# (Garments lying crumpled on the floor miss contacts at the bare margin.)
 GROUND_SLACK = F32(0.01)
 # Reassociation and contraction let the lane loops vectorise; no "nnan" or
 # "ninf", so a diverged trial's NaN still reaches the caller's check.
@@ -583,8 +583,8 @@ def damp_deformation(block, mass, fraction):
     As solver.damp_deformation: the rigid motion (translation and rotation,
     Mueller et al. 2007) is kept, so damping never slows free fall or a free
     spin. Sums run per lane in float64, in a fixed order: a trial's result
-    does not depend on the other trials of its batch (in torch it did, by
-    rounding, which a drop's chaos then amplified).
+    does not depend on the other trials of its batch (in torch it does, by
+    rounding, which a drop's chaos then amplifies).
     """
     x, v = block.x, block.v
     s = np.zeros((16, LANES), np.float64)  # the per-lane sums, named below

@@ -109,8 +109,8 @@ class Simulator:
 
         Garments still settling from one batch share their blocks with the
         next batch's, so lanes do not idle while a batch's last few slow
-        garments settle (one batch at a time, a third of the settle's lanes
-        did). The next batch is taken in once fewer than `refill_below`
+        garments settle (settled one batch at a time, a third of the settle's
+        lanes would). The next batch is taken in once fewer than `refill_below`
         garments are settling, so batches may finish out of order. Where
         trials are not independent, each batch settles alone.
         """
