@@ -2,6 +2,8 @@
 
 import json
 import re
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -16,9 +18,9 @@ from toy_dataset import N_VERTICES, toy_batch, write_toy_dataset
 import hangnet.eval.crosscheck as crosscheck_module
 from hangnet.config import Config, config_from_dict, load_config
 from hangnet.data.dataset import DatasetWriter, dataset_attrs
+from hangnet.data.records import STATUS_FAILED, STATUS_OK, TrialBatch
 from hangnet.models.files import load_model
 from hangnet.sim.camera import Camera
-from hangnet.sim.trial import STATUS_FAILED, STATUS_OK, TrialBatch
 from hangnet.training.config import TrainConfig
 from hangnet.training.trainer import train, train_sweep
 
@@ -155,6 +157,30 @@ def test_info_on_a_half_written_dataset_counts_only_what_is_written(tmp_path, ca
     assert not any(line.startswith("split") for line in out.splitlines())  # none yet
 
 
+# --- hangnet show ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("n", [0, -3])
+def test_show_with_no_images_is_a_one_line_error(toy, tmp_path, capsys, n):
+    out = tmp_path / "grid.png"
+    code, stdout, err = run_cli(["show", toy, "--n", n, "--out", out], capsys)
+    assert code == 1
+    assert err == f"hangnet: error: --n must be at least 1 (got {n})\n"
+    assert not out.exists()
+
+
+def test_reading_a_dataset_imports_neither_torch_nor_numba():
+    """`hangnet info`, `show`, `split` and `view` start fast: they read records, not the solver."""
+    code = (
+        "import sys; import hangnet.cli, hangnet.data.dataset, hangnet.data.show, "
+        "hangnet.label.view, hangnet.data.split; "
+        "assert 'torch' not in sys.modules and 'numba' not in sys.modules, "
+        "sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'numba'))[:5]"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+
+
 # --- hangnet evaluate -----------------------------------------------------------------
 
 
@@ -282,8 +308,7 @@ def fake_engines(monkeypatch, tmp_path):
     """
     runs = {}
     monkeypatch.setattr("hangnet.sim.blender.blender_version", lambda python=None: "5.0.1")
-    monkeypatch.setattr(crosscheck_module, "run_hangnet", lambda cfg, seeds, *a: runs["hangnet"])
-    monkeypatch.setattr(crosscheck_module, "run_blender", lambda cfg, seeds, *a: runs["blender"])
+    monkeypatch.setattr(crosscheck_module, "run_engine", lambda cfg, name, *a: runs[name])
     tiny = tmp_path / "tiny.yaml"
     tiny_config().save(tiny)
     return runs, ["crosscheck", "--config", tiny, "--n", 4, "--out", tmp_path / "cc"]

@@ -13,17 +13,13 @@ running the same command again finishes only the missing ones.
 from __future__ import annotations
 
 import errno
-import hashlib
-import json
-import os
 import queue
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
 
-import numba
 import numpy as np
 import torch
 from tqdm import tqdm
@@ -32,9 +28,10 @@ from hangnet.config import Config
 from hangnet.data.dataset import Dataset, DatasetWriter, dataset_attrs
 from hangnet.errors import HangnetError
 from hangnet.sim.camera import Camera
+from hangnet.sim.engine import Engine, check_device, make_engine
 from hangnet.sim.garment import build_garment
-from hangnet.sim.solver import resolve_backend
-from hangnet.sim.trial import RestShapes, Simulator, TrialBatch, sample_seeds
+from hangnet.sim.rest import RestShapes, load_rest, rest_cache_path, save_rest
+from hangnet.sim.sampling import sample_seeds
 
 
 @dataclass
@@ -81,7 +78,7 @@ class ShardWorker:
         self.cfg = Config.model_validate_json(cfg_json)
         self.device = device
         self.compile = compile
-        self.sim: Simulator | None = None
+        self.sim: Engine | None = None
 
     def rest_group(self, rows: np.ndarray):
         shapes, secs = RestShapes.compute_group(self.cfg, rows, self.device, self.compile)
@@ -104,7 +101,7 @@ class ShardWorker:
             if job.resim is not None:
                 outcomes = self._replicate(batch.released[:n], batch.seed[:n],
                                            batch.status[:n] == 1, job.resim)  # fmt: skip
-            batch = _take(batch, n)
+            batch = batch.head(n)
             if outcomes is None:
                 writer.write(start, batch)
             else:
@@ -116,11 +113,15 @@ class ShardWorker:
         for counts in self.shards(out, tasks, rest, job):
             done.put(counts)
 
-    def _simulator(self, rest) -> Simulator:
+    def _engine(self, rest) -> Engine:
+        """The config's engine, made once; `rest` (hangnet's engine only) is the rest
+        shapes' cache path or its arrays (`rest_argument`)."""
         if self.sim is None:
-            shapes, secs = _load_rest(rest) if isinstance(rest, str) else rest
-            rest_shapes = RestShapes.from_arrays(shapes, secs, self.device)
-            self.sim = Simulator(self.cfg, self.device, self.compile, rest_shapes=rest_shapes)
+            rest_shapes = None
+            if rest is not None:
+                shapes, secs = load_rest(rest) if isinstance(rest, str) else rest
+                rest_shapes = RestShapes.from_arrays(shapes, secs, self.device)
+            self.sim = make_engine(self.cfg, self.device, self.compile, rest_shapes=rest_shapes)
         return self.sim
 
     def _shard_seeds(self, shards):
@@ -128,21 +129,13 @@ class ShardWorker:
         so that every shard runs the same kernels."""
         for shard in shards:
             seeds = sample_seeds(self.cfg.seed, np.arange(*shard))
-            if self.cfg.engine.name == "hangnet" and not self.sim.trials_are_independent:
+            if not self.sim.trials_are_independent:
                 seeds = np.resize(seeds, self.cfg.generation.batch_size)
             yield shard, seeds
 
     def _simulate(self, shards, rest):
         """(shard, TrialBatch) for each shard, in the order they finish."""
-        if self.cfg.engine.name == "blender":
-            from hangnet.sim.blender import BlenderSimulator
-
-            self.sim = self.sim or BlenderSimulator(self.cfg)
-            seeds = ((shard, sample_seeds(self.cfg.seed, np.arange(*shard))) for shard in shards)
-            yield from ((shard, self.sim.run(s)) for shard, s in seeds)  # trial by trial
-            return
-        sim = self._simulator(rest)
-        yield from sim.run_batches(self._shard_seeds(shards))
+        yield from self._engine(rest).run_batches(self._shard_seeds(shards))
 
     def _replicate(self, released, seeds, ok, spec):
         from hangnet.sim.replicas import replicate_outcomes
@@ -154,7 +147,7 @@ class ShardWorker:
         """Re-run each shard's trials up to the release, check them, and drop copies."""
         from hangnet.data.resim import check_release, selected
 
-        sim = self._simulator(rest)
+        sim = self._engine(rest)  # hangnet's: --resim needs it
         group = writer.group
         ds = Dataset(writer.path)
         for pending in sim.settle_batches(self._shard_seeds(shards)):
@@ -190,10 +183,6 @@ def _init_process(cfg_json: str, device: str, compile: bool) -> None:
 
 def _call(method: str, *args):
     return getattr(_WORKER, method)(*args)
-
-
-def _take(batch: TrialBatch, n: int) -> TrialBatch:
-    return TrialBatch(**{f.name: getattr(batch, f.name)[:n] for f in fields(batch)})
 
 
 def _open_group(out: str):
@@ -315,45 +304,9 @@ def _collect(done, n: int, check):
 # --- rest-shape cache ----------------------------------------------------------
 
 
-# Bump when the rest-shape computation changes, so old caches are not reused.
-REST_SHAPES_VERSION = 2
-
-
-def _solver_code_digest() -> str:
-    """A digest of the code a rest shape comes from. A hanging towel is chaotic
-    (its fold is a broken symmetry), so a change of rounding alone moved
-    cached shapes by up to 12 cm; a stale cache would break determinism."""
-    sim = Path(__file__).resolve().parent.parent / "sim"
-    sources = ("garment.py", "kernels.py", "solver.py", "trial.py", "world.py")
-    return hashlib.sha256(b"".join((sim / name).read_bytes() for name in sources)).hexdigest()
-
-
-def rest_cache_path(cfg: Config, device: str = "cpu") -> Path:
-    """Rest shapes depend on the garment, material, solver and protocol only.
-
-    And on the code that computed them: the fused and torch solvers agree to
-    rounding only, and rounding decides the last bits of a dataset.
-    """
-    key = cfg.to_dict()
-    relevant = {k: key[k] for k in ("garment", "material", "solver", "protocol", "generation")}
-    relevant["gravity"] = key["scene"]["gravity"]
-    relevant["torch"] = torch.__version__
-    relevant["backend"] = resolve_backend("auto", device)
-    if relevant["backend"] == "fused":
-        relevant["numba"] = numba.__version__
-    relevant["algorithm"] = REST_SHAPES_VERSION
-    relevant["code"] = _solver_code_digest()
-    digest = hashlib.sha256(json.dumps(relevant, sort_keys=True).encode()).hexdigest()[:16]
-    root = Path(os.environ.get("HANGNET_CACHE", Path.home() / ".cache" / "hangnet"))
-    return root / f"rest-{digest}.npz"
-
-
-def _load_rest(path: str):
-    data = np.load(path)
-    return data["shapes"], data["settle_s"]
-
-
 def ensure_rest_shapes(cfg: Config, executor, progress: bool, device: str = "cpu") -> Path:
+    """The rest shapes' cache file for `cfg`, computed first by the executor's workers
+    (a group of pins each) if it is not there yet."""
     path = rest_cache_path(cfg, device)
     if path.exists():
         return path
@@ -365,11 +318,7 @@ def ensure_rest_shapes(cfg: Config, executor, progress: bool, device: str = "cpu
         parts.append(part)
         bar.update(len(part[0]))
     bar.close()
-    shapes, secs = RestShapes.assemble(garment, parts)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, shapes=shapes, settle_s=secs)
-    tmp.replace(path)  # atomic: a killed run never leaves half a cache
+    save_rest(path, *RestShapes.assemble(garment, parts))
     return path
 
 
@@ -402,8 +351,7 @@ def generate(
         raise HangnetError(f"--n must be positive (got {n})")
     if workers <= 0:
         raise HangnetError(f"--workers must be positive (got {workers})")
-    if device == "cuda" and not torch.cuda.is_available():
-        raise HangnetError("--device cuda: no CUDA device is available here; use --device cpu")
+    check_device(device)
     out = str(out)
     t0 = time.perf_counter()
     cfg = with_engine_version(cfg)
@@ -469,7 +417,7 @@ def with_engine_version(cfg: Config) -> Config:
 
 def rest_argument(rest: Path, executor: str):
     """How workers get the rest shapes: a path on this machine, or the arrays for Ray."""
-    return str(rest) if executor == "local" else _load_rest(str(rest))
+    return str(rest) if executor == "local" else load_rest(str(rest))
 
 
 def make_executor(cfg, workers, device, compile, kind, address):

@@ -12,14 +12,16 @@ import numpy as np  # noqa: E402
 
 from hangnet.data.dataset import Dataset  # noqa: E402
 from hangnet.data.preprocess import preprocess_depth  # noqa: E402
+from hangnet.data.records import STATUS_OK  # noqa: E402
 from hangnet.errors import HangnetError  # noqa: E402
-from hangnet.sim.trial import STATUS_OK  # noqa: E402
 
 HANG_COLOR, FLOOR_COLOR = "tab:green", "tab:red"
 
 
 def show(dataset: Dataset, n: int, out: str | Path, seed: int = 0) -> Path:
     """Write a PNG: `n` depth images (gist_stern) labelled, and every CoM height vs time."""
+    if n < 1:
+        raise HangnetError(f"--n must be at least 1 (got {n})")
     ok = np.flatnonzero(dataset.status == STATUS_OK)
     if len(ok) == 0:
         raise HangnetError(f"{dataset.path} has no finished samples to show")

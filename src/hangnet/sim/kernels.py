@@ -14,13 +14,13 @@ trials of its block or batch, bit for bit.
 
 Contacts with capsules are few and differ from trial to trial, so they are
 not run across the block's lanes: the candidates are (edge, trial) and
-(vertex, trial) pairs. (Across lanes, a block of 16 paper drops held 5-8x
-the candidates of its trials taken one by one, every one of them computed in
-all 16 lanes.) Edge contacts, the costliest, are packed: a chunk of pairs is
-copied into contiguous arrays, computed across pairs in SIMD, and its terms
-added back to the vertices one by one.
+(vertex, trial) pairs. (Across lanes, every candidate of any trial in a
+block would be computed in all of the block's lanes: several times the
+candidates of its trials taken one by one.) Edge contacts, the costliest,
+are packed: a chunk of pairs is copied into contiguous arrays, computed
+across pairs in SIMD, and its terms added back to the vertices one by one.
 
-How the code is shaped for LLVM's vectoriser (each rule was measured: a loop
+How the code is shaped for LLVM's vectoriser (each rule is measured: a loop
 that breaks one runs 5-10x slower):
 - a block array holds one row per vertex: positions are [V, 4 * LANES] with
   x, y, z and the inverse mass at offsets X, Y, Z and W. What a lane loop
@@ -41,9 +41,18 @@ that breaks one runs 5-10x slower):
   (`_Lanes`): the distance constraints, whose two rows LLVM cannot prove
   apart.
 
-The depth camera's z-buffer (`rasterise`) and the settle's first-contact
-sweep (`first_contact_lifts`) live here too: torch's versions of both spent
-most of their time in temporaries.
+The settle's first-contact sweep (`first_contact_lifts`) lives here too:
+torch's version spends most of its time in temporaries.
+
+Why one file: Numba's on-disk cache (`cache=True`) checks only the source
+file of the kernel it compiled, and freezes the module globals a kernel
+reads. A kernel in another file that called a helper, or
+read a constant, from this one would keep a stale compiled copy after an
+edit here. The frame loop, the constraint pass, the contacts and the
+first-contact sweep call each other's helpers (`_capsule_sd`, `_box_sd`,
+`_Lanes`) and share the constants, so they stay together. A kernel that
+shares nothing lives in its own file: the camera's z-buffer is
+sim/raster.py.
 """
 
 from __future__ import annotations
@@ -58,10 +67,10 @@ from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-# Trials per block. The lane loops' run-time aliasing checks are shared by a
-# block's trials, so wide blocks pay: 32 ran 8-20 % faster a drop frame than 16
-# while the constraint pass still had them. Without them (the
-# intrinsic below) 16 and 32 run within noise, and 8 runs 1.6-1.9x slower.
+# Trials per block. A lane loop's run-time aliasing checks are shared by the
+# block's trials, so wide blocks pay where a loop has them; with the distance
+# constraints written as vector code (`_Lanes`), 16 and 32 run a drop frame
+# within noise of each other, and 8 runs 1.6-1.9x slower.
 LANES = 32
 X, Y, Z, W = 0, LANES, 2 * LANES, 3 * LANES  # offsets in a vertex's row
 
@@ -75,7 +84,7 @@ MARGIN, SLACK = F32(1.5), F32(1e-4)
 # Planes and boxes get 1 cm more. The search bounds a vertex's travel by its
 # velocity, but a constraint or contact correction can move it further within
 # a substep; torch tests planes densely, so a miss here would differ from it.
-# (Garments laid crumpled on the floor showed such misses at the bare margin.)
+# (Garments lying crumpled on the floor miss contacts at the bare margin.)
 GROUND_SLACK = F32(0.01)
 # Reassociation and contraction let the lane loops vectorise; no "nnan" or
 # "ninf", so a diverged trial's NaN still reaches the caller's check.
@@ -190,9 +199,9 @@ _SPLAT = ir.Constant(ir.VectorType(ir.IntType(32), LANES), [0] * LANES)
 class FusedSolver:
     """One solver's constant arrays, packed for the kernels, and its scratch space."""
 
-    def __init__(self, garment, world, material, color_order, dt: float):
+    def __init__(self, garment, world, material, colors, dt: float):
         def flat(k):
-            return np.concatenate([c[k].reshape(-1).cpu().numpy() for c in color_order])
+            return np.concatenate([c[k].reshape(-1).cpu().numpy() for c in colors])
 
         edges = garment.edges.cpu().numpy()
         self.constraints = (
@@ -574,8 +583,8 @@ def damp_deformation(block, mass, fraction):
     As solver.damp_deformation: the rigid motion (translation and rotation,
     Mueller et al. 2007) is kept, so damping never slows free fall or a free
     spin. Sums run per lane in float64, in a fixed order: a trial's result
-    does not depend on the other trials of its batch (in torch it did, by
-    rounding, which a drop's chaos then amplified).
+    does not depend on the other trials of its batch (in torch it does, by
+    rounding, which a drop's chaos then amplifies).
     """
     x, v = block.x, block.v
     s = np.zeros((16, LANES), np.float64)  # the per-lane sums, named below
@@ -1188,43 +1197,3 @@ def _scene_distance(points, lift, scene):
         for b in range(scene.boxes.shape[0]):
             least = min(least, _box_sd(p0, p1, p2, scene.boxes[b])[0])
     return least
-
-
-# --- the depth camera's z-buffer ------------------------------------------------------
-
-
-@numba.njit(error_model="numpy", cache=True, nogil=True)  # no fastmath: torch's rounding
-def rasterise(u, v, z, triangles, height, width):
-    """Z-buffer depth [B, H * W] of triangles [F, 3] projected to pixels u, v [B, V]
-    at depths z [B, V]; inf where no triangle covers a pixel centre.
-
-    Camera.rasterise's arithmetic, operation for operation, in float32:
-    barycentrics in screen space and 1/depth interpolated.
-    """
-    zbuf = np.full((u.shape[0], height * width), INF, F32)
-    for b in range(u.shape[0]):
-        for f in range(triangles.shape[0]):
-            i0, i1, i2 = triangles[f, 0], triangles[f, 1], triangles[f, 2]
-            z0, z1, z2 = z[b, i0], z[b, i1], z[b, i2]
-            if not (z0 > F32(1e-3) and z1 > F32(1e-3) and z2 > F32(1e-3)):
-                continue  # behind or at the camera
-            u0, u1, u2, v0, v1, v2 = u[b, i0], u[b, i1], u[b, i2], v[b, i0], v[b, i1], v[b, i2]
-            area = (u1 - u0) * (v2 - v0) - (u2 - u0) * (v1 - v0)
-            if not abs(area) > F32(1e-12):
-                continue
-            lo_u = max(int(math.ceil(min(u0, u1, u2) - HALF)), 0)
-            hi_u = min(int(math.floor(max(u0, u1, u2) - HALF)), width - 1)
-            lo_v = max(int(math.ceil(min(v0, v1, v2) - HALF)), 0)
-            hi_v = min(int(math.floor(max(v0, v1, v2) - HALF)), height - 1)
-            for py in range(lo_v, hi_v + 1):
-                pv = F32(py) + HALF
-                for px in range(lo_u, hi_u + 1):
-                    pu = F32(px) + HALF
-                    b0 = ((u1 - pu) * (v2 - pv) - (u2 - pu) * (v1 - pv)) / area
-                    b1 = ((u2 - pu) * (v0 - pv) - (u0 - pu) * (v2 - pv)) / area
-                    b2 = ONE - b0 - b1
-                    inv_z = b0 / z0 + b1 / z1 + b2 / z2
-                    if b0 >= ZERO and b1 >= ZERO and b2 >= ZERO and inv_z > ZERO:
-                        k = py * width + px
-                        zbuf[b, k] = min(zbuf[b, k], ONE / inv_z)
-    return zbuf

@@ -24,31 +24,13 @@ from dataclasses import dataclass
 
 import torch
 
-from hangnet.config import MaterialConfig
+from hangnet.config import Config, MaterialConfig
 from hangnet.sim.compiling import compile_dynamic
 from hangnet.sim.contact import Contacts
+from hangnet.sim.engine import resolve_backend
 from hangnet.sim.garment import Garment
 from hangnet.sim.kernels import FusedSolver
 from hangnet.sim.world import World
-
-BACKENDS = ("fused", "torch")
-
-
-def resolve_backend(backend: str, device: str) -> str:
-    """The solver code that runs: "auto" is "fused" on the CPU and "torch" elsewhere.
-
-    "fused": the Numba kernels of sim/kernels.py, a whole frame per call (on
-    the CPU 5-6x faster than compiled torch, end to end). "torch": tensor
-    operations, the readable reference and the GPU path. They agree to float
-    rounding.
-    """
-    if backend == "auto":
-        return "fused" if device == "cpu" else "torch"
-    if backend not in BACKENDS:
-        raise ValueError(f"unknown solver backend {backend!r}: use auto, fused or torch")
-    if backend == "fused" and device != "cpu":
-        raise ValueError("the fused solver runs on the CPU only: use backend torch on a GPU")
-    return backend
 
 
 @dataclass
@@ -127,7 +109,6 @@ class Solver:
         frame_dt: float,
         substeps: int,
         compile: bool = False,
-        symmetric: bool = False,
         backend: str = "auto",
     ):
         self.garment = garment
@@ -143,7 +124,6 @@ class Solver:
         self.colors = [
             (c.i, c.j, c.rest[:, None], c.compliance[:, None] / self.dt**2) for c in garment.colors
         ]
-        self.color_order = self.colors + self.colors[::-1] if symmetric else self.colors
         self.contacts = Contacts(garment, world, material)
         self.collides = not world.empty  # a plain bool: torch.compile cannot test tuples
         # Contact candidates are found every `refresh` substeps, with a margin
@@ -154,7 +134,7 @@ class Solver:
         self.refresh = max(1, substeps // 12)
         self.backend = resolve_backend(backend, garment.mass.device.type)
         self.fused = (
-            FusedSolver(garment, world, material, self.color_order, self.dt)
+            FusedSolver(garment, world, material, self.colors, self.dt)
             if self.backend == "fused"
             else None
         )
@@ -283,7 +263,7 @@ class Solver:
         are written with plain indexed stores.
         """
         x = x.clone()
-        for i, j, rest, alpha in self.color_order:
+        for i, j, rest, alpha in self.colors:
             # index_select/index_copy_: plain x[:, i] indexing is ~8x slower on the CPU.
             xi, xj = x.index_select(1, i), x.index_select(1, j)
             wi, wj = w.index_select(0, i), w.index_select(0, j)
@@ -295,6 +275,15 @@ class Solver:
             x.index_copy_(1, i, xi + (wi * scale) * d)
             x.index_copy_(1, j, xj - (wj * scale) * d)
         return x
+
+
+def make_solver(
+    cfg: Config, garment: Garment, world: World, held: bool, compile: bool, backend: str = "auto"
+) -> Solver:
+    """The solver for the free drop, or the one for a held garment."""
+    substeps = cfg.solver.held_substeps_per_frame if held else cfg.solver.substeps_per_frame
+    frame_dt = cfg.protocol.frame_dt_s
+    return Solver(garment, world, cfg.material, frame_dt, substeps, compile, backend=backend)
 
 
 def _hold_yaw(x, v, pivot, mass):
