@@ -27,10 +27,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from hangnet.config import Config, load_config, preset
 from hangnet.errors import HangnetError
 
 if TYPE_CHECKING:  # imported on first use, by __getattr__ below
+    from hangnet.config import Config, load_config, preset
     from hangnet.plan import plan_release
     from hangnet.sim.trial import Simulator
 
@@ -57,9 +57,11 @@ SWEEPS = {"paper": (0, 10, 20, 30, 40, 50), "all": tuple(range(51))}
 def as_config(config: Config | str | Path) -> Config:
     """A `Config` from itself, a preset's name, or a YAML/TOML file's path.
 
-    >>> as_config("paper") == preset("paper")
-    True
+    >>> as_config("tiny").garment.resolution
+    (7, 7)
     """
+    from hangnet.config import Config, load_config, preset
+
     if isinstance(config, Config):
         return config
     path = Path(config)
@@ -201,7 +203,7 @@ def train(
     "state" (from the pin's vertex and location). `recipe`: "paper" (the
     paper's networks and training) or "res" (HANGres, task multi).
     `options` override the recipe's settings: any field of
-    `train.config.TrainConfig`, e.g. `epochs=2, lr=1e-3`. `sweep` (regression
+    `training.config.TrainConfig`, e.g. `epochs=2, lr=1e-3`. `sweep` (regression
     only): "paper" (t = 0, 10, ..., 50), "all" (every frame) or a list of
     time steps, one model each under out/t00, out/t10, ...
     Returns the model directory (a list of them for a sweep).
@@ -304,7 +306,12 @@ def load_model(directory: str | Path):
 
 
 def __getattr__(name: str):
-    # Lazy: the simulator pulls in torch and Numba, the planner its models.
+    # Lazy: the config pulls in pydantic, the simulator torch and Numba, the
+    # planner its models; `hangnet info` needs none of them.
+    if name in ("Config", "preset", "load_config"):
+        from hangnet import config
+
+        return getattr(config, name)
     if name == "Simulator":
         from hangnet.sim.trial import Simulator
 
