@@ -14,6 +14,7 @@ from cli_helper import run_cli
 import hangnet
 import hangnet.config
 import hangnet.plan
+import hangnet.sim.trial
 from hangnet import api
 from hangnet.errors import HangnetError
 
@@ -40,12 +41,11 @@ def test_every_public_name_has_a_runnable_example(tmp_path):
     """Each function of the API shows how it is called, and the example runs
     (on the tiny preset, and the shipped models under pretrained/)."""
     (tmp_path / "pretrained").symlink_to(REPO / "pretrained")
-    for module in (api, hangnet.config, hangnet.plan):
+    for module in (api, hangnet.config, hangnet.plan, hangnet.sim.trial):
         results = run_examples(module, tmp_path)
         assert results.failed == 0 and results.attempted > 0, module.__name__
     for name in api.__all__:
-        if name != "Simulator":  # its example is the examples/ script, run below
-            assert ">>>" in getattr(api, name).__doc__, f"{name} has no example"
+        assert ">>>" in getattr(api, name).__doc__, f"{name} has no example"
 
 
 def test_the_package_exports_the_api_lazily():

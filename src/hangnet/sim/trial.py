@@ -38,7 +38,19 @@ from hangnet.sim.world import World
 
 
 class Simulator:
-    """The solver, camera and cached rest shapes for one config: hangnet's `Engine`."""
+    """The solver, camera and cached rest shapes for one config: hangnet's `Engine`.
+
+    `run(seeds)` runs the paper's protocol once per seed (hold by one vertex,
+    settle, photograph, release, 51 frames) and returns a `TrialBatch`.
+
+    >>> import numpy as np, hangnet
+    >>> from hangnet.sim.sampling import sample_seeds
+    >>> batch = Simulator(hangnet.preset("tiny")).run(sample_seeds(0, np.arange(4)))
+    >>> batch.com.shape, batch.depth_mm.shape
+    ((4, 51, 3), (4, 240, 240))
+    >>> bool(np.array_equal(batch.floor, batch.com[:, -1, 2] < 0.81))
+    True
+    """
 
     def __init__(
         self,
