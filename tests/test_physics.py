@@ -221,7 +221,7 @@ def max_edge_stretch(sim, verts) -> float:
 
 def test_no_edge_of_a_dropped_garment_stretches_more_than_10_percent(paper_trials):
     """At rest after the drop. With 24 drop substeps quads locked inverted at floor
-    impact (+41 %); 96 removed that (docs/simulator.md, 'Convergence in the time step')."""
+    impact (+41 %); 96 removed that (docs/decisions.md, '96 substeps per frame')."""
     sim, batch = paper_trials
     stretch = max_edge_stretch(sim, batch.frames[-1][batch.status == 1])
     assert stretch < 1.10, f"an edge stretched {stretch - 1:.1%} at the last frame"

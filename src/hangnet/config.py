@@ -132,7 +132,7 @@ class MaterialConfig(_Strict):
     # Coulomb coefficient against the bar and floor: cotton on a smooth metal
     # tube (about 0.2-0.5). With it the paper preset hangs 22 % of 1,000
     # garments (the paper: about 27 %); on 256 of them 0.3 hangs 16 %, 0.4 27 %
-    # and 0.5 29 % (docs/simulator.md, "Convergence in the time step").
+    # and 0.5 29 % (docs/decisions.md, "96 substeps per frame").
     friction: NonNeg = 0.4
     # Internal damping (1/s): decays deformation velocities, never rigid motion,
     # so free fall and free rotation are untouched.
@@ -181,7 +181,7 @@ class SolverConfig(_Strict):
     carries its whole weight through the few edges at the pin; a dropped one
     hits the floor at about 4 m/s, and with fewer substeps quads that a fast
     vertex crosses at impact lock inverted (+41 % stretch) and the hang rate
-    is not converged in dt (docs/simulator.md, "Convergence in the time step").
+    is not converged in dt (docs/decisions.md, "96 substeps per frame").
     """
 
     substeps_per_frame: PositiveInt = 96

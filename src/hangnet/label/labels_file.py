@@ -1,6 +1,6 @@
 """The labels file's format: an append-only CSV that survives kills, reloads and double clicks.
 
-Layout (docs/label.md)::
+Layout (docs/labelling.md)::
 
     # hangnet labels, format 1
     # dataset: data/paper.zarr

@@ -1,4 +1,4 @@
-"""Model directories (docs/dataset.md, section 3) and the prediction API.
+"""Model directories (docs/model-format.md) and the prediction API.
 
 A model directory holds `model.safetensors` (the weights) and `model.json`
 (architecture, input size, task, time step, preprocessing, training config,

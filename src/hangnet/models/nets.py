@@ -37,7 +37,7 @@ def conv_set(c_in: int, widths: tuple[int, ...]) -> list[nn.Module]:
     so max(ELU(a), ELU(b)) = ELU(max(a, b)) and the network computes the same
     function, with the same gradients, while that ELU touches a quarter of the
     pixels (the element-wise layers, not the convolutions, dominate a CPU
-    training step: docs/models.md). Only parameter-free layers move, so the
+    training step: docs/performance.md). Only parameter-free layers move, so the
     parameter names are those of the paper's order.
     """
     layers: list[nn.Module] = []

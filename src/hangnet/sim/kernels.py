@@ -1,7 +1,7 @@
 """The solver's frame loop as fused CPU kernels (Numba): the default on the CPU.
 
 Why: torch runs one pass over memory per operation, so a substep of a few
-dozen small operations on [3, V, B] arrays is memory-bound (docs/simulator.md).
+dozen small operations on [3, V, B] arrays is memory-bound (docs/decisions.md).
 Here one call advances a whole frame. Trials go a block of LANES at a time: a
 block's state (about 100 kB) is copied into local arrays that stay in cache
 for all of the frame's substeps, and every expression runs across the block's

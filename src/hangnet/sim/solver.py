@@ -130,7 +130,7 @@ class Solver:
         # for how far a vertex can move in that time. The margin grows with the
         # interval, and the narrow phase's cost with the margin: at 96 substeps
         # a search every 8 (3.5 ms) makes a drop substep 1.5x faster than every
-        # 24, with bit-identical results (every 6: no faster; docs/simulator.md).
+        # 24, with bit-identical results (every 6: no faster; docs/decisions.md).
         self.refresh = max(1, substeps // 12)
         self.backend = resolve_backend(backend, garment.mass.device.type)
         self.fused = (
