@@ -5,21 +5,8 @@ the package, imported on first use: `hangnet.generate(...)`, `hangnet.train(...)
 """
 
 __version__ = "0.1.0"
-__all__ = [
-    "Config",
-    "preset",
-    "load_config",
-    "generate",
-    "resim",
-    "open_dataset",
-    "show",
-    "split",
-    "train",
-    "evaluate",
-    "load_model",
-    "plan_release",
-    "Simulator",
-]
+
+from hangnet.api import __all__  # noqa: E402 (hangnet.api itself imports only the stdlib)
 
 
 def __getattr__(name: str):
