@@ -240,3 +240,49 @@ def test_hangres_anchor_sets_the_trajectory_base_and_keeps_the_weights():
     centroid = anchored.visible_centroid(anchored.point_map(x))
     torch.testing.assert_close(out, centroid[:, None].expand(-1, 51, -1))
     assert abs(float(centroid[0, 0]) - (1.5 - 1.4)) < 1e-5  # X: 1.4 m in front of the eye
+
+
+# The published code's layout (nets.LAYOUTS): the input padded by 1; sets 1 and 3
+# 'same', sets 2 and 4 'valid'; 500 dense units. At 180 x 240: 182 x 242, then
+# 91 x 121, 89 -> 44 x 59, 22 x 29, 20 -> 10 x 13: 32 x 10 x 13 = 4,160 features.
+PUBLISHED_FEATURES = 32 * 10 * 13
+
+
+@pytest.mark.parametrize(
+    "name, heads", [("HANGnet_published", (3,)), ("HANGnet_classify_published", (1,))]
+)
+def test_the_published_layout_has_the_papers_exact_counts(name, heads):
+    ours = (
+        TRUNK_CONVS
+        + dense_params(PUBLISHED_FEATURES, 500)
+        + sum(dense_params(500, n) for n in heads)
+    )
+    paper = {"HANGnet_published": 2_100_707, "HANGnet_classify_published": 2_099_705}[name]
+    assert ours == paper  # the hand count is the paper's
+    net = build(name, (180, 240))
+    assert count_parameters(net) == paper
+    assert parameter_report(name, (180, 240)).endswith("(paper: " + f"{paper:,}, +0)")
+    pools = [m for m in net.trunk.features if isinstance(m, nn.MaxPool2d)]
+    shapes = []
+    hooks = [p.register_forward_hook(lambda m, i, o: shapes.append(tuple(o.shape[1:])))
+             for p in pools]  # fmt: skip
+    with torch.no_grad():
+        out = net(torch.rand(2, 1, 180, 240))
+    for h in hooks:
+        h.remove()
+    assert shapes == [(16, 91, 121), (32, 44, 59), (16, 22, 29), (32, 10, 13)]
+    assert next(iter(out.values())).shape[0] == 2
+
+
+def test_an_architecture_serves_its_own_task_only():
+    from hangnet.errors import HangnetError
+    from hangnet.training.config import TrainConfig
+
+    cfg = TrainConfig.for_task("classification", architecture="HANGnet_classify_published")
+    assert cfg.architecture_name() == "HANGnet_classify_published"
+    with pytest.raises(HangnetError, match="HANGres is a multi network: use --task multi"):
+        TrainConfig.for_task("classification", architecture="HANGres")
+    with pytest.raises(HangnetError, match="unknown architecture 'HANGnet2'"):
+        TrainConfig.for_task("regression", architecture="HANGnet2")
+    with pytest.raises(ValueError, match="too small"):
+        build("HANGnet_classify_published", (32, 32))

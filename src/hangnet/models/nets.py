@@ -23,15 +23,22 @@ BCE-with-logits is numerically stable; everything a user sees is a probability.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from torch import nn
 
-PAPER_PARAMETERS = {"HANGnet": 2_100_707, "HANGnet_classify": 2_099_705}
+# The paper's counts (section 3). The published layout reaches them exactly at
+# its 180 x 240 input; the 'same' layout is compared with them at any size.
+PAPER_PARAMETERS = {"HANGnet": 2_100_707, "HANGnet_classify": 2_099_705,
+                    "HANGnet_published": 2_100_707,
+                    "HANGnet_classify_published": 2_099_705}  # fmt: skip
 N_FRAMES = 51
 
 
-def conv_set(c_in: int, widths: tuple[int, ...]) -> list[nn.Module]:
-    """3x3 'same' convolutions with ELU, then 2x2 max-pooling with stride 2.
+def conv_set(c_in: int, widths: tuple[int, ...], padding: int = 1) -> list[nn.Module]:
+    """3x3 convolutions with ELU ('same' with padding 1, 'valid' with 0), then
+    2x2 max-pooling with stride 2.
 
     The set's last ELU runs after the pooling, not before: ELU is increasing,
     so max(ELU(a), ELU(b)) = ELU(max(a, b)) and the network computes the same
@@ -42,35 +49,65 @@ def conv_set(c_in: int, widths: tuple[int, ...]) -> list[nn.Module]:
     """
     layers: list[nn.Module] = []
     for c_out in widths:
-        layers += [nn.Conv2d(c_in, c_out, kernel_size=3, padding=1), nn.ELU()]
+        layers += [nn.Conv2d(c_in, c_out, kernel_size=3, padding=padding), nn.ELU()]
         c_in = c_out
     return layers[:-1] + [nn.MaxPool2d(kernel_size=2, stride=2), nn.ELU()]
 
 
-class Trunk(nn.Module):
-    """Four convolutional sets and the 300-unit dense layer."""
+# How the trunk pads. "same": every convolution keeps the size (this
+# package's choice where the paper gives none). "published": the paper's
+# published Keras code (roboticslab-uc3m/textiles-hanging, models.py): the
+# input padded by 1, sets 1 and 3 padded ("same"), sets 2 and 4 unpadded
+# ("valid"), and 500 dense units. At its 180 x 240 input that gives 4,160
+# features and exactly the paper's parameter counts.
+LAYOUTS = {"same": (1, 1, 300, 0), "published": (1, 0, 500, 1)}
 
-    def __init__(self, input_hw: tuple[int, int], hidden: int = 300):
-        super().__init__()
-        h, w = input_hw
-        if h < 16 or w < 16:
+
+def trunk_features(h: int, w: int, layout: str) -> int:
+    """The flattened size after the four sets, for an h x w input."""
+    padded, valid, _, input_pad = LAYOUTS[layout]
+    for size in (h, w):
+        if size < 16:
             raise ValueError(f"input {h}x{w} is too small: four 2x2 poolings need at least 16x16")
+    dims = []
+    for size in (h, w):
+        size += 2 * input_pad
+        for pad in (padded, valid, padded, valid):
+            size = (size + 2 * pad - 2) // 2  # the set's last 3x3 conv, then the pooling
+        dims.append(size)
+    if min(dims) < 1:
+        raise ValueError(f"input {h}x{w} is too small for the {layout} layout")
+    return 32 * dims[0] * dims[1]
+
+
+class Trunk(nn.Module):
+    """Four convolutional sets and the dense layer (300 units, 500 published)."""
+
+    def __init__(self, input_hw: tuple[int, int], layout: str = "same"):
+        super().__init__()
+        padded, valid, self.hidden, input_pad = LAYOUTS[layout]
+        n_features = trunk_features(*input_hw, layout)
         self.features = nn.Sequential(
-            *conv_set(1, (16, 16)),
-            *conv_set(16, (32,)),
-            *conv_set(32, (16, 16)),
-            *conv_set(16, (32,)),
+            *([nn.ZeroPad2d(input_pad)] if input_pad else []),
+            *conv_set(1, (16, 16), padded),
+            *conv_set(16, (32,), valid),
+            *conv_set(32, (16, 16), padded),
+            *conv_set(16, (32,), valid),
             nn.Flatten(),
         )
-        self.dense = nn.Sequential(nn.Linear(32 * (h // 16) * (w // 16), hidden), nn.ELU())
+        self.dense = nn.Sequential(nn.Linear(n_features, self.hidden), nn.ELU())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        # The first convolution runs in float32 even under bf16 autocast:
-        # bfloat16 would round a depth of 1-2 m to 7.8 mm steps (see HANGres).
-        first, *rest = self.features
+        # The first convolution (and the padding before it) runs in float32
+        # even under bf16 autocast: bfloat16 would round a depth of 1-2 m to
+        # 7.8 mm steps (see HANGres).
+        layers = list(self.features)
+        first = next(i for i, layer in enumerate(layers) if isinstance(layer, nn.Conv2d)) + 1
         with torch.autocast(x.device.type, enabled=False):
-            x = first(x.float())
-        for layer in rest:
+            x = x.float()
+            for layer in layers[:first]:
+                x = layer(x)
+        for layer in layers[first:]:
             x = layer(x)
         return self.dense(x)
 
@@ -80,10 +117,10 @@ class HANGnet(nn.Module):
 
     task = "regression"
 
-    def __init__(self, input_hw: tuple[int, int]):
+    def __init__(self, input_hw: tuple[int, int], layout: str = "same"):
         super().__init__()
-        self.trunk = Trunk(input_hw)
-        self.head = nn.Sequential(nn.Linear(300, 3), nn.ELU())  # the paper's ELU output
+        self.trunk = Trunk(input_hw, layout)
+        self.head = nn.Sequential(nn.Linear(self.trunk.hidden, 3), nn.ELU())  # the paper's ELU
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         return {"com": self.head(self.trunk(x))}
@@ -94,10 +131,10 @@ class HANGnetClassify(nn.Module):
 
     task = "classification"
 
-    def __init__(self, input_hw: tuple[int, int]):
+    def __init__(self, input_hw: tuple[int, int], layout: str = "same"):
         super().__init__()
-        self.trunk = Trunk(input_hw)
-        self.head = nn.Linear(300, 1)
+        self.trunk = Trunk(input_hw, layout)
+        self.head = nn.Linear(self.trunk.hidden, 1)
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         return {"floor_logit": self.head(self.trunk(x)).squeeze(1)}
@@ -336,12 +373,24 @@ def camera_rays(camera: dict, input_hw: tuple[int, int], margin: int = 0):
     return rays.float(), pose[:3, 3].float()
 
 
-ARCHITECTURES: dict[str, type[nn.Module]] = {
+def published(net: type[nn.Module]):
+    """`net` in the published layout (LAYOUTS), as an architecture of its own."""
+    return lambda input_hw, **params: net(input_hw, layout="published", **params)
+
+
+ARCHITECTURES: dict[str, Callable[..., nn.Module]] = {
     "HANGnet": HANGnet,
     "HANGnet_classify": HANGnetClassify,
     "HANGnet_multi": HANGnetMulti,
     "HANGres": HANGres,
+    "HANGnet_published": published(HANGnet),
+    "HANGnet_classify_published": published(HANGnetClassify),
 }
+# The task each architecture serves, where a name alone does not say it.
+TASK_OF_ARCHITECTURE = {"HANGnet": "regression", "HANGnet_classify": "classification",
+                        "HANGnet_multi": "multi", "HANGres": "multi",
+                        "HANGnet_published": "regression",
+                        "HANGnet_classify_published": "classification"}  # fmt: skip
 ARCHITECTURE_FOR_TASK = {"regression": "HANGnet", "classification": "HANGnet_classify",
                          "multi": "HANGnet_multi"}  # fmt: skip
 

@@ -51,7 +51,9 @@ class TrainConfig:
     release_weight: float = option(0.0, "multi: extra weight of the t = 0 frame's error")
     # The network: None is the paper's for the task; "HANGres" with its width
     # and downsampling (models/nets.py).
-    architecture: str | None = option(None, "HANGres, or none: the paper's net for the task")
+    architecture: str | None = option(
+        None, "A network of models/nets.py for the task (none: the task's own, e.g. HANGnet)"
+    )
     width: int = option(16, "HANGres: filters of its first stage")
     crop: int = option(112, "HANGres: the garment's crop, in pixels of the image")
     downsample: int = option(1, "HANGres: image pixels per input pixel")
@@ -127,10 +129,17 @@ class TrainConfig:
             if value not in allowed:
                 flag = key.replace("_", "-")
                 raise HangnetError(f"--{flag} must be one of {', '.join(allowed)} (got {value!r})")
-        if self.architecture is not None and self.architecture != "HANGres":
-            raise HangnetError(f"unknown architecture {self.architecture!r}: HANGres, or none")
-        if self.architecture == "HANGres" and self.task != "multi":
-            raise HangnetError("HANGres predicts the trajectory and P(floor): use --task multi")
+        if self.architecture is not None:
+            from hangnet.models.nets import TASK_OF_ARCHITECTURE
+
+            task = TASK_OF_ARCHITECTURE.get(self.architecture)
+            if task is None:
+                known = ", ".join(TASK_OF_ARCHITECTURE)
+                raise HangnetError(f"unknown architecture {self.architecture!r}: one of {known}")
+            if task != self.task:
+                raise HangnetError(
+                    f"{self.architecture} is a {task} network: use --task {task} with it"
+                )
         if self.train_limit < 0:
             raise HangnetError(f"--train-limit must be 0 (all) or more (got {self.train_limit})")
         if self.release_weight < 0:
