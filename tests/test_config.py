@@ -64,11 +64,12 @@ def nondefault_config() -> Config:
         material=MaterialConfig(stretch_compliance=2e-5, shear_compliance=5e-4,
                                 bend_compliance=0.1, thickness_m=0.003, friction=0.25,
                                 damping_per_s=0.5),
-        sampling=SamplingConfig(pin_mean=(0.02, -0.1, 1.6), pin_std=(0.0, 0.3, 0.1),
-                                pin_clearance_m=0.0, pin_vertices=[0, 20, 440],
-                                yaw_range_deg=90.0),
+        sampling=SamplingConfig(distribution="uniform", pin_min=(0.0, -0.4, 1.3),
+                                pin_max=(0.04, 0.2, 1.7), pin_mean=(0.02, -0.1, 1.6),
+                                pin_std=(0.0, 0.3, 0.1), pin_clearance_m=0.0,
+                                pin_vertices=[0, 20, 440], yaw_range_deg=90.0),
         camera=CameraConfig(width=320, height=200, position=(2.0, 0.5, 1.4),
-                            look_at=(0.0, 0.1, 0.9), up=(0.0, 0.0, 1.0), vfov_deg=45.0,
+                            forward=(-2.0, -0.4, -0.5), up=(0.0, 0.0, 1.0), hfov_deg=50.0,
                             max_range_m=3.0),
         solver=SolverConfig(substeps_per_frame=48, held_substeps_per_frame=64,
                             max_speed_m_s=20.0),
@@ -134,6 +135,9 @@ friction = 0.25
 damping_per_s = 0.5
 
 [sampling]
+distribution = "uniform"
+pin_min = [0.0, -0.4, 1.3]
+pin_max = [0.04, 0.2, 1.7]
 pin_mean = [0.02, -0.1, 1.6]
 pin_std = [0.0, 0.3, 0.1]
 pin_clearance_m = 0.0
@@ -144,8 +148,8 @@ yaw_range_deg = 90.0
 width = 320
 height = 200
 position = [2.0, 0.5, 1.4]
-look_at = [0.0, 0.1, 0.9]
-vfov_deg = 45.0
+forward = [-2.0, -0.4, -0.5]
+hfov_deg = 50.0
 max_range_m = 3.0
 
 [solver]
@@ -194,7 +198,9 @@ def assert_hand_written_values(cfg: Config):
     assert cfg.garment.mesh_path == "garments/shirt.obj" and cfg.garment.resolution == (15, 25)
     assert cfg.material.stretch_compliance == 2e-5 and cfg.material.friction == 0.25
     assert cfg.sampling.pin_vertices == [0, 20, 440] and cfg.sampling.yaw_range_deg == 90.0
-    assert cfg.camera.width == 320 and cfg.camera.height == 200 and cfg.camera.vfov_deg == 45.0
+    assert cfg.camera.width == 320 and cfg.camera.height == 200 and cfg.camera.hfov_deg == 50.0
+    assert cfg.camera.forward == (-2.0, -0.4, -0.5) and cfg.camera.look_at is None
+    assert cfg.sampling.distribution == "uniform" and cfg.sampling.pin_max == (0.04, 0.2, 1.7)
     assert cfg.solver.held_substeps_per_frame == 64
     assert cfg.protocol.n_frames == 26 and cfg.protocol.frame_dt_s == 0.02
     assert cfg.generation.chunk_size == 32 and cfg.seed == 12345
@@ -326,3 +332,85 @@ def test_a_pin_distribution_inside_the_hanger_is_refused_in_one_line():
     with pytest.raises(HangnetError, match="pin_clearance_m") as err:
         sample_pins(cfg, [1, 2, 3], 441)
     assert "\n" not in str(err.value)
+
+
+# The paper's published code draws the pin uniformly in this box (issue text:
+# x in [-0.01, 0.01], y in [-0.40, 0.40], z in [1.3, 1.7]).
+BOX = {"distribution": "uniform", "pin_min": [-0.01, -0.4, 1.3], "pin_max": [0.01, 0.4, 1.7]}
+
+
+def test_uniform_pins_fill_their_box_evenly():
+    """Every pin lies in the box, each quarter of each axis holds a quarter of
+    them (within 4 standard errors), and the moments are the box's."""
+    import numpy as np
+
+    from hangnet.sim.sampling import sample_pins, sample_seeds
+
+    cfg = config_from_dict({"sampling": BOX})
+    _, xyz, _ = sample_pins(cfg, sample_seeds(0, np.arange(4000)), 441)
+    lo, hi = np.array(BOX["pin_min"]), np.array(BOX["pin_max"])
+    assert ((xyz >= lo) & (xyz <= hi)).all()
+    quarters = np.floor((xyz - lo) / (hi - lo) * 4).clip(0, 3)
+    for axis in range(3):
+        share = np.bincount(quarters[:, axis].astype(int), minlength=4) / len(xyz)
+        assert np.abs(share - 0.25).max() < 4 * np.sqrt(0.25 * 0.75 / len(xyz))
+    assert cfg.sampling.location_mean() == pytest.approx((0.0, 0.0, 1.5))
+    assert cfg.sampling.location_std() == pytest.approx((0.02, 0.8, 0.4) / np.sqrt(12))
+
+
+@pytest.mark.parametrize(
+    "sampling, expected",
+    [
+        ({**BOX, "pin_min": [-0.01, 0.5, 1.3]}, "pin_min.y = 0.5 is above pin_max.y = 0.4"),
+        ({"distribution": "uniform", "pin_min": [0, 0, 1]}, "needs pin_min and pin_max"),
+        ({"pin_min": [0, 0, 1], "pin_max": [0, 0, 2]}, "apply to distribution: uniform only"),
+        ({**BOX, "pin_min": [-0.01, -0.4, -0.1]}, "puts pins under a plane"),
+    ],
+)
+def test_a_bad_pin_box_is_one_line_naming_it(sampling, expected):
+    with pytest.raises(HangnetError) as err:
+        config_from_dict({"sampling": sampling})
+    assert expected in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_camera_by_forward_vector_and_horizontal_fov_is_the_same_camera():
+    """The published code's camera: 320 x 240, 58 degrees across, so 45.15 up
+    and a focal length of 160 / tan(29 degrees) px; looking along `forward` is
+    looking at position + forward."""
+    import math
+
+    import numpy as np
+
+    from hangnet.sim.camera import Camera
+
+    position, forward = (0.8636, 1.0357, 0.8729), (-0.7080, -0.6710, 0.2203)
+    common = {"width": 320, "height": 240, "position": position, "up": (0.1562, 0.1554, 0.9754)}
+    by_forward = Camera.from_config(CameraConfig(**common, forward=forward, hfov_deg=58.0))
+    target = tuple(p + f for p, f in zip(position, forward))
+    vfov = 2 * math.degrees(math.atan(math.tan(math.radians(29)) * 240 / 320))
+    by_target = Camera.from_config(CameraConfig(**common, look_at=target, vfov_deg=vfov))
+    assert by_forward.fx == pytest.approx(160 / math.tan(math.radians(29)))
+    assert (by_forward.fx, by_forward.fy) == pytest.approx((by_target.fx, by_target.fy))
+    np.testing.assert_allclose(by_forward.world_from_camera, by_target.world_from_camera,
+                               atol=1e-12)  # fmt: skip
+    assert vfov == pytest.approx(45.15, abs=0.01)
+
+
+@pytest.mark.parametrize(
+    "camera, expected",
+    [
+        ({"forward": [0, 0, -1]}, "up is parallel to the viewing direction"),
+        ({"forward": [1, 0, 0], "look_at": [0, 0, 1]}, "give look_at or forward, not both"),
+        ({"hfov_deg": 50, "vfov_deg": 40}, "give vfov_deg or hfov_deg, not both"),
+        ({"width": 0}, "camera.width"),
+    ],
+)
+def test_a_bad_camera_is_one_line_naming_it(tmp_path, camera, expected):
+    import yaml
+
+    path = tmp_path / "cam.yaml"
+    path.write_text(yaml.safe_dump({"camera": camera}))
+    res = run_cli("generate", "--config", str(path), "--n", "4", "--out", str(tmp_path / "o.zarr"))
+    assert res.returncode == 1 and "Traceback" not in res.stderr
+    assert expected in res.stderr and res.stderr.strip().count("\n") == 0, res.stderr
+    assert not (tmp_path / "o.zarr").exists()

@@ -322,3 +322,32 @@ def next_to_a_depth_jump(depth, jump_mm):
         pad_lo[axis], pad_hi[axis] = (1, 0), (0, 1)
         near |= np.pad(step, pad_lo) | np.pad(step, pad_hi)
     return near
+
+
+# Config keys added after format 1 was first written, with defaults that keep
+# every earlier dataset as it was; a dataset of then stores none of them.
+KEYS_ADDED = {"sampling": ("distribution", "pin_min", "pin_max"), "camera": ("forward", "hfov_deg")}
+
+
+def test_a_dataset_stored_before_the_newer_config_keys_opens_and_resumes(reference, tmp_path):
+    """As written by an earlier version: the stored config lacks KEYS_ADDED and
+    the last shard is unwritten. info reads it, and generate finishes it to the
+    same arrays as an uninterrupted run."""
+    import shutil
+
+    out, _ = reference
+    old = tmp_path / "old.zarr"
+    shutil.copytree(out, old)
+    group = zarr.open_group(str(old), mode="r+")
+    config = dict(group.attrs["config"])
+    for section, keys in KEYS_ADDED.items():
+        config[section] = {k: v for k, v in config[section].items() if k not in keys}
+    group.attrs["config"] = config
+    group["status"][16:] = 0  # the last shard never landed
+    assert "distribution" not in Dataset(old).attrs["config"]["sampling"]
+    assert "ok 16" in Dataset(old).info()
+    summary = generate(tiny_config(seed=3), N, old, workers=1, progress=False)
+    assert summary.trials_run == 8
+    a, b = arrays(out), arrays(old)
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)

@@ -143,10 +143,15 @@ class MaterialConfig(_Strict):
 
 
 class SamplingConfig(_Strict):
-    """Where the garment is held: a random vertex at a normally distributed point."""
+    """Where the garment is held: a random vertex at a random point, drawn from
+    N(pin_mean, pin_std) ("normal", the paper's text) or uniformly in the box
+    [pin_min, pin_max] ("uniform", the paper's published code)."""
 
+    distribution: Literal["normal", "uniform"] = "normal"
     pin_mean: Vec3 = (0.0, 0.0, 1.5)
     pin_std: tuple[NonNeg, NonNeg, NonNeg] = (0.01, 0.4, 0.2)
+    pin_min: Vec3 | None = None  # uniform only: the box's low corner, metres
+    pin_max: Vec3 | None = None  # uniform only: its high corner
     # The garment is brought down vertically in a pinch grip, which cannot pass
     # through the bar: a pin location whose way down from above comes closer
     # than this to any primitive is drawn again (from the trial's own
@@ -161,17 +166,92 @@ class SamplingConfig(_Strict):
     # likely, as for a garment picked up from a table.
     yaw_range_deg: Annotated[float, Field(ge=0, le=360)] = 0.0
 
+    @model_validator(mode="after")
+    def _box(self) -> SamplingConfig:
+        box = (self.pin_min, self.pin_max)
+        if self.distribution == "normal":
+            if box != (None, None):
+                raise ValueError("pin_min and pin_max apply to distribution: uniform only")
+            return self
+        if None in box:
+            raise ValueError("distribution: uniform needs pin_min and pin_max (the box's corners)")
+        for axis, lo, hi in zip("xyz", *box):
+            if lo > hi:
+                raise ValueError(f"pin_min.{axis} = {lo} is above pin_max.{axis} = {hi}")
+        return self
+
+    def location_mean(self) -> tuple[float, float, float]:
+        """The pin location's mean, metres: pin_mean, or the box's centre."""
+        if self.distribution == "normal":
+            return tuple(self.pin_mean)
+        return tuple((lo + hi) / 2 for lo, hi in zip(self.pin_min, self.pin_max))
+
+    def location_std(self) -> tuple[float, float, float]:
+        """The pin location's standard deviation per axis (a box of side a: a / sqrt 12)."""
+        if self.distribution == "normal":
+            return tuple(self.pin_std)
+        return tuple((hi - lo) / math.sqrt(12) for lo, hi in zip(self.pin_min, self.pin_max))
+
+
+Angle = Annotated[float, Field(gt=0, lt=180)]
+
 
 class CameraConfig(_Strict):
-    """A pinhole depth camera facing the hanger (OpenCV axes: x right, y down)."""
+    """A pinhole depth camera with square pixels (OpenCV axes: x right, y down).
+
+    It looks at `look_at` or along `forward` (give one), with `up` showing up
+    in the image, and has a vertical or a horizontal field of view (give one).
+    """
 
     width: PositiveInt = 240
     height: PositiveInt = 240
     position: Vec3 = (1.5, 0.0, 1.2)
-    look_at: Vec3 = (0.0, 0.0, 1.0)
+    look_at: Vec3 | None = (0.0, 0.0, 1.0)
+    forward: Vec3 | None = None  # the viewing direction, in place of look_at
     up: Vec3 = (0.0, 0.0, 1.0)
-    vfov_deg: Annotated[float, Field(gt=0, lt=180)] = 60.0
+    vfov_deg: Angle | None = 60.0
+    hfov_deg: Angle | None = None  # in place of vfov_deg
     max_range_m: PositiveFloat = 2.0
+
+    @model_validator(mode="before")
+    @classmethod
+    def _alternatives(cls, data):
+        # `forward` alone replaces the default look_at, and `hfov_deg` the default vfov_deg.
+        if isinstance(data, dict):
+            data = dict(data)
+            if data.get("forward") is not None and "look_at" not in data:
+                data["look_at"] = None
+            if data.get("hfov_deg") is not None and "vfov_deg" not in data:
+                data["vfov_deg"] = None
+        return data
+
+    @model_validator(mode="after")
+    def _one_of_each(self) -> CameraConfig:
+        if (self.look_at is None) == (self.forward is None):
+            raise ValueError("give look_at or forward, not both (nor neither)")
+        if (self.vfov_deg is None) == (self.hfov_deg is None):
+            raise ValueError("give vfov_deg or hfov_deg, not both (nor neither)")
+        view = self.direction()
+        if math.hypot(*view) < 1e-9:
+            raise ValueError("the viewing direction is zero (look_at at the position?)")
+        cross = (view[1] * self.up[2] - view[2] * self.up[1],
+                 view[2] * self.up[0] - view[0] * self.up[2],
+                 view[0] * self.up[1] - view[1] * self.up[0])  # fmt: skip
+        if math.hypot(*cross) < 1e-9 * math.hypot(*view) * max(math.hypot(*self.up), 1e-12):
+            raise ValueError("up is parallel to the viewing direction")
+        return self
+
+    def direction(self) -> Vec3:
+        """The viewing direction (not normalised)."""
+        if self.forward is not None:
+            return tuple(self.forward)
+        return tuple(t - p for t, p in zip(self.look_at, self.position))
+
+    def focal_px(self) -> float:
+        """The focal length in pixels, the same along both axes."""
+        if self.hfov_deg is not None:
+            return 0.5 * self.width / math.tan(math.radians(self.hfov_deg) / 2)
+        return 0.5 * self.height / math.tan(math.radians(self.vfov_deg) / 2)
 
 
 class SolverConfig(_Strict):
@@ -310,11 +390,22 @@ class Config(_Strict):
 
     @model_validator(mode="after")
     def _pins_above_planes(self) -> Config:
-        # Five sigma below the mean must still be on the open side of every plane.
+        # Five sigma below the mean (a uniform box: its lowest corner) must
+        # still be on the open side of every plane.
+        s = self.sampling
         for plane in (p for p in self.scene.primitives if isinstance(p, Plane)):
             n = _unit(plane.normal)
-            height = sum((m - q) * c for m, q, c in zip(self.sampling.pin_mean, plane.point, n))
-            spread = math.sqrt(sum((s * c) ** 2 for s, c in zip(self.sampling.pin_std, n)))
+            height = sum((m - q) * c for m, q, c in zip(s.location_mean(), plane.point, n))
+            if s.distribution == "uniform":
+                half = [(hi - lo) / 2 for lo, hi in zip(s.pin_min, s.pin_max)]
+                corner = sum(h * abs(c) for h, c in zip(half, n))
+                if height - corner <= 0.0:
+                    raise ValueError(
+                        f"sampling puts pins under a plane (the box's centre {height:.3f} m "
+                        f"above it, its lowest corner {height - corner:.3f} m): raise the box"
+                    )
+                continue
+            spread = math.sqrt(sum((sd * c) ** 2 for sd, c in zip(s.pin_std, n)))
             if height - 5.0 * spread <= 0.0:
                 raise ValueError(
                     f"sampling puts pins under a plane (mean {height:.3f} m above it, "

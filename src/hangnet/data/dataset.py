@@ -25,12 +25,19 @@ if TYPE_CHECKING:
     from hangnet.config import Config
 
 FORMAT = 1
-# The config keys `Dataset.describe` prints, by section.
+# The config keys `Dataset.info` prints, by section.
 DESCRIBED = {
     "engine": ("name", "version"),
     "garment": ("kind", "width_m", "height_m", "resolution", "mass_kg"),
-    "sampling": ("pin_mean", "pin_std"),
+    "sampling": ("pin_mean", "pin_std"),  # and pin_min, pin_max where "distribution" is uniform
 }
+
+
+def pin_distribution(sampling: dict) -> str:
+    """The sampling section's pin distribution in words (a dataset's stored config)."""
+    if sampling.get("distribution", "normal") == "uniform":
+        return f"uniform in {tuple(sampling['pin_min'])} to {tuple(sampling['pin_max'])} m"
+    return f"mean {tuple(sampling['pin_mean'])} m, std {tuple(sampling['pin_std'])} m"
 
 
 def array_specs(n: int, height: int, width: int, n_vertices: int, n_frames: int) -> dict:
@@ -151,7 +158,12 @@ def _open_existing_for_resume(path: Path, cfg: Config, n: int) -> zarr.Group:
             f"{path} is hangnet format {attrs['hangnet_format']}, this version writes {FORMAT}: "
             "choose another --out"
         )
-    diff = config_difference(attrs["config"], cfg.to_dict())
+    from hangnet.config import config_from_dict
+
+    # Through the config class, so that keys added since with their defaults
+    # (an older dataset stores none of them) do not count as a difference.
+    stored = config_from_dict(attrs["config"], source=f"{path} config").to_dict()
+    diff = config_difference(stored, cfg.to_dict())
     if diff:
         raise HangnetError(
             f"{path} holds a dataset with another config ({diff}): choose another --out"
@@ -272,8 +284,7 @@ class Dataset:
             f"(floor threshold {self.attrs['floor_threshold_m']} m)",
             f"garment   {g['kind']} {g['width_m']}x{g['height_m']} m, "
             f"{g['resolution'][0]}x{g['resolution'][1]} vertices, {g['mass_kg']} kg",
-            f"pins      mean {tuple(c['sampling']['pin_mean'])} m, "
-            f"std {tuple(c['sampling']['pin_std'])} m",
+            f"pins      {pin_distribution(c['sampling'])}",
             f"camera    {cam['width']}x{cam['height']} px, range {cam['max_range_m']} m",
             f"frames    {self.attrs['n_frames']} at {fps:.0f} fps; seed {c['seed']}",
         ]
@@ -291,7 +302,7 @@ class Dataset:
         return "\n".join(lines)
 
     def _described_config(self) -> dict:
-        """The config as `describe` prints it: the stored dict, a full dump of the config,
+        """The config as `info` prints it: the stored dict, a full dump of the config,
         where it holds every key printed (no pydantic import); else the validated config."""
         c = self.attrs["config"]
         try:

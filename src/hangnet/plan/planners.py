@@ -141,7 +141,7 @@ class CentrePlanner(Planner):
 
     def decide(self, vertex, seed):
         point = np.array(
-            [np.mean(self.region.x), np.mean(self.region.y), self.cfg.sampling.pin_mean[2]]
+            [np.mean(self.region.x), np.mean(self.region.y), self.cfg.sampling.location_mean()[2]]
         )
         if vertex < 0:  # the vertex nearest the flat garment's centre
             vertex = int(np.argmin(self.garment.rest_positions.norm(dim=1)))

@@ -42,8 +42,8 @@ class ReleaseRegion:
         above the bar's top.
         """
         s = cfg.sampling
-        mx, my, mz = s.pin_mean
-        _, sy, sz = s.pin_std
+        mx, my, mz = s.location_mean()
+        _, sy, sz = s.location_std()
         bar = _bar(cfg)
         if bar is None:
             y, z_lo = (my - 2 * sy, my + 2 * sy), mz - 2 * sz

@@ -34,11 +34,10 @@ class Camera:
 
     @staticmethod
     def from_config(cfg: CameraConfig) -> Camera:
-        fy = 0.5 * cfg.height / math.tan(math.radians(cfg.vfov_deg) / 2)
-        eye, target, up = (
-            np.asarray(v, dtype=np.float64) for v in (cfg.position, cfg.look_at, cfg.up)
+        fy = cfg.focal_px()
+        eye, forward, up = (
+            np.asarray(v, dtype=np.float64) for v in (cfg.position, cfg.direction(), cfg.up)
         )
-        forward = target - eye
         forward /= np.linalg.norm(forward)
         right = np.cross(forward, up)
         if np.linalg.norm(right) < 1e-9:

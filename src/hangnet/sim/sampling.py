@@ -55,8 +55,15 @@ MAX_PIN_DRAWS = 100
 PATH_STEP_M = 0.005  # spacing of the points tested along a gripper's way down
 
 
+def draw_location(s, rng: np.random.Generator) -> np.ndarray:
+    """One pin location from the sampling config `s`: normal or uniform in its box."""
+    if s.distribution == "uniform":
+        return rng.uniform(s.pin_min, s.pin_max)
+    return rng.normal(s.pin_mean, s.pin_std)
+
+
 def pin_locations(cfg: Config, rngs: list[np.random.Generator]) -> np.ndarray:
-    """One location per generator from N(pin_mean, pin_std), reachable from above.
+    """One location per generator from the sampling distribution, reachable from above.
 
     The garment is brought down vertically in a pinch grip (sim/trial.py),
     so the grip's whole way down, not just its end, must keep
@@ -64,7 +71,7 @@ def pin_locations(cfg: Config, rngs: list[np.random.Generator]) -> np.ndarray:
     drag the held vertex through it. A location that fails is drawn again.
     """
     s = cfg.sampling
-    xyz = np.array([rng.normal(s.pin_mean, s.pin_std) for rng in rngs], dtype=np.float64)
+    xyz = np.array([draw_location(s, rng) for rng in rngs], dtype=np.float64)
     if s.pin_clearance_m == 0 or not len(rngs):
         return xyz
     world = World.from_config(cfg.scene)
@@ -73,11 +80,11 @@ def pin_locations(cfg: Config, rngs: list[np.random.Generator]) -> np.ndarray:
         if not len(close):
             return xyz
         for k in close:
-            xyz[k] = rngs[k].normal(s.pin_mean, s.pin_std)
+            xyz[k] = draw_location(s, rngs[k])
     raise HangnetError(
         f"{len(close)} pin locations stayed within sampling.pin_clearance_m = "
         f"{s.pin_clearance_m} m of the scene after {MAX_PIN_DRAWS} draws: move "
-        "sampling.pin_mean away from the hanger, or lower pin_clearance_m"
+        "the sampling distribution away from the hanger, or lower pin_clearance_m"
     )
 
 

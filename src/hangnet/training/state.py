@@ -40,7 +40,8 @@ def state_net(ds: Dataset) -> HANGstate:
     mirrors = trial_mirrors(cfg, garment)
     net = HANGstate(garment.n_vertices, len(mirrors))
     rest_xy = garment.rest_positions[:, :2].numpy()
-    return net.configure(rest_xy, mirrors, cfg.sampling.pin_mean, cfg.sampling.pin_std)
+    s = cfg.sampling
+    return net.configure(rest_xy, mirrors, s.location_mean(), s.location_std())
 
 
 def split_inputs(ds: Dataset, net: HANGstate, name: str, soft: bool, limit: int = 0):
