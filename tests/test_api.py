@@ -119,3 +119,18 @@ def test_split_through_the_cli_prints_the_api_counts(tmp_path, capsys):
     text = f"train {counts['train']}  val {counts['val']}  test {counts['test']}"
     assert out == f"{toy}: {text} (seed 3)\n"
     assert sum(counts.values()) == int((api.open_dataset(toy).status == 1).sum())
+
+
+def test_the_published_network_trains_saves_and_predicts(tmp_path):
+    """A network picked by name goes through the whole chain: train, model.json, load, predict."""
+    import numpy as np
+    from toy_dataset import write_toy_dataset
+
+    toy = write_toy_dataset(tmp_path / "toy.zarr", hw=(64, 64))
+    name = "HANGnet_classify_published"
+    out = api.train(toy, "classification", tmp_path / "m", architecture=name, epochs=1,
+                    progress=False)  # fmt: skip
+    model = api.load_model(out)
+    assert model.meta["architecture"] == name
+    p = model.predict(np.full((3, 64, 64), 1.2, np.float32))["p_floor"]
+    assert p.shape == (3,) and ((p > 0) & (p < 1)).all()

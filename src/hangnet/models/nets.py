@@ -6,17 +6,19 @@ All three share one trunk (Figs. 2 and 3):
     set 2: conv 3x3x32, ELU,                   max-pool 2x2 stride 2
     set 3: conv 3x3x16, ELU, conv 3x3x16, ELU, max-pool 2x2 stride 2
     set 4: conv 3x3x32, ELU,                   max-pool 2x2 stride 2
-    dense 300, ELU
+    dense 300, ELU (500 in the published layout)
 
-and differ only in the head on top of the 300 units:
+and differ only in the head on top of the dense units:
 
     HANGnet           3 units, ELU: (X, Y, Z) of the centre of mass at one time step
     HANGnet_classify  1 unit, sigmoid: P(floor); "floor" when above 0.5
     HANGnet_multi     51 x 3 units, linear (the whole trajectory) and 1 unit, sigmoid (P(floor))
 
-The paper gives no input size or padding; we use 'same' padding, so an H x W
-input reaches the dense layer as 32 x floor(H/16) x floor(W/16) features
-(docs/models.md explains the choice). The classifier's forward returns the
+The paper's text gives no input size or padding. By default the convolutions
+use 'same' padding, so an H x W input reaches the dense layer as
+32 x floor(H/16) x floor(W/16) features; the `*_published` networks follow
+the paper's published code instead (LAYOUTS) and have its exact parameter
+counts at 180 x 240 (docs/models.md). The classifier's forward returns the
 *logit*; `probabilities` applies the sigmoid. Training uses the logit because
 BCE-with-logits is numerically stable; everything a user sees is a probability.
 """
