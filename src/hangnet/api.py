@@ -154,15 +154,29 @@ def open_dataset(path: str | Path):
     return Dataset(path)
 
 
-def show(dataset: str | Path, *, n: int = 16, out: str | Path = "grid.png", seed: int = 0) -> Path:
+def show(
+    dataset: str | Path,
+    *,
+    n: int = 16,
+    out: str | Path = "grid.png",
+    seed: int = 0,
+    sensor: str | None = None,
+) -> Path:
     """Draw `n` of a dataset's depth images (chosen by `seed`) with their labels,
-    and every sample's CoM height against time, into the PNG `out`.
+    and every sample's CoM height against time, into the PNG `out`. With
+    `sensor` (a name of `data.sensors.SENSORS`), draw each image clean, through
+    that sensor model, and their difference instead.
 
     >>> show("tiny.zarr", n=4, out="tiny.png").stat().st_size > 0
     True
+    >>> show("tiny.zarr", n=2, out="tiny-kinect.png", sensor="kinect-v1").name
+    'tiny-kinect.png'
     """
     from hangnet.data.show import show as draw
+    from hangnet.data.show import show_sensor
 
+    if sensor is not None:
+        return show_sensor(open_dataset(dataset), sensor, n, out, seed)
     return draw(open_dataset(dataset), n, out, seed)
 
 

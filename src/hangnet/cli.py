@@ -120,11 +120,14 @@ def show(
     dataset: Path,
     n: int = typer.Option(16, "--n", help="Depth images to draw"),
     out: Path = typer.Option(Path("grid.png"), "--out", help="PNG to write"),
+    sensor: str = typer.Option(
+        None, "--sensor", help="Draw clean, through this sensor model, and the difference"
+    ),
 ) -> None:
     """Draw depth images (gist_stern) with labels, and CoM trajectories."""
     from hangnet import api
 
-    typer.echo(f"wrote {api.show(dataset, n=n, out=out)}")
+    typer.echo(f"wrote {api.show(dataset, n=n, out=out, sensor=sensor)}")
 
 
 @app.command()

@@ -56,3 +56,37 @@ def show(dataset: Dataset, n: int, out: str | Path, seed: int = 0) -> Path:
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def show_sensor(dataset: Dataset, sensor_name: str, n: int, out: str | Path, seed: int = 0) -> Path:
+    """Write a PNG: for `n` samples, the clean depth, the sensor model's, and their
+    difference in mm (holes show as the clean depth, in the difference's extremes)."""
+    from hangnet.data.sensors import apply_sensor, sensor
+
+    model = sensor(sensor_name)
+    if n < 1:
+        raise HangnetError(f"--n must be at least 1 (got {n})")
+    ok = np.flatnonzero(dataset.status == STATUS_OK)
+    if len(ok) == 0:
+        raise HangnetError(f"{dataset.path} has no finished samples to show")
+    pick = np.sort(np.random.default_rng(seed).choice(ok, size=min(n, len(ok)), replace=False))
+    clean = dataset.group["depth_mm"].get_orthogonal_selection((pick, slice(None), slice(None)))
+    noisy = apply_sensor(model, clean, pick, dataset.attrs["camera"], seed=seed)
+    fig, axes = plt.subplots(len(pick), 3, figsize=(10, 2.6 * len(pick)), squeeze=False)
+    for row, (i, a, b) in enumerate(zip(pick, clean, noisy)):
+        diff = b.astype(np.float64) - a.astype(np.float64)
+        panels = [(preprocess_depth(a), "gist_stern", (0, 1), f"#{i} clean"),
+                  (preprocess_depth(b), "gist_stern", (0, 1), f"{model.name}"),
+                  (diff, "coolwarm", (-20, 20), "difference (mm)")]  # fmt: skip
+        for ax, (image, cmap, (lo, hi), title) in zip(axes[row], panels):
+            shown = ax.imshow(image, cmap=cmap, vmin=lo, vmax=hi)
+            ax.set_title(title, fontsize=8)
+            ax.set_xticks([])
+            ax.set_yticks([])
+        fig.colorbar(shown, ax=axes[row, 2], fraction=0.046)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
