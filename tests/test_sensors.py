@@ -149,3 +149,33 @@ def test_show_draws_clean_noisy_and_difference(tmp_path, capsys):
     assert width > height  # three columns: clean, noisy, difference
     code, _, err = run_cli(["show", toy, "--sensor", "kinect-v9", "--out", out], capsys)
     assert code == 1 and "unknown sensor 'kinect-v9'" in err
+
+
+def test_training_and_evaluation_read_images_through_the_sensor(tmp_path):
+    """Training images get new noise each epoch and the same noise within one;
+    validation and test images are fixed; a sensor report is not written into
+    model.json; an unknown sensor and a state model with a sensor are refused."""
+    from toy_dataset import write_toy_dataset
+
+    from hangnet import api
+    from hangnet.training.data import load_splits
+
+    toy = write_toy_dataset(tmp_path / "toy.zarr", hw=(48, 48))
+    clean = load_splits(toy, ("train",)).splits["train"]
+    noisy = load_splits(toy, ("train",), "kinect-v1", noise_seed=3).splits["train"]
+    positions = np.arange(4)
+    first, again = noisy.images.read(positions, 0), noisy.images.read(positions, 0)
+    np.testing.assert_array_equal(first, again)
+    assert (noisy.images.read(positions, 1) != first).any()
+    assert (first != clean.images.read(positions)).any()
+
+    model = api.train(toy, "classification", tmp_path / "m", epochs=1, progress=False,
+                      sensor="kinect-v1")  # fmt: skip
+    assert api.load_model(model).meta["training"]["sensor"] == "kinect-v1"
+    report = api.evaluate(toy, [model], tmp_path / "r", sensor="tof")
+    assert "`tof` depth sensor model" in report.read_text()
+    assert "test" not in api.load_model(model).meta.get("metrics", {})
+    with pytest.raises(HangnetError, match="unknown sensor 'kinect'"):
+        api.train(toy, "classification", tmp_path / "m2", sensor="kinect", progress=False)
+    with pytest.raises(HangnetError, match="applies to image models"):
+        api.train(toy, "state", tmp_path / "m3", sensor="tof", progress=False)

@@ -293,17 +293,28 @@ def network_report(dataset: str | Path, cfg) -> str:
         raise HangnetError(f"{dataset}: {exc}") from None
 
 
-def evaluate(dataset: str | Path, models: Sequence[str | Path], out: str | Path = "report") -> Path:
+def evaluate(
+    dataset: str | Path,
+    models: Sequence[str | Path],
+    out: str | Path = "report",
+    *,
+    sensor: str = "ideal",
+) -> Path:
     """Evaluate models (directories or sweep folders) on the test split: the
     paper's Table 1 and Figs. 4-6, ROC/PR, calibration, baselines and the
-    physics ceiling, into out/report.md with its figures. Returns report.md's path.
+    physics ceiling, into out/report.md with its figures. `sensor` passes the
+    test images through a depth sensor model (docs/sensors.md). Returns
+    report.md's path.
 
     >>> evaluate("tiny.zarr", ["tiny-t50", "tiny-sweep"], "tiny-report-2").exists()
+    True
+    >>> "kinect-v1" in evaluate("tiny.zarr", ["tiny-t50"], "tiny-kinect", sensor="kinect-v1"
+    ...                         ).read_text()
     True
     """
     from hangnet.eval.report import evaluate as run
 
-    return run(dataset, [Path(m) for m in models], out) / "report.md"
+    return run(dataset, [Path(m) for m in models], out, sensor) / "report.md"
 
 
 def load_model(directory: str | Path):

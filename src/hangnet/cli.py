@@ -268,11 +268,14 @@ def evaluate(
     dataset: Path,
     models: list[Path] = typer.Argument(..., help="Model directories or sweep folders"),
     out: Path = typer.Option(Path("report"), "--out", help="Report folder"),
+    sensor: str = typer.Option(
+        "ideal", "--sensor", help="Test images through this depth sensor model (kinect-v1, tof)"
+    ),
 ) -> None:
     """Table 1, Figs. 4-6, ROC/PR, calibration and baselines on the test split."""
-    from hangnet.eval.report import evaluate as run
+    from hangnet import api
 
-    typer.echo(f"wrote {run(dataset, models, out) / 'report.md'}")
+    typer.echo(f"wrote {api.evaluate(dataset, models, out, sensor=sensor)}")
 
 
 @app.command("plan")

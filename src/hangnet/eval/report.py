@@ -55,11 +55,18 @@ def resolve_models(paths: list[Path]) -> list[tuple[Path, Model]]:
     return found
 
 
-def evaluate(dataset: str | Path, model_dirs: list[Path], out: str | Path) -> Path:
-    """Evaluate models on the test split and write out/report.md, figures and metrics.json."""
+def evaluate(
+    dataset: str | Path, model_dirs: list[Path], out: str | Path, sensor: str = "ideal"
+) -> Path:
+    """Evaluate models on the test split and write out/report.md, figures and metrics.json.
+
+    `sensor` passes the test images through that depth sensor model
+    (data/sensors.py), seeded per sample: a test condition, not the model's own
+    test result, so it is not written into the models' model.json.
+    """
     out = Path(out)
     models = resolve_models(model_dirs)
-    data = load_splits(dataset, ("test",))
+    data = load_splits(dataset, ("test",), sensor)
     test = require_nonempty(data, "test")
     ds = Dataset(dataset)
     train_idx = split_indices(ds, "train")
@@ -106,7 +113,7 @@ def evaluate(dataset: str | Path, model_dirs: list[Path], out: str | Path) -> Pa
                                                        test.com[visible, t])  # fmt: skip
             multi_rows[name] = rows
             test_metrics["trajectory_mse_per_t"] = [r["test"]["mse"] for r in rows]
-        if trained_on == data.content_hash:  # a model's own test split, not another dataset's
+        if trained_on == data.content_hash and sensor == "ideal":  # its own test split, clean
             update_metrics(path, "test", test_metrics)
     sweep.sort(key=lambda r: r["t"])
 
@@ -128,6 +135,7 @@ def evaluate(dataset: str | Path, model_dirs: list[Path], out: str | Path) -> Pa
     spread = copies_spread(ds, test.index) if "com_sim_std" in ds.group else None
     summary = {
         "dataset": data.describe(),
+        "sensor": sensor,
         "in_view": {"count": int(visible.sum()), "of": int(len(visible))},
         "ceiling_com_spread_m": spread,
         "models": {model_name(p, m): model_summary(p, m) for p, m in models},
@@ -336,6 +344,11 @@ def markdown(s: dict, notes: list[str]) -> str:
         f"{d['split_seed']}; test split: {n_test} samples, "
         f"floor rate {_f(d['floor_rate']['test'])}.",
         "",
+        *(
+            [f"Test images through the `{s['sensor']}` depth sensor model (docs/sensors.md).", ""]
+            if s.get("sensor", "ideal") != "ideal"
+            else []
+        ),
         *[f"- Note: {n}" for n in notes],
         "",
         "| model | parameters | epochs | kept epoch | lr | L2 | val loss |",

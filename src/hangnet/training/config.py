@@ -91,6 +91,9 @@ class TrainConfig:
     # full-resolution activations then stay in cache (1.5-1.7x faster than 32 at
     # once, docs/models.md), and the whole batch on a GPU.
     micro_batch: int = option(0, "Images per pass, gradients summed (0: 8 on CPU, all on GPU)")
+    # Training and validation images go through this depth sensor model
+    # (data/sensors.py), its noise drawn anew in each epoch.
+    sensor: str = option("ideal", "Depth sensor model for the images: ideal, kinect-v1 or tof")
 
     @staticmethod
     def for_task(task: str, recipe: str = "paper", **overrides) -> TrainConfig:
@@ -144,6 +147,11 @@ class TrainConfig:
             raise HangnetError(f"--train-limit must be 0 (all) or more (got {self.train_limit})")
         if self.release_weight < 0:
             raise HangnetError(f"--release-weight must be 0 or more (got {self.release_weight})")
+        from hangnet.data.sensors import sensor
+
+        sensor(self.sensor)  # a one-line error for an unknown name
+        if self.sensor != "ideal" and self.task == "state":
+            raise HangnetError("--sensor applies to image models, not the state model")
         if self.init and self.task == "state":
             raise HangnetError("--init fine-tunes an image model, not the state model")
         if self.anchor and self.architecture != "HANGres":

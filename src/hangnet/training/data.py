@@ -47,15 +47,25 @@ class ArrayImages:
     def chunk_ids(self) -> np.ndarray:
         return np.arange(len(self.images)) // self.chunk
 
-    def read(self, positions: np.ndarray) -> np.ndarray:
+    def read(self, positions: np.ndarray, epoch: int = 0) -> np.ndarray:
         return self.images[positions]
 
 
-class ZarrImages:
-    """A split's images in a dataset's `depth_mm` array, preprocessed as they are read."""
+@dataclass(frozen=True)
+class SensorNoise:
+    """A sensor model applied to images as they are read (data/sensors.py)."""
 
-    def __init__(self, array, index: np.ndarray):
-        self.array, self.index = array, index
+    model: object  # data.sensors.SensorModel
+    camera: dict
+    seed: int = 0
+
+
+class ZarrImages:
+    """A split's images in a dataset's `depth_mm` array, preprocessed as they are read,
+    through a sensor model where `noise` is given (its draw new in each epoch)."""
+
+    def __init__(self, array, index: np.ndarray, noise: SensorNoise | None = None):
+        self.array, self.index, self.noise = array, index, noise
         self.chunk = array.chunks[0]
 
     def __len__(self) -> int:
@@ -65,7 +75,7 @@ class ZarrImages:
         """The dataset chunk of each split position."""
         return self.index // self.chunk
 
-    def read(self, positions: np.ndarray) -> np.ndarray:
+    def read(self, positions: np.ndarray, epoch: int = 0) -> np.ndarray:
         """Preprocessed images of split positions (ascending), reading each chunk once."""
         wanted = self.index[positions]
         out = []
@@ -73,7 +83,13 @@ class ZarrImages:
             start = int(chunk) * self.chunk
             block = self.array[start : start + self.chunk]
             inside = wanted[(wanted >= start) & (wanted < start + self.chunk)] - start
-            out.append(preprocess_depth(block[inside]))
+            depth = block[inside]
+            if self.noise is not None:
+                from hangnet.data.sensors import apply_sensor
+
+                n = self.noise
+                depth = apply_sensor(n.model, depth, start + inside, n.camera, n.seed, epoch)
+            out.append(preprocess_depth(depth))
         return np.concatenate(out) if out else np.zeros((0, *self.array.shape[1:]), np.float32)
 
 
@@ -101,7 +117,7 @@ class Split:
 
         images = self.images
         if isinstance(images, ZarrImages):
-            images = ZarrImages(images.array, images.index[:n])
+            images = ZarrImages(images.array, images.index[:n], images.noise)
         else:
             images = ArrayImages(images.images[:n], images.chunk)
         return Split(self.index[:n], images, self.floor[:n], self.com[:n], self.pin_xyz[:n],
@@ -136,11 +152,12 @@ def epoch_order(split: Split, seed: int, epoch: int) -> np.ndarray:
     return np.concatenate(order) if order else np.zeros(0, np.int64)
 
 
-def batches(split: Split, order: np.ndarray, batch_size: int) -> Iterator[tuple]:
+def batches(split: Split, order: np.ndarray, batch_size: int, epoch: int = 0) -> Iterator[tuple]:
     """(positions, images) for consecutive batches of `order`, positions ascending.
 
     Images are read a block of batches at a time (as many samples as
     BLOCK_CHUNKS chunks hold), the next block in a background thread.
+    `epoch` seeds a sensor model's noise.
     """
     block = max(batch_size, BLOCK_CHUNKS * getattr(split.images, "chunk", 64))
     block -= block % batch_size
@@ -149,7 +166,7 @@ def batches(split: Split, order: np.ndarray, batch_size: int) -> Iterator[tuple]
     def load(start):
         positions = order[start : start + block]
         ascending = np.sort(positions)
-        images = split.images.read(ascending)
+        images = split.images.read(ascending, epoch)
         return positions, dict(zip(ascending.tolist(), images))
 
     with ThreadPoolExecutor(1) as reader:
@@ -228,9 +245,19 @@ def soft_targets(ds: Dataset, index: np.ndarray, floor: np.ndarray, name: str) -
     return p
 
 
-def load_splits(path: str | Path, names: tuple[str, ...] = ("train", "val", "test")) -> LoadedData:
-    """The named splits of a split dataset (refusing one without a split)."""
+def load_splits(
+    path: str | Path,
+    names: tuple[str, ...] = ("train", "val", "test"),
+    sensor: str = "ideal",
+    noise_seed: int = 0,
+) -> LoadedData:
+    """The named splits of a split dataset (refusing one without a split), their
+    images through the named sensor model (data/sensors.py)."""
+    from hangnet.data.sensors import sensor as sensor_model
+
+    model = sensor_model(sensor)
     ds = Dataset(path)
+    noise = None if sensor == "ideal" else SensorNoise(model, ds.attrs["camera"], noise_seed)
     indices = {name: split_indices(ds, name) for name in names}
     com, floor, pin, vertex = ds["com"], ds["floor"], ds["pin_xyz"], ds["pin_vertex"]
     sim = ds["p_floor_sim"] if "p_floor_sim" in ds.group else None
@@ -238,7 +265,7 @@ def load_splits(path: str | Path, names: tuple[str, ...] = ("train", "val", "tes
     splits = {
         name: Split(
             idx,
-            ZarrImages(depth, idx),
+            ZarrImages(depth, idx, noise),
             floor[idx],
             com[idx],
             pin[idx],

@@ -200,7 +200,8 @@ def train_epoch(run, opt, split, cfg, class_weights, epoch, progress, sched=None
                leave=False, dynamic_ncols=True)  # fmt: skip
     seen = 0
     flips = np.random.default_rng([cfg.seed, epoch, 1])  # which images are mirrored
-    for idx, images in batches(split, epoch_order(split, cfg.seed, epoch), cfg.batch_size):
+    order = epoch_order(split, cfg.seed, epoch)
+    for idx, images in batches(split, order, cfg.batch_size, epoch):
         opt.zero_grad(set_to_none=True)
         mirrored = flips.random(len(idx)) < 0.5 if mirror else None
         loss, sq_err = batch_gradient(run, split, cfg, class_weights, idx, images, mirrored)
@@ -311,7 +312,10 @@ def load_checkpoint(path: Path, expected: dict) -> dict | None:
     except Exception as exc:  # noqa: BLE001 - a torn or foreign file
         message = f"{path}: unreadable checkpoint ({exc}); delete it to start over"
         raise HangnetError(message) from None
-    diff = config_difference(ckpt["identity"], expected)
+    stored = dict(ckpt["identity"])
+    # Through TrainConfig, so that fields added since with their defaults are no difference.
+    stored["train"] = TrainConfig.from_dict(stored["train"]).to_dict()
+    diff = config_difference(stored, expected)
     if diff:
         raise HangnetError(
             f"{path} was written by a different training run ({diff}); "
@@ -492,7 +496,7 @@ def train(
 ) -> Path:
     """Load a split dataset's train and val splits and train one model into `out`."""
     set_threads(threads)
-    data = load_splits(dataset, ("train", "val"))
+    data = load_splits(dataset, ("train", "val"), cfg.sensor, cfg.seed)
     return fit(data, out, cfg, device, progress, on_epoch_end)
 
 
@@ -514,7 +518,7 @@ def train_sweep(
     The data are loaded once for all of them; each model resumes on its own.
     """
     set_threads(threads)
-    data = load_splits(dataset, ("train", "val"))
+    data = load_splits(dataset, ("train", "val"), cfg.sensor, cfg.seed)
     dirs = []
     for t in steps:
         step_cfg = replace(cfg, time_step=t)
