@@ -23,7 +23,7 @@ def main() -> None:
         cfg = hangnet.preset("tiny").model_copy(update={"scene": cfg.scene})
     out = Path(args.out)
     dataset = out / f"{Path(args.config).stem}.zarr"
-    summary = hangnet.generate(cfg, args.n, dataset, seed=args.seed, workers=args.workers)
+    summary = hangnet.generate(cfg, args.n, dataset, seed=0, workers=2)
     print(f"{Path(args.config).name}: hang rate {summary.hang_rate:.1%} of {summary.ok} trials "
           "(the paper hanger: 22 % of 1,000)")  # fmt: skip
     picture = hangnet.show(dataset, n=16, out=out / f"{Path(args.config).stem}.png")
@@ -34,8 +34,6 @@ def parse_args() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("config", nargs="?", default=HERE / "drying_rack.yaml", help="YAML/TOML")
     parser.add_argument("--n", type=int, default=256, help="trials to simulate")
-    parser.add_argument("--seed", type=int, default=0, help="the dataset's seed")
-    parser.add_argument("--workers", type=int, default=2, help="simulation processes")
     parser.add_argument("--quick", action="store_true", help="tiny preset's garment and steps")
     parser.add_argument("--out", default="example-run", help="folder for everything it writes")
     return parser.parse_args()

@@ -29,8 +29,7 @@ def test_generate_train_predict(tmp_path):
 
 
 def test_custom_hanger_from_yaml(tmp_path):
-    out = run_example("custom_hanger.py", "--quick", "--n", "16", "--workers", "1",
-                      "--out", "run", cwd=tmp_path)  # fmt: skip
+    out = run_example("custom_hanger.py", "--quick", "--n", "16", "--out", "run", cwd=tmp_path)
     ds = hangnet.open_dataset(tmp_path / "run" / "drying_rack.zarr")
     bars = [p for p in ds.config.scene.primitives if p.kind == "capsule" and p.start[2] == 1.0]
     assert sorted(b.start[0] for b in bars) == [-0.1, 0.1]  # the YAML's two bars

@@ -149,45 +149,22 @@ def view_angle_deg(z, valid, camera: dict) -> np.ndarray:
     return np.where(valid, angle, 0.0)
 
 
-# Each model's parameters and their sources.
-SENSORS = {
-    "ideal": SensorModel("ideal"),
-    # Kinect v1 (structured light). Axial: Nguyen, Izadi and Lovell, "Modeling
-    # Kinect sensor noise for improved 3D reconstruction and tracking", 3DIMPVT
-    # 2012: sigma_z = 0.0012 + 0.0019 (z - 0.4)^2 m, lateral about 0.8 px.
-    # Disparity in 1/8 px steps with f = 580 px and a 7.5 cm baseline
-    # (Khoshelham and Elberink, Sensors 2012).
-    "kinect-v1": SensorModel(
-        "kinect-v1",
-        lateral_px=0.8,
-        axial_m=0.0012,
-        axial_quad=0.0019,
-        axial_z0_m=0.4,
-        disparity_step_px=1 / 8,
-        focal_px=580.0,
-        baseline_m=0.075,
-        edge_hole_rate=0.5,
-        grazing_deg=75.0,
-        grazing_hole_rate=0.5,
-        flying_rate=0.0,
-        dropout=0.002,
-    ),  # fmt: skip
-    # Azure-Kinect-like time of flight: 0.5 mm plus 1 mm per metre beyond 0.5 m
-    # (Tolgyessy et al., "Evaluation of the Azure Kinect", Sensors 2021, order
-    # of magnitude), a lateral shift of 0.25 px, and flying pixels at edges.
-    "tof": SensorModel(
-        "tof",
-        lateral_px=0.25,
-        axial_m=0.0005,
-        axial_per_m=0.001,
-        axial_z0_m=0.5,
-        edge_hole_rate=0.2,
-        grazing_deg=80.0,
-        grazing_hole_rate=0.3,
-        flying_rate=0.3,
-        dropout=0.001,
-    ),  # fmt: skip
-}
+# Kinect v1 (structured light). Axial: Nguyen, Izadi and Lovell, "Modeling
+# Kinect sensor noise for improved 3D reconstruction and tracking", 3DIMPVT
+# 2012: sigma_z = 0.0012 + 0.0019 (z - 0.4)^2 m, lateral about 0.8 px.
+# Disparity in 1/8 px steps with f = 580 px and a 7.5 cm baseline
+# (Khoshelham and Elberink, Sensors 2012).
+KINECT_V1 = SensorModel("kinect-v1", lateral_px=0.8, axial_m=0.0012, axial_quad=0.0019,
+                        axial_z0_m=0.4, disparity_step_px=1 / 8, focal_px=580.0,
+                        baseline_m=0.075, edge_hole_rate=0.5, grazing_deg=75.0,
+                        grazing_hole_rate=0.5, dropout=0.002)  # fmt: skip
+# Azure-Kinect-like time of flight: 0.5 mm plus 1 mm per metre beyond 0.5 m
+# (Tolgyessy et al., "Evaluation of the Azure Kinect", Sensors 2021, order
+# of magnitude), a lateral shift of 0.25 px, and flying pixels at edges.
+TOF = SensorModel("tof", lateral_px=0.25, axial_m=0.0005, axial_per_m=0.001, axial_z0_m=0.5,
+                  edge_hole_rate=0.2, grazing_deg=80.0, grazing_hole_rate=0.3,
+                  flying_rate=0.3, dropout=0.001)  # fmt: skip
+SENSORS = {"ideal": SensorModel("ideal"), "kinect-v1": KINECT_V1, "tof": TOF}
 
 
 def sensor(name: str, **overrides) -> SensorModel:

@@ -18,15 +18,31 @@ from hangnet.errors import HangnetError  # noqa: E402
 HANG_COLOR, FLOOR_COLOR = "tab:green", "tab:red"
 
 
-def show(dataset: Dataset, n: int, out: str | Path, seed: int = 0) -> Path:
-    """Write a PNG: `n` depth images (gist_stern) labelled, and every CoM height vs time."""
+def sample_images(dataset: Dataset, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """A seeded choice of `n` ok samples (ascending) and their depth images [n, H, W] mm."""
     if n < 1:
         raise HangnetError(f"--n must be at least 1 (got {n})")
     ok = np.flatnonzero(dataset.status == STATUS_OK)
     if len(ok) == 0:
         raise HangnetError(f"{dataset.path} has no finished samples to show")
     pick = np.sort(np.random.default_rng(seed).choice(ok, size=min(n, len(ok)), replace=False))
-    depth = dataset.group["depth_mm"].get_orthogonal_selection((pick, slice(None), slice(None)))
+    everything = slice(None)
+    return pick, dataset.group["depth_mm"].get_orthogonal_selection((pick, everything, everything))
+
+
+def save_figure(fig, out: str | Path) -> Path:
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def show(dataset: Dataset, n: int, out: str | Path, seed: int = 0) -> Path:
+    """Write a PNG: `n` depth images (gist_stern) labelled, and every CoM height vs time."""
+    pick, depth = sample_images(dataset, n, seed)
+    ok = np.flatnonzero(dataset.status == STATUS_OK)
     floor = dataset["floor"]
     com = dataset["com"]
     cols = int(np.ceil(np.sqrt(len(pick))))
@@ -50,12 +66,7 @@ def show(dataset: Dataset, n: int, out: str | Path, seed: int = 0) -> Path:
     hang = 1.0 - floor[ok].mean()
     ax.set_title(f"{len(ok)} trials: hanged (green) {hang:.0%}, floor (red) {1 - hang:.0%}")
     ax.legend(loc="upper right")
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out)
 
 
 def show_sensor(dataset: Dataset, sensor_name: str, n: int, out: str | Path, seed: int = 0) -> Path:
@@ -64,13 +75,7 @@ def show_sensor(dataset: Dataset, sensor_name: str, n: int, out: str | Path, see
     from hangnet.data.sensors import apply_sensor, sensor
 
     model = sensor(sensor_name)
-    if n < 1:
-        raise HangnetError(f"--n must be at least 1 (got {n})")
-    ok = np.flatnonzero(dataset.status == STATUS_OK)
-    if len(ok) == 0:
-        raise HangnetError(f"{dataset.path} has no finished samples to show")
-    pick = np.sort(np.random.default_rng(seed).choice(ok, size=min(n, len(ok)), replace=False))
-    clean = dataset.group["depth_mm"].get_orthogonal_selection((pick, slice(None), slice(None)))
+    pick, clean = sample_images(dataset, n, seed)
     noisy = apply_sensor(model, clean, pick, dataset.attrs["camera"], seed=seed)
     fig, axes = plt.subplots(len(pick), 3, figsize=(10, 2.6 * len(pick)), squeeze=False)
     for row, (i, a, b) in enumerate(zip(pick, clean, noisy)):
@@ -84,9 +89,4 @@ def show_sensor(dataset: Dataset, sensor_name: str, n: int, out: str | Path, see
             ax.set_xticks([])
             ax.set_yticks([])
         fig.colorbar(shown, ax=axes[row, 2], fraction=0.046)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out)
