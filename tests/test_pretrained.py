@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import hangnet
-from hangnet.config import preset
+from hangnet.config import config_from_dict, preset
 from hangnet.models.depth_input import read_depth_file
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -26,7 +26,8 @@ def config_without_seed(config: dict) -> dict:
 def test_a_shipped_model_matches_the_default_preset(name):
     """If this fails, the default preset changed: retrain the model (pretrained/README.md)."""
     meta = json.loads((PRETRAINED / name / "model.json").read_text())
-    trained = config_without_seed(meta["dataset"]["config"])
+    # Through Config, as a resume compares: keys added since, at their defaults, change nothing.
+    trained = config_without_seed(config_from_dict(meta["dataset"]["config"]).to_dict())
     assert trained == config_without_seed(preset("paper").to_dict())
 
 

@@ -314,6 +314,9 @@ def predict(
     model: Path,
     files: list[Path] = typer.Argument(..., help="16-bit PNG (mm) or .npy (float m, uint16 mm)"),
     as_json: bool = typer.Option(False, "--json", help="One JSON object per line"),
+    intrinsics: Path = typer.Option(
+        None, "--intrinsics", help="The images' camera (JSON fx, fy, cx, cy): remap to the model's"
+    ),
 ) -> None:
     """Predict hanged/floor (or the position) for depth images."""
     import json
@@ -321,10 +324,14 @@ def predict(
     from hangnet.models.depth_input import read_depth_file
     from hangnet.models.files import load_model
     from hangnet.models.predict_text import describe
+    from hangnet.models.reproject import model_intrinsics, read_intrinsics, reproject
 
     loaded = load_model(model)
+    source = read_intrinsics(intrinsics) if intrinsics else None
     for path in files:
         depth_mm = read_depth_file(path)
+        if source is not None:
+            depth_mm = reproject(depth_mm, source, model_intrinsics(loaded))
         result = loaded.predict_mm(depth_mm)
         for i, row in enumerate(describe(result)):
             name = str(path) if len(result[next(iter(result))]) == 1 else f"{path}[{i}]"

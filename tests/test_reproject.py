@@ -1,0 +1,97 @@
+"""A real camera's depth images remapped to a model's camera (models/reproject.py)."""
+
+import json
+
+import numpy as np
+import pytest
+from cli_helper import run_cli
+
+from hangnet.errors import HangnetError
+from hangnet.models.depth_input import write_png_mm
+from hangnet.models.reproject import read_intrinsics, reproject
+
+# A 320 x 240 sensor (OpenCV intrinsics) and hangnet's 240 x 240 paper camera.
+SENSOR_CV = {"fx": 290.0, "fy": 290.0, "cx": 159.5, "cy": 119.5, "width": 320, "height": 240}
+TARGET = {"fx": 207.846, "fy": 207.846, "cx": 120.0, "cy": 120.0, "width": 240, "height": 240}
+
+
+def plane_depth(intr: dict, normal=(0.1, -0.05, 1.0), d=1.3) -> np.ndarray:
+    """The depth (mm) of the plane n . P = d through each pixel centre, hangnet convention."""
+    v, u = np.mgrid[0 : int(intr["height"]), 0 : int(intr["width"])] + 0.5
+    x, y = (u - intr["cx"]) / intr["fx"], (v - intr["cy"]) / intr["fy"]
+    z = d / (normal[0] * x + normal[1] * y + normal[2])
+    return np.round(z * 1000).astype(np.uint16)
+
+
+def test_a_plane_seen_by_another_camera_lands_where_the_model_camera_sees_it(tmp_path):
+    path = tmp_path / "cam.json"
+    path.write_text(json.dumps(SENSOR_CV))
+    source = read_intrinsics(path)
+    assert source["cx"] == 160.0  # OpenCV's 159.5 is 160 on pixel corners
+    remapped = reproject(plane_depth(source), source, TARGET)
+    direct = plane_depth(TARGET)
+    # Inside the sensor's field of view every target pixel receives a point
+    # (1.4 sensor pixels per target pixel), within the plane's change over a pixel.
+    v, u = np.mgrid[0:240, 0:240] + 0.5
+    slope_x, slope_y = (u - 120) / 207.846, (v - 120) / 207.846
+    margin = 1 / 207.846  # a target pixel's width, as a slope
+    inside = (np.abs(slope_x) < 160 / 290 - margin) & (np.abs(slope_y) < 120 / 290 - margin)
+    outside = (np.abs(slope_x) > 160 / 290 + margin) | (np.abs(slope_y) > 120 / 290 + margin)
+    assert inside.sum() > 30_000 and outside.sum() > 10_000
+    assert (remapped[inside] > 0).all()
+    slope_mm = max(np.abs(np.diff(direct.astype(int), axis=a)).max() for a in (0, 1)) + 1
+    assert np.abs(remapped[inside].astype(int) - direct[inside]).max() <= slope_mm
+    assert (remapped[outside] == 0).all()  # outside the sensor's view: no return
+
+
+def test_the_nearest_point_wins_and_a_batch_remaps_each_image():
+    source = {**TARGET}
+    image = np.full((240, 240), 1500, np.uint16)
+    image[100:140, 100:140] = 900
+    same = reproject(image, source, TARGET)
+    np.testing.assert_array_equal(same, image)  # the same camera: the identity
+    half = {**TARGET, "fx": TARGET["fx"] / 2, "fy": TARGET["fy"] / 2, "width": 120,
+            "height": 120, "cx": 60.0, "cy": 60.0}  # fmt: skip
+    small = reproject(np.stack([image, image]), source, half)
+    assert small.shape == (2, 120, 120) and (small[:, 50:70, 50:70] == 900).all()
+
+
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        ({"fx": 290, "fy": 290, "cx": 160}, "intrinsics lack cy"),
+        ({"fx": -1, "fy": 290, "cx": 160, "cy": 120}, "fx and fy must be positive"),
+        ({"fx": "wide", "fy": 290, "cx": 160, "cy": 120}, "fx must be a number"),
+        ([1, 2, 3], "must be a JSON object"),
+    ],
+)
+def test_bad_intrinsics_are_one_line(tmp_path, content, message):
+    path = tmp_path / "cam.json"
+    path.write_text(json.dumps(content))
+    with pytest.raises(HangnetError, match=message) as err:
+        read_intrinsics(path)
+    assert "\n" not in str(err.value)
+
+
+def test_predict_remaps_a_sensor_png_to_the_shipped_model(tmp_path, capsys):
+    """A 320 x 240 16-bit PNG: refused without --intrinsics (wrong size), predicted
+    with them; an 8-bit PNG and a size that contradicts the intrinsics are refused."""
+    from PIL import Image
+
+    cam = tmp_path / "cam.json"
+    cam.write_text(json.dumps(SENSOR_CV))
+    png = write_png_mm(tmp_path / "sensor.png", plane_depth(read_intrinsics(cam)))
+    code, _, err = run_cli(["predict", "pretrained/paper-classify", png], capsys)
+    assert code == 1 and "the model expects 240x240" in err
+    code, out, err = run_cli(["predict", "pretrained/paper-classify", png, "--intrinsics", cam,
+                              "--json"], capsys)  # fmt: skip
+    assert code == 0, err
+    assert 0 <= json.loads(out)["p_floor"] <= 1
+    Image.fromarray(np.zeros((240, 320), np.uint8)).save(tmp_path / "eight.png")
+    code, _, err = run_cli(["predict", "pretrained/paper-classify", tmp_path / "eight.png",
+                            "--intrinsics", cam], capsys)  # fmt: skip
+    assert code == 1 and "16-bit PNG" in err
+    wrong = write_png_mm(tmp_path / "wrong.png", np.full((100, 100), 1000, np.uint16))
+    code, _, err = run_cli(["predict", "pretrained/paper-classify", wrong, "--intrinsics", cam],
+                           capsys)  # fmt: skip
+    assert code == 1 and "its intrinsics say 320x240" in err
