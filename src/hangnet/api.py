@@ -239,10 +239,10 @@ def train(
         from hangnet.training.state import train_state
 
         return train_state(dataset, out, cfg, threads, progress)
+    steps = sweep_steps(sweep)
     report = network_report(dataset, cfg)
     if progress:
         print(report)
-    steps = sweep_steps(sweep)
     if steps is None:
         from hangnet.training.trainer import train as run
 

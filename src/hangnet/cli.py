@@ -328,10 +328,11 @@ def predict(
 
     loaded = load_model(model)
     source = read_intrinsics(intrinsics) if intrinsics else None
+    target = model_intrinsics(loaded) if intrinsics else None
     for path in files:
         depth_mm = read_depth_file(path)
         if source is not None:
-            depth_mm = reproject(depth_mm, source, model_intrinsics(loaded))
+            depth_mm = reproject(depth_mm, source, target)
         result = loaded.predict_mm(depth_mm)
         for i, row in enumerate(describe(result)):
             name = str(path) if len(result[next(iter(result))]) == 1 else f"{path}[{i}]"

@@ -18,8 +18,9 @@ from hangnet.errors import HangnetError  # noqa: E402
 HANG_COLOR, FLOOR_COLOR = "tab:green", "tab:red"
 
 
-def sample_images(dataset: Dataset, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """A seeded choice of `n` ok samples (ascending) and their depth images [n, H, W] mm."""
+def sample_images(dataset: Dataset, n: int, seed: int) -> tuple[np.ndarray, ...]:
+    """The ok samples, a seeded choice of `n` of them (ascending), and their depth
+    images [n, H, W] mm."""
     if n < 1:
         raise HangnetError(f"--n must be at least 1 (got {n})")
     ok = np.flatnonzero(dataset.status == STATUS_OK)
@@ -27,7 +28,8 @@ def sample_images(dataset: Dataset, n: int, seed: int) -> tuple[np.ndarray, np.n
         raise HangnetError(f"{dataset.path} has no finished samples to show")
     pick = np.sort(np.random.default_rng(seed).choice(ok, size=min(n, len(ok)), replace=False))
     everything = slice(None)
-    return pick, dataset.group["depth_mm"].get_orthogonal_selection((pick, everything, everything))
+    depth = dataset.group["depth_mm"].get_orthogonal_selection((pick, everything, everything))
+    return ok, pick, depth
 
 
 def save_figure(fig, out: str | Path) -> Path:
@@ -41,8 +43,7 @@ def save_figure(fig, out: str | Path) -> Path:
 
 def show(dataset: Dataset, n: int, out: str | Path, seed: int = 0) -> Path:
     """Write a PNG: `n` depth images (gist_stern) labelled, and every CoM height vs time."""
-    pick, depth = sample_images(dataset, n, seed)
-    ok = np.flatnonzero(dataset.status == STATUS_OK)
+    ok, pick, depth = sample_images(dataset, n, seed)
     floor = dataset["floor"]
     com = dataset["com"]
     cols = int(np.ceil(np.sqrt(len(pick))))
@@ -75,7 +76,7 @@ def show_sensor(dataset: Dataset, sensor_name: str, n: int, out: str | Path, see
     from hangnet.data.sensors import apply_sensor, sensor
 
     model = sensor(sensor_name)
-    pick, clean = sample_images(dataset, n, seed)
+    _, pick, clean = sample_images(dataset, n, seed)
     noisy = apply_sensor(model, clean, pick, dataset.attrs["camera"], seed=seed)
     fig, axes = plt.subplots(len(pick), 3, figsize=(10, 2.6 * len(pick)), squeeze=False)
     for row, (i, a, b) in enumerate(zip(pick, clean, noisy)):

@@ -25,7 +25,7 @@ BCE-with-logits is numerically stable; everything a user sees is a probability.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import itertools
 
 import torch
 from torch import nn
@@ -68,9 +68,8 @@ LAYOUTS = {"same": (1, 1, 300, 0), "published": (1, 0, 500, 1)}
 def trunk_features(h: int, w: int, layout: str) -> int:
     """The flattened size after the four sets, for an h x w input."""
     padded, valid, _, input_pad = LAYOUTS[layout]
-    for size in (h, w):
-        if size < 16:
-            raise ValueError(f"input {h}x{w} is too small: four 2x2 poolings need at least 16x16")
+    if min(h, w) < 16:
+        raise ValueError(f"input {h}x{w} is too small: four 2x2 poolings need at least 16x16")
     dims = []
     for size in (h, w):
         size += 2 * input_pad
@@ -98,18 +97,17 @@ class Trunk(nn.Module):
             nn.Flatten(),
         )
         self.dense = nn.Sequential(nn.Linear(n_features, self.hidden), nn.ELU())
+        # The layers up to the first convolution run in float32 even under bf16
+        # autocast: bfloat16 would round a depth of 1-2 m to 7.8 mm steps (see HANGres).
+        self.n_float32 = (1 if input_pad else 0) + 1
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        # The first convolution (and the padding before it) runs in float32
-        # even under bf16 autocast: bfloat16 would round a depth of 1-2 m to
-        # 7.8 mm steps (see HANGres).
-        layers = list(self.features)
-        first = next(i for i, layer in enumerate(layers) if isinstance(layer, nn.Conv2d)) + 1
+        layers = iter(self.features)
         with torch.autocast(x.device.type, enabled=False):
             x = x.float()
-            for layer in layers[:first]:
+            for layer in itertools.islice(layers, self.n_float32):
                 x = layer(x)
-        for layer in layers[first:]:
+        for layer in layers:  # the rest
             x = layer(x)
         return self.dense(x)
 
@@ -375,12 +373,18 @@ def camera_rays(camera: dict, input_hw: tuple[int, int], margin: int = 0):
     return rays.float(), pose[:3, 3].float()
 
 
-def published(net: type[nn.Module]):
+def published(net: type[nn.Module]) -> type[nn.Module]:
     """`net` in the published layout (LAYOUTS), as an architecture of its own."""
-    return lambda input_hw, **params: net(input_hw, layout="published", **params)
+
+    class Published(net):
+        def __init__(self, input_hw: tuple[int, int], **params):
+            super().__init__(input_hw, layout="published", **params)
+
+    Published.__name__ = Published.__qualname__ = f"{net.__name__}Published"
+    return Published
 
 
-ARCHITECTURES: dict[str, Callable[..., nn.Module]] = {
+ARCHITECTURES: dict[str, type[nn.Module]] = {
     "HANGnet": HANGnet,
     "HANGnet_classify": HANGnetClassify,
     "HANGnet_multi": HANGnetMulti,
@@ -388,11 +392,8 @@ ARCHITECTURES: dict[str, Callable[..., nn.Module]] = {
     "HANGnet_published": published(HANGnet),
     "HANGnet_classify_published": published(HANGnetClassify),
 }
-# The task each architecture serves, where a name alone does not say it.
-TASK_OF_ARCHITECTURE = {"HANGnet": "regression", "HANGnet_classify": "classification",
-                        "HANGnet_multi": "multi", "HANGres": "multi",
-                        "HANGnet_published": "regression",
-                        "HANGnet_classify_published": "classification"}  # fmt: skip
+# The task each architecture serves: its class says it.
+TASK_OF_ARCHITECTURE = {name: net.task for name, net in ARCHITECTURES.items()}
 ARCHITECTURE_FOR_TASK = {"regression": "HANGnet", "classification": "HANGnet_classify",
                          "multi": "HANGnet_multi"}  # fmt: skip
 

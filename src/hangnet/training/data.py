@@ -24,6 +24,8 @@ import numpy as np
 
 from hangnet.data.dataset import Dataset
 from hangnet.data.preprocess import preprocess_depth
+from hangnet.data.sensors import apply_sensor
+from hangnet.data.sensors import sensor as sensor_model
 from hangnet.data.split import SPLIT_NAMES, split_indices
 from hangnet.errors import HangnetError
 
@@ -85,8 +87,6 @@ class ZarrImages:
             inside = wanted[(wanted >= start) & (wanted < start + self.chunk)] - start
             depth = block[inside]
             if self.noise is not None:
-                from hangnet.data.sensors import apply_sensor
-
                 n = self.noise
                 depth = apply_sensor(n.model, depth, start + inside, n.camera, n.seed, epoch)
             out.append(preprocess_depth(depth))
@@ -253,8 +253,6 @@ def load_splits(
 ) -> LoadedData:
     """The named splits of a split dataset (refusing one without a split), their
     images through the named sensor model (data/sensors.py)."""
-    from hangnet.data.sensors import sensor as sensor_model
-
     model = sensor_model(sensor)
     ds = Dataset(path)
     noise = None if sensor == "ideal" else SensorNoise(model, ds.attrs["camera"], noise_seed)
