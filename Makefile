@@ -62,6 +62,8 @@ bench: $(VENV_STAMP) $(BLENDER_STAMP)
 	$(PY) benchmarks/train_throughput.py
 	$(PY) benchmarks/warp_vs_torch.py --substep
 	$(PY) benchmarks/plan_decision.py
+	@if [ -n "$(INFO_DATASET)" ]; then $(PY) benchmarks/info_time.py $(INFO_DATASET); \
+	else echo "bench: set INFO_DATASET=a 15,000-sample dataset to time hangnet info"; fi
 
 clean:
 	rm -rf .venv .venv-blender demo .pytest_cache
