@@ -75,7 +75,8 @@ def nondefault_config() -> Config:
                             max_speed_m_s=20.0),
         protocol=ProtocolConfig(frame_dt_s=0.02, n_frames=26, floor_threshold_m=0.7,
                                 settle_max_s=5.0, settle_speed_m_s=0.02,
-                                pinned_damping_per_s=2.0, lower_speed_m_s=0.25),
+                                pinned_damping_per_s=2.0, lower_speed_m_s=0.25,
+                                start="flat", release="timed", hold_s=4.0),
         generation=GenerationConfig(batch_size=96, chunk_size=32),
         seed=12345,
     )  # fmt: skip
@@ -165,6 +166,9 @@ settle_max_s = 5.0
 settle_speed_m_s = 0.02
 pinned_damping_per_s = 2.0
 lower_speed_m_s = 0.25
+start = "flat"
+release = "timed"
+hold_s = 4.0
 
 [generation]
 batch_size = 96

@@ -283,6 +283,28 @@ class ProtocolConfig(_Strict):
     pinned_damping_per_s: NonNeg = 4.0
     # The held garment is lowered into its pin location from above at this speed.
     lower_speed_m_s: PositiveFloat = 0.5
+    # How the garment reaches its pin. "lowered": from above, in its
+    # free-hanging shape, as a robot's gripper brings it. "flat": laid out
+    # flat and horizontal with the pin vertex at the pin location, held from
+    # frame 0 and left to swing down (the paper's published script). A flat
+    # start is simulated from flat to the release, with no rest-shape shortcut.
+    start: Literal["lowered", "flat"] = "lowered"
+    # When the pin lets go. "static": once the garment's speed is under
+    # settle_speed_m_s (a trial still moving after settle_max_s fails).
+    # "timed": after hold_s of holding, static or not (the script: frame 200
+    # at 24 fps); only a trial that diverges fails.
+    release: Literal["static", "timed"] = "static"
+    hold_s: PositiveFloat = 200 / 24
+
+    @model_validator(mode="after")
+    def _hold_frames(self) -> ProtocolConfig:
+        if self.release == "timed" and self.hold_frames() < 1:
+            raise ValueError(f"hold_s = {self.hold_s} is shorter than one frame")
+        return self
+
+    def hold_frames(self) -> int:
+        """Frames of holding before a timed release."""
+        return round(self.hold_s / self.frame_dt_s)
 
 
 class GenerationConfig(_Strict):
@@ -494,7 +516,61 @@ def tiny() -> Config:
     )
 
 
-PRESETS: dict[str, Config] = {"paper": Config(), "tiny": tiny()}
+def _box(low: Vec3, high: Vec3) -> Box:
+    """An axis-aligned box from its low and high corners."""
+    center = tuple((lo + hi) / 2 for lo, hi in zip(low, high))
+    return Box(center=center, half_extents=tuple((hi - lo) / 2 for lo, hi in zip(low, high)))
+
+
+def published_hanger() -> list[Primitive]:
+    """The published scene.blend's hanger (roboticslab-uc3m/textiles-hanging): a frame
+    of 2 x 2 cm square sections, its top bar along Y at z 0.98-1.00 m on two posts,
+    standing on a rectangle of rails 2 cm high, over a floor at z = 0."""
+    return [
+        Plane(point=(0.0, 0.0, 0.0), normal=(0.0, 0.0, 1.0)),
+        _box((-0.02, -0.54, 0.98), (0.0, 0.50, 1.00)),  # the top bar
+        _box((-0.02, -0.54, 0.02), (0.0, -0.52, 0.98)),  # the posts
+        _box((-0.02, 0.48, 0.02), (0.0, 0.50, 0.98)),
+        _box((-0.27, -0.54, 0.0), (0.25, -0.52, 0.02)),  # the base's rails
+        _box((-0.27, 0.48, 0.0), (0.25, 0.50, 0.02)),
+        _box((-0.27, -0.52, 0.0), (-0.25, 0.48, 0.02)),
+        _box((0.23, -0.52, 0.0), (0.25, 0.48, 0.02)),
+    ]
+
+
+def published() -> Config:
+    """The setup of the paper's published code, which made its tables: the box
+    hanger, a 12 x 12 cloth of side 0.4787 m laid flat with a uniformly drawn pin
+    vertex at a point uniform in a box above the bar, swinging down from the pin
+    and released after 8.33 s, seen by the oblique 320 x 240 camera
+    (docs/simulator.md, "The published setup"). Its materials are physical
+    values, not Blender's."""
+    return Config(
+        scene=SceneConfig(primitives=published_hanger()),
+        garment=GarmentConfig(
+            width_m=0.4787, height_m=0.4787, resolution=(12, 12), mass_kg=0.6 * 0.4787**2
+        ),
+        sampling=SamplingConfig(
+            distribution="uniform",
+            pin_min=(-0.01, -0.40, 1.3),
+            pin_max=(0.01, 0.40, 1.7),
+            pin_clearance_m=0.0,
+        ),
+        camera=CameraConfig(
+            width=320,
+            height=240,
+            position=(0.8636, 1.0357, 0.8729),
+            forward=(-0.7080, -0.6710, 0.2203),
+            up=(0.1562, 0.1554, 0.9754),
+            hfov_deg=58.0,
+        ),
+        protocol=ProtocolConfig(
+            start="flat", release="timed", hold_s=200 / 24, pinned_damping_per_s=1.0
+        ),
+    )
+
+
+PRESETS: dict[str, Config] = {"paper": Config(), "published": published(), "tiny": tiny()}
 
 
 def preset(name: str) -> Config:

@@ -30,7 +30,7 @@ from hangnet.errors import HangnetError
 from hangnet.sim.camera import Camera
 from hangnet.sim.engine import Engine, check_device, make_engine
 from hangnet.sim.garment import build_garment
-from hangnet.sim.rest import RestShapes, load_rest, rest_cache_path, save_rest
+from hangnet.sim.rest import RestShapes, load_rest, rest_cache_path, save_rest, uses_rest_shapes
 from hangnet.sim.sampling import sample_seeds
 
 
@@ -304,9 +304,12 @@ def _collect(done, n: int, check):
 # --- rest-shape cache ----------------------------------------------------------
 
 
-def ensure_rest_shapes(cfg: Config, executor, progress: bool, device: str = "cpu") -> Path:
+def ensure_rest_shapes(cfg: Config, executor, progress: bool, device: str = "cpu") -> Path | None:
     """The rest shapes' cache file for `cfg`, computed first by the executor's workers
-    (a group of pins each) if it is not there yet."""
+    (a group of pins each) if it is not there yet; None where the trials use none
+    (a flat start, or Blender)."""
+    if not uses_rest_shapes(cfg):
+        return None
     path = rest_cache_path(cfg, device)
     if path.exists():
         return path
@@ -371,10 +374,8 @@ def generate(
         if shards:
             run = make_executor(cfg, min(workers, len(shards)), device, compile, executor, address)
             try:
-                rest_arg = None
-                if cfg.engine.name == "hangnet":
-                    rest = ensure_rest_shapes(cfg, run, progress, device)
-                    rest_arg = rest_argument(rest, executor)
+                rest = ensure_rest_shapes(cfg, run, progress, device)
+                rest_arg = rest_argument(rest, executor)
                 bar = tqdm(total=todo, desc="trials", unit="trial", disable=not progress)
                 job = Job(simulate=True, resim=resim)
                 for ok, failed in run.run_shards(out, shards, rest_arg, job):
@@ -416,7 +417,10 @@ def with_engine_version(cfg: Config) -> Config:
 
 
 def rest_argument(rest: Path, executor: str):
-    """How workers get the rest shapes: a path on this machine, or the arrays for Ray."""
+    """How workers get the rest shapes: a path on this machine, the arrays for Ray,
+    or None without any."""
+    if rest is None:
+        return None
     return str(rest) if executor == "local" else load_rest(str(rest))
 
 

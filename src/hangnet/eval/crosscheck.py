@@ -52,7 +52,8 @@ def run_engine(cfg: Config, name: str, seeds, workers: int, progress: bool):
 
         pool = LocalExecutor(cfg, workers, "cpu", compile=False)
         try:
-            rest = RestShapes.load(ensure_rest_shapes(cfg, pool, progress))
+            path = ensure_rest_shapes(cfg, pool, progress)
+            rest = None if path is None else RestShapes.load(path)
         finally:
             pool.shutdown()
         torch.set_num_threads(workers)

@@ -218,7 +218,9 @@ class FusedSolver:
         self.scene = Scene.pack(world, material.thickness_m, material.friction)
         self.mass = garment.mass.cpu().numpy().astype(F32)
         self.dt = F32(dt)
-        self.block = Block.allocate(len(self.mass), len(edges), len(world.capsules))
+        self.block = Block.allocate(
+            len(self.mass), len(edges), len(world.capsules), len(world.boxes)
+        )
 
     def step_frame(
         self, state, w, pin, keep: float, substeps: int, refresh: int, damping: float
@@ -315,9 +317,12 @@ class Block(NamedTuple):
     mark: np.ndarray  # [V] 1 where a vertex is in touched
     ground: np.ndarray  # [V] vertices near a plane or box in some lane
     counts: np.ndarray  # [4] lengths of near_vertices, edge_pairs, touched, ground
+    bounds: np.ndarray  # [6, L] the block's bounding box per lane: low x, y, z, high x, y, z
+    box_on: np.ndarray  # [Q] 1 where a box is near the block's bounding box at the last search
+    ground_boxes: np.ndarray  # [V] per ground vertex, a bit per box it is near (`_box_bit`)
 
     @staticmethod
-    def allocate(n_vertices: int, n_edges: int, n_capsules: int) -> Block:
+    def allocate(n_vertices: int, n_edges: int, n_capsules: int, n_boxes: int) -> Block:
         def rows(width):
             return np.zeros((n_vertices, width), F32)
 
@@ -336,6 +341,8 @@ class Block(NamedTuple):
             np.zeros(14 * PACK, F32),
             np.zeros(n_vertices, np.int64), np.zeros(n_vertices, np.int64),
             np.zeros(n_vertices, np.int64), np.zeros(4, np.int64),
+            np.zeros((6, LANES), F32), np.zeros(max(n_boxes, 1), np.int64),
+            np.zeros(n_vertices, np.int64),
         )  # fmt: skip
 
 
@@ -689,10 +696,25 @@ def find_contacts(block, edges, scene, horizon):
     # A vertex is a candidate in a lane where its distance is below reach; an
     # edge where an end is within reach plus half an edge. `gap`, the least
     # (distance - reach) over the lanes, rules most out before any lane is read.
+    # A capsule beyond the block's bounding box by more than that rules out
+    # every vertex at once (a hanger's base while the garment is held above).
+    low, high, farthest = _block_bounds(block)
+    near = np.empty(scene.capsules.shape[0], np.bool_)
+    for c in range(scene.capsules.shape[0]):
+        cap = scene.capsules[c]
+        pad = cap[6] + farthest + edges[2]
+        near[c] = True
+        for k in range(3):
+            lo, hi = min(cap[k], cap[3 + k]) - pad, max(cap[k], cap[3 + k]) + pad
+            near[c] = near[c] and lo <= high[k] and hi >= low[k]
+        if not near[c]:
+            block.gap[c, :] = INF
     margin = block.scratch[:LANES]
     for i in range(x.shape[0]):
         xi = x[i]
         for c in range(scene.capsules.shape[0]):
+            if not near[c]:
+                continue
             cap, sdi = scene.capsules[c], block.sd[c, i]
             for lane in range(LANES):
                 sdi[lane] = _capsule_sd(xi[X + lane], xi[Y + lane], xi[Z + lane], cap)[0]
@@ -700,12 +722,57 @@ def find_contacts(block, edges, scene, horizon):
             block.gap[c, i] = _least(margin)
     _find_vertices(block, scene.capsules.shape[0])
     _find_edges(edges, scene.capsules, block)
+    _mark_boxes(block, scene, low, high, farthest)
     _find_ground(block, scene)
 
 
 @jit
+def _block_bounds(block):
+    """The block's bounding box over its vertices and lanes, and its largest reach.
+
+    NaNs (a diverged lane) are left out, as `_least` leaves them out.
+    """
+    x, bounds = block.x, block.bounds
+    bounds[:3] = INF
+    bounds[3:] = -INF
+    for i in range(x.shape[0]):
+        xi = x[i]
+        for c in range(3):
+            lo, hi = bounds[c], bounds[3 + c]
+            for lane in range(LANES):
+                p = xi[c * LANES + lane]
+                lo[lane] = p if p < lo[lane] else lo[lane]
+                hi[lane] = p if p > hi[lane] else hi[lane]
+    low, high = np.empty(3, F32), np.empty(3, F32)
+    for c in range(3):
+        low[c] = _least(bounds[c])
+        high[c] = -_least(-bounds[3 + c])
+    return low, high, -_least(-block.reach)
+
+
+@jit
+def _mark_boxes(block, scene, low, high, farthest):
+    """box_on: 1 for the boxes that a vertex of the block may come within reach of."""
+    pad = farthest + GROUND_SLACK
+    for b in range(scene.boxes.shape[0]):
+        box = scene.boxes[b]
+        c, s = abs(box[6]), abs(box[7])
+        extent = (c * box[3] + s * box[4] + pad, s * box[3] + c * box[4] + pad, box[5] + pad)
+        on = True
+        for k in range(3):
+            on = on and box[k] - extent[k] <= high[k] and box[k] + extent[k] >= low[k]
+        block.box_on[b] = 1 if on else 0
+
+
+@jit
 def _find_ground(block, scene):
-    """The vertices within reach of a plane or box in some lane, with GROUND_SLACK to spare."""
+    """The vertices within reach of a plane or box in some lane, with GROUND_SLACK to spare.
+
+    Boxes that no vertex of the block can reach (`box_on`) are left out, and
+    each ground vertex keeps the boxes it is near (`ground_boxes`): a box
+    farther than reach from a vertex in every lane cannot touch it before the
+    next search.
+    """
     x, counts, margin = block.x, block.counts, block.scratch[:LANES]
     reach = block.scratch[LANES : 2 * LANES]
     reach[:] = block.reach
@@ -713,7 +780,7 @@ def _find_ground(block, scene):
         reach[lane] += GROUND_SLACK
     counts[3] = 0
     for i in range(x.shape[0]):
-        xi, nearest = x[i], INF
+        xi, nearest, near_boxes = x[i], INF, 0
         for p in range(scene.planes.shape[0]):
             q = scene.planes[p]
             for lane in range(LANES):
@@ -722,15 +789,25 @@ def _find_ground(block, scene):
                 margin[lane] = sd - reach[lane]
             nearest = min(nearest, _least(margin))
         for b in range(scene.boxes.shape[0]):
+            if not block.box_on[b]:
+                continue
             box = scene.boxes[b]
             for lane in range(LANES):
-                margin[lane] = (
-                    _box_sd(xi[X + lane], xi[Y + lane], xi[Z + lane], box)[0] - reach[lane]
-                )
-            nearest = min(nearest, _least(margin))
+                margin[lane] = _box_gap(xi[X + lane], xi[Y + lane], xi[Z + lane], box) - reach[lane]
+            least = _least(margin)
+            if least < ZERO:
+                near_boxes |= _box_bit(b)
+            nearest = min(nearest, least)
         if nearest < ZERO:
             block.ground[counts[3]] = i
+            block.ground_boxes[counts[3]] = near_boxes
             counts[3] += 1
+
+
+@jit
+def _box_bit(b):
+    """Box b's bit in a ground vertex's mask; boxes from the 64th on share the last bit."""
+    return np.int64(1) << np.int64(min(b, 63))
 
 
 @jit
@@ -891,13 +968,21 @@ def _vertex_moves(pack, moves, n, cap, scene):
 
 @jit
 def _collide_planes_and_boxes(block, scene):
-    """Each vertex near one against its nearest plane or box (World.signed_distance)."""
-    if scene.planes.shape[0] == 1 and scene.boxes.shape[0] == 0:
-        _collide_floor(block, scene)  # the common scene: nothing to pick between
-        return
+    """Each vertex near one against its nearest plane or box (World.signed_distance).
+
+    A box that the last search found far from a vertex (`ground_boxes`) stays
+    farther than the cloth's thickness from it, so it cannot be its contact.
+    With one plane, the vertices near no box have nothing to pick between and
+    take the floor's own loop (the common case: a garment on the floor).
+    """
+    one_plane = scene.planes.shape[0] == 1
+    if one_plane:
+        _collide_floor(block, scene)
     best = block.scratch[: 4 * LANES]  # distance and normal of the nearest so far
     for k in range(block.counts[3]):
-        i = block.ground[k]
+        i, near_boxes = block.ground[k], block.ground_boxes[k]
+        if one_plane and near_boxes == 0:
+            continue
         xi = block.x[i]
         best[:LANES] = INF
         best[LANES:] = ZERO
@@ -908,6 +993,8 @@ def _collide_planes_and_boxes(block, scene):
                       + (xi[Z + lane] - q[2]) * q[5])  # fmt: skip
                 _keep_nearest(best, lane, sd, q[3], q[4], q[5])
         for b in range(scene.boxes.shape[0]):
+            if not near_boxes & _box_bit(b):
+                continue
             box = scene.boxes[b]
             for lane in range(LANES):
                 sd, n0, n1, n2 = _box_sd(xi[X + lane], xi[Y + lane], xi[Z + lane], box)
@@ -926,13 +1013,15 @@ def _keep_nearest(best, lane, sd, n0, n1, n2):
 
 @jit
 def _collide_floor(block, scene):
-    """As _collide_planes_and_boxes for a scene with one plane and no box, in one loop."""
+    """As _collide_planes_and_boxes for one plane, on the vertices near no box."""
     q, thickness, friction = scene.planes[0], scene.thickness, scene.friction
     n0, n1, n2 = q[3], q[4], q[5]
     if n0 == ZERO and n1 == ZERO and n2 == ONE:
         _collide_level_floor(block, q[2], thickness, friction)
         return
     for k in range(block.counts[3]):
+        if block.ground_boxes[k]:
+            continue
         i = block.ground[k]
         xi, qi = block.x[i], block.x_prev[i]
         for lane in range(LANES):
@@ -953,6 +1042,8 @@ def _collide_level_floor(block, height, thickness, friction):
     move in x and y, so the result is bit-identical, at half the work.
     """
     for k in range(block.counts[3]):
+        if block.ground_boxes[k]:
+            continue
         i = block.ground[k]
         xi, qi = block.x[i], block.x_prev[i]
         for lane in range(LANES):
@@ -975,6 +1066,23 @@ def _respond_nearest(xi, qi, best, scene):
                               best[LANES + lane], best[2 * LANES + lane], best[3 * LANES + lane],
                               depth, scene.friction)  # fmt: skip
         xi[X + lane], xi[Y + lane], xi[Z + lane] = r0, r1, r2
+
+
+@jit
+def _box_gap(p0, p1, p2, box):
+    """A lower bound of the signed distance to a box [8] (its largest per-axis gap).
+
+    Exact inside and off a face; off an edge or corner it is at most sqrt(3)
+    times short. The contact search uses it: a vertex it lets in that is not
+    in fact near is left where it is by the contact (no depth), so the result
+    is the exact search's, at a third of the arithmetic (no root, no division).
+    """
+    c, s = box[6], box[7]
+    dx, dy, dz = p0 - box[0], p1 - box[1], p2 - box[2]
+    q0 = abs(c * dx + s * dy) - box[3]
+    q1 = abs(-s * dx + c * dy) - box[4]
+    q2 = abs(dz) - box[5]
+    return max(q0, max(q1, q2))
 
 
 @jit

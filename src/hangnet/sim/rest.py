@@ -166,6 +166,11 @@ class RestShapes:
         return RestShapes.from_arrays(*load_rest(path), device)
 
 
+def uses_rest_shapes(cfg: Config) -> bool:
+    """Whether the config's trials start from the cached rest shapes (a lowered start)."""
+    return cfg.engine.name == "hangnet" and cfg.protocol.start == "lowered"
+
+
 def turn_about_z(points: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
     """Rotate points [B, V, 3] about the z axis by angle [B] (radians)."""
     c, s = torch.cos(angle)[:, None].float(), torch.sin(angle)[:, None].float()

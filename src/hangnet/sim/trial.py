@@ -1,17 +1,22 @@
 """The paper's trial (section 2), batched: hang, settle, photograph, release, track.
 
 A trial holds the garment by one vertex at a sampled point near the hanger.
-The held garment arrives from above: it hangs freely from the pin and is
-lowered vertically into place at `lower_speed_m_s`, as a robot gripper would
-bring it, then held until it is static. A depth image is taken, the pin is
-released, and the centre of mass is recorded for `n_frames` frames.
+By default (`protocol.start: lowered`) the held garment arrives from above:
+it hangs freely from the pin and is lowered vertically into place at
+`lower_speed_m_s`, as a robot gripper would bring it, then held until it is
+static. With `start: flat` it is laid out flat and horizontal with the pin
+vertex at the pin, and swings down from frame 0 (the paper's published
+script). It is released once static, or after `hold_s` (`release: timed`).
+A depth image is taken at the release, and the centre of mass is recorded
+for `n_frames` frames from there.
 
 A garment hanging freely from a vertex has the same static shape wherever it
 is, so that shape is computed once per pin vertex (`RestShapes`, sim/rest.py).
 When the lowered garment would touch nothing on its way down, it arrives
 already static and needs no simulation before release; only trials that meet
 the hanger while being lowered are simulated from the height of first
-contact. The pins come from sim/sampling.py.
+contact. A flat start has no such shortcut: every garment is simulated from
+flat to the release. The pins come from sim/sampling.py.
 """
 
 from __future__ import annotations
@@ -31,7 +36,13 @@ from hangnet.sim import kernels
 from hangnet.sim.camera import Camera
 from hangnet.sim.engine import resolve_backend
 from hangnet.sim.garment import Garment, build_garment
-from hangnet.sim.rest import RestShapes, first_contact_lift, lowering_frames
+from hangnet.sim.rest import (
+    RestShapes,
+    first_contact_lift,
+    lowering_frames,
+    turn_about_z,
+    uses_rest_shapes,
+)
 from hangnet.sim.sampling import sample_pins
 from hangnet.sim.solver import ClothState, make_solver
 from hangnet.sim.world import World
@@ -69,11 +80,9 @@ class Simulator:
         self.held_solver = make_solver(cfg, self.garment, self.world, True, compile, self.backend)
         self.camera = Camera.from_config(cfg.camera)
         self.scene_depth = self.camera.scene_depth(self.world).to(self.device)
-        self.rest = (
-            rest_shapes
-            if rest_shapes is not None
-            else RestShapes.compute(cfg, device, compile, self.backend)
-        )
+        self.rest = rest_shapes
+        if self.rest is None and uses_rest_shapes(cfg):
+            self.rest = RestShapes.compute(cfg, device, compile, self.backend)
 
     @property
     def trials_are_independent(self) -> bool:
@@ -163,6 +172,8 @@ class Simulator:
         """
         p = self.cfg.protocol
         vertex, xyz, yaw = drawn or sample_pins(self.cfg, seeds, self.garment.n_vertices)
+        if p.start == "flat":
+            return self._start_flat(batch_id, key, seeds, vertex, xyz, yaw, settling)
         shape, pins = self.rest.placed(vertex, xyz, yaw)
         pending = _Pending(
             batch_id, key, seeds, vertex, xyz, yaw, shape,
@@ -177,6 +188,16 @@ class Simulator:
             settling.add(batch_id, touching, shape[touching], vertex[touching], pins[touching],
                          n_lower)  # fmt: skip
             pending.unsettled = len(touching)
+        return pending
+
+    def _start_flat(self, batch_id, key, seeds, vertex, xyz, yaw, settling: _Settling):
+        """Every garment of the batch joins `settling` flat, at rest, held at its pin."""
+        shape, pins = flat_placed(self.garment.rest_positions, vertex, xyz, yaw)
+        n = len(seeds)
+        pending = _Pending(batch_id, key, seeds, vertex, xyz, yaw, shape,
+                           np.full(n, math.inf), np.zeros(n, bool), unsettled=n)  # fmt: skip
+        settling.add(batch_id, np.arange(n), shape, vertex, pins, np.zeros(n, np.int64),
+                     moving=False)  # fmt: skip
         return pending
 
     def _finish(self, pending: _Pending, record_frames: bool, clock) -> TrialBatch:
@@ -277,7 +298,10 @@ class _Settling:
         self.sim = sim
         p = sim.cfg.protocol
         self.down = torch.tensor([0.0, 0.0, -p.lower_speed_m_s], device=sim.device)
-        self.max_frames = int(math.ceil(p.settle_max_s / p.frame_dt_s))
+        self.timed = p.release == "timed"
+        self.max_frames = (
+            p.hold_frames() if self.timed else int(math.ceil(p.settle_max_s / p.frame_dt_s))
+        )
         self.state: ClothState | None = None
         self.pin = None
         self.targets = torch.zeros(0, 3, device=sim.device)  # [K, 3] where each pin ends
@@ -289,12 +313,13 @@ class _Settling:
     def size(self) -> int:
         return len(self.age)
 
-    def add(self, batch_id, rows, rest_at_pin, vertex, targets, n_lower) -> None:
-        """Garments [K] start `n_lower` frames of lowering above their pins `targets` [K, 3]."""
+    def add(self, batch_id, rows, rest_at_pin, vertex, targets, n_lower, moving=True) -> None:
+        """Garments [K] start `n_lower` frames of lowering above their pins `targets` [K, 3],
+        moving down at the lowering speed (`moving`) or at rest."""
         p, dev = self.sim.cfg.protocol, self.sim.device
         offset = torch.zeros_like(targets)
         offset[:, 2] = torch.tensor(n_lower * p.lower_speed_m_s * p.frame_dt_s, device=dev)
-        down = self.down.expand_as(rest_at_pin)
+        down = self.down.expand_as(rest_at_pin) if moving else None
         state = ClothState.from_positions(rest_at_pin + offset[:, None], down)
         vertex = torch.as_tensor(vertex, device=dev)
         pin = self.sim.held_solver.pin(vertex, targets + offset, self.down.expand_as(targets))
@@ -311,7 +336,9 @@ class _Settling:
         """One frame; returns (batch id, row, positions, settle seconds) of garments that leave.
 
         A garment leaves when static, settled; or unsettled (inf seconds, failed)
-        when it diverges, which would only get worse, or reaches the cap.
+        when it diverges, which would only get worse, or reaches the cap. Under
+        a timed release the cap is the release: a garment that reaches it is
+        released as it is, and its settle seconds are the hold time.
         """
         p, dev = self.sim.cfg.protocol, self.sim.device
         age = torch.as_tensor(self.age, device=dev)
@@ -324,7 +351,10 @@ class _Settling:
         lowered = (self.lowering <= age + 1).cpu().numpy()
         static = (speed < p.settle_speed_m_s) & lowered
         diverged = ~np.isfinite(speed) | (speed > self.sim.cfg.solver.max_speed_m_s)
-        leaving = static | diverged | (self.age >= self.max_frames)
+        due = self.age >= self.max_frames
+        if self.timed:
+            static = due & ~diverged
+        leaving = static | diverged | due
         if not leaving.any():
             return []
         positions = self.state.positions()
@@ -352,6 +382,17 @@ class _PhaseClock:
         yield
         if self.timings is not None:
             self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t
+
+
+def flat_placed(flat: torch.Tensor, vertex: np.ndarray, xyz: np.ndarray, yaw_deg: np.ndarray):
+    """The flat garment `flat` [V, 3] turned by `yaw_deg` [B] about the vertical and
+    moved so that vertex `vertex` [B] lies at `xyz` [B, 3]: (shapes [B, V, 3], pins [B, 3])."""
+    device = flat.device
+    pins = torch.tensor(xyz, dtype=torch.float32, device=device)
+    vertex = torch.as_tensor(vertex, device=device)
+    shape = flat[None] - flat[vertex][:, None]  # pin vertex at the origin
+    shape = turn_about_z(shape, torch.tensor(np.radians(yaw_deg), device=device))
+    return shape + pins[:, None], pins
 
 
 def _half(x: torch.Tensor) -> np.ndarray:

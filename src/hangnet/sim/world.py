@@ -41,10 +41,15 @@ class World:
             for p in scene.primitives
             if isinstance(p, Plane)
         )
+        boxes = tuple(p for p in scene.primitives if isinstance(p, Box))
+        # Only vertices collide with boxes, so a thin box also collides as the
+        # capsule inside it, whose contacts include the mesh's edges: else a
+        # 2 cm bar could slip between two vertices 4 cm apart.
+        guards = tuple(c for c in map(inscribed_capsule, boxes) if c is not None)
         return World(
             planes=planes,
-            capsules=tuple(p for p in scene.primitives if isinstance(p, Capsule)),
-            boxes=tuple(p for p in scene.primitives if isinstance(p, Box)),
+            capsules=tuple(p for p in scene.primitives if isinstance(p, Capsule)) + guards,
+            boxes=boxes,
             gravity=tuple(scene.gravity),
         )
 
@@ -103,6 +108,28 @@ class World:
             rot = _yaw(b.yaw_deg).to(dirs.dtype)
             t = torch.minimum(t, _ray_box(origin, dirs, vec(b.center), vec(b.half_extents), rot))
         return t
+
+
+def inscribed_capsule(box: Box, min_aspect: float = 2.0) -> Capsule | None:
+    """The longest capsule inside a bar-like box, along its longest side; None
+    where that side is under `min_aspect` times the next one (a squat box).
+
+    Its radius is the box's smallest half extent, and its ends stay a radius
+    inside the box's ends, so it never reaches out of the box.
+    """
+    half = box.half_extents
+    long = max(range(3), key=lambda k: half[k])
+    across = [half[k] for k in range(3) if k != long]
+    if half[long] < min_aspect * max(across):
+        return None
+    radius = min(across)
+    local = [0.0, 0.0, 0.0]
+    local[long] = half[long] - radius
+    c, s = math.cos(math.radians(box.yaw_deg)), math.sin(math.radians(box.yaw_deg))
+    axis = (c * local[0] - s * local[1], s * local[0] + c * local[1], local[2])
+    start = tuple(m - a for m, a in zip(box.center, axis))
+    end = tuple(m + a for m, a in zip(box.center, axis))
+    return Capsule(start=start, end=end, radius=radius)
 
 
 def _yaw(deg: float) -> torch.Tensor:
