@@ -1,16 +1,21 @@
-"""Generation throughput of the paper preset: trials/s and where the time goes.
+"""Generation throughput of a preset: trials/s and where the time goes.
 
-    .venv/bin/python benchmarks/generate_throughput.py [--batches 64 128 256] [--trials 1024]
+    .venv/bin/python benchmarks/generate_throughput.py [--preset paper] [--batches 64 128 256]
+        [--trials 1024]
 
 For each batch size it times one worker on one thread (the generator runs one
 such worker per core), split into the phases of a trial: settle (lowering and
 holding the garments that meet the hanger), depth rendering, the 51-frame drop,
 and writing to Zarr. Rest shapes are computed first and reported separately:
 they are cached on disk per garment and material, so a dataset pays once.
+The `published` preset has none: its flat start simulates every garment from
+flat to the release, and its goal is 25 trials/s on 2 cores (paper: 50).
 
 In the same run it times Blender's cloth (`--blender-trials`, needs
 `make install-blender`) on the same trials, one process, and the "x Blender"
 column divides by that measured rate instead of the issue's 1.43 s/trial.
+Blender runs the lowered start only, so with `--preset published` it runs the
+paper preset's trials: the column then compares against those.
 """
 
 from __future__ import annotations
@@ -22,18 +27,19 @@ import time
 import numpy as np
 import torch
 
-from hangnet.config import Config, GenerationConfig
+from hangnet.config import Config, GenerationConfig, preset
 from hangnet.data.dataset import DatasetWriter, dataset_attrs
 from hangnet.sim.rest import RestShapes
 from hangnet.sim.sampling import sample_seeds
 from hangnet.sim.trial import Simulator
 
 BLENDER_PER_CORE = 1 / 1.43  # trials/s, the issue's figure (Blender 5.0.1, quality 5)
-GOAL_PER_CORE = 50 / 2  # the issue's goal: 50 trials/s on this 2-core machine
+GOALS = {"paper": 50 / 2, "published": 25 / 2}  # trials/s per core on this 2-core machine
 
 
-def bench(batch: int, trials: int, device: str, compile: bool, rest: RestShapes, backend) -> dict:
-    cfg = Config(generation=GenerationConfig(batch_size=batch, chunk_size=min(64, batch)))
+def bench(base: Config, batch: int, trials: int, device: str, compile: bool, rest, backend) -> dict:
+    generation = GenerationConfig(batch_size=batch, chunk_size=min(64, batch))
+    cfg = base.model_copy(update={"generation": generation})
     sim = Simulator(cfg, device, compile, rest_shapes=rest, backend=backend)
     sim.run(sample_seeds(99, np.arange(batch)))  # warm-up: compilation and caches
     times: dict[str, float] = {}
@@ -75,6 +81,7 @@ def bench_blender(trials: int) -> float | None:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--preset", default="paper", choices=sorted(GOALS))
     p.add_argument("--batches", type=int, nargs="+", default=[64, 128, 256])
     p.add_argument("--trials", type=int, default=1024, help="per batch size; rounded up")
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
@@ -91,21 +98,25 @@ def main() -> None:
     blender = bench_blender(args.blender_trials) if args.blender_trials > 0 else None
     per_core = blender or BLENDER_PER_CORE
     compile = not args.no_compile
+    base, goal = preset(args.preset), GOALS[args.preset]
     t = time.perf_counter()
-    rest = RestShapes.compute(Config(), args.device, compile, args.backend)
+    rest = None
+    if base.protocol.start == "lowered":
+        rest = RestShapes.compute(base, args.device, compile, args.backend)
     print(
-        f"device {args.device}, 1 thread, backend {args.backend}, compile={compile}, "
-        f"torch {torch.__version__}"
+        f"preset {args.preset}, device {args.device}, 1 thread, backend {args.backend}, "
+        f"compile={compile}, torch {torch.__version__}"
     )
-    print(f"rest shapes (once per garment, cached on disk): {time.perf_counter() - t:.1f} s")
+    if rest is not None:
+        print(f"rest shapes (once per garment, cached on disk): {time.perf_counter() - t:.1f} s")
     print("batch  trials  settle_s  depth_s  drop_s  write_s  trials/s/core  x Blender  x goal")
     for b in args.batches:
         trials = -(-args.trials // b) * b
-        r = bench(b, trials, args.device, compile, rest, args.backend)
+        r = bench(base, b, trials, args.device, compile, rest, args.backend)
         print(
             f"{b:5d}  {trials:6d}  {r['settle']:8.1f}  {r['depth']:7.2f}  {r['drop']:6.1f}  "
             f"{r['write']:7.2f}  {r['rate']:13.2f}  {r['rate'] / per_core:9.2f}  "
-            f"{r['rate'] / GOAL_PER_CORE:6.2f}"
+            f"{r['rate'] / goal:6.2f}"
         )
 
 

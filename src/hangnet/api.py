@@ -287,7 +287,7 @@ def network_report(dataset: str | Path, cfg) -> str:
     camera = Dataset(dataset).attrs["camera"]
     params = cfg.architecture_params(mirror=False, camera=camera)
     try:
-        shape = (camera["height"], camera["width"])
+        shape = cfg.transform((camera["height"], camera["width"])).input_hw
         return parameter_report(cfg.architecture_name(), shape, **params)
     except ValueError as exc:  # the images do not fit the network
         raise HangnetError(f"{dataset}: {exc}") from None

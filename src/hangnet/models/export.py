@@ -1,9 +1,11 @@
 """ONNX export of a model directory, checked against PyTorch with onnxruntime.
 
 The exported graph takes the *preprocessed* image, float32 [N, 1, H, W] in
-[0, 1] (hangnet.data.preprocess.preprocess_depth), with a dynamic batch axis,
-and returns what `Model.predict` returns: p_floor (a probability, not a
-logit), com or trajectory.
+[0, 1] (hangnet.data.preprocess.preprocess_depth) at the model's `input_hw`,
+with a dynamic batch axis, and returns what `Model.predict` returns: p_floor
+(a probability, not a logit), com or trajectory. A model's input transform
+(a resize and a rescale, in model.json) is part of the graph, as two matrix
+products and an affine map.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from hangnet.data.preprocess import InputTransform
 from hangnet.errors import HangnetError
 from hangnet.models.files import load_model
 from hangnet.models.nets import probabilities
@@ -25,14 +28,22 @@ OUTPUT_NAMES = {"classification": ("p_floor",), "regression": ("com",),
 
 
 class Deployed(torch.nn.Module):
-    """The net with the sigmoid applied and its outputs as a tuple in `names` order."""
+    """The input transform, then the net with the sigmoid applied, its outputs as a
+    tuple in `names` order."""
 
-    def __init__(self, net: torch.nn.Module, names: tuple[str, ...]):
+    def __init__(self, net: torch.nn.Module, names: tuple[str, ...], transform: InputTransform):
         super().__init__()
         self.net = net
         self.names = names
+        rows, cols = transform.matrices()
+        self.register_buffer("rows", torch.from_numpy(rows))
+        self.register_buffer("cols_t", torch.from_numpy(np.ascontiguousarray(cols.T)))
+        self.low, self.high = transform.output_range
+        self.identity = transform.is_identity
 
     def forward(self, x: torch.Tensor):
+        if not self.identity:
+            x = self.low + (self.high - self.low) * (self.rows @ x @ self.cols_t)
         shown = probabilities(self.net(x))
         return tuple(shown[k] for k in self.names)
 
@@ -41,7 +52,7 @@ def export_onnx(model_dir: str | Path, out: str | Path, check: bool = True) -> d
     """Write `out` and return the largest absolute difference from PyTorch per output."""
     model = load_model(model_dir)
     names = OUTPUT_NAMES[model.task]
-    wrapper = Deployed(model.net, names).eval()
+    wrapper = Deployed(model.net, names, model.transform).eval()
     h, w = model.input_hw
     example = torch.rand(2, 1, h, w, generator=torch.Generator().manual_seed(0))
     with torch.no_grad():

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hangnet.data.preprocess import MAX_RANGE_M, preprocess_depth
+from hangnet.data.preprocess import MAX_RANGE_M, InputTransform, preprocess_depth
 from hangnet.errors import HangnetError
 from hangnet.models.depth_input import as_batch, check_mm, metres_to_mm
 from hangnet.models.nets import (
@@ -38,6 +38,10 @@ PREPROCESSING = {
     "max_range_m": MAX_RANGE_M,
     "output": "float32 [1, H, W] = min(depth_m, 2 m) / 2 m, missing -> 1",
     "metres_to_mm": "round to the nearest mm; NaN, inf and <= 0 -> 0",
+    # Then the model's input transform (data/preprocess.py, InputTransform):
+    # resize to resize_hw with anti-aliasing, map [0, 1] linearly onto output_range.
+    "resize_hw": None,  # None: input_hw, no resize
+    "output_range": [0.0, 1.0],
 }
 # 4 x 16 x 240 x 240 float32 is 15 MB a full-resolution layer, which stays in the
 # CPU's cache: 1.5x faster per image than 64 at once (docs/models.md). HANGres
@@ -54,8 +58,11 @@ def file_sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
-def save_model(directory: str | Path, net: torch.nn.Module, meta: dict) -> Path:
-    """Write weights and metadata; `meta` needs architecture, input_hw, task (time_step)."""
+def save_model(
+    directory: str | Path, net: torch.nn.Module, meta: dict, transform: InputTransform | None = None
+) -> Path:
+    """Write weights and metadata; `meta` needs architecture, input_hw, task (time_step).
+    `transform` is what the network sees of the preprocessed image (None: it as it is)."""
     from safetensors.torch import save_file
 
     directory = Path(directory)
@@ -68,7 +75,7 @@ def save_model(directory: str | Path, net: torch.nn.Module, meta: dict) -> Path:
         "input_hw": list(meta["input_hw"]),
         "parameters": count_parameters(net),
         "paper_parameters": PAPER_PARAMETERS.get(meta["architecture"]),
-        "preprocessing": PREPROCESSING,
+        "preprocessing": PREPROCESSING | ({} if transform is None else transform.meta()),
         "weights_sha256": file_sha256(directory / WEIGHTS),
     }
     (directory / META).write_text(json.dumps(full, indent=2) + "\n")
@@ -93,6 +100,7 @@ class Model:
         self.directory = directory
         self.task: str = meta["task"]
         self.input_hw: tuple[int, int] = tuple(meta["input_hw"])
+        self.transform = model_transform(meta)
         self.time_step: int | None = meta.get("time_step")
         self.batch = PREDICT_BATCH.get(meta["architecture"], PREDICT_BATCH_PAPER)
 
@@ -115,7 +123,9 @@ class Model:
 
     @torch.inference_mode()
     def predict_preprocessed(self, images: np.ndarray) -> dict[str, np.ndarray]:
-        """Already preprocessed float32 [N, H, W] in [0, 1] (what training uses)."""
+        """Already preprocessed float32 [N, H, W] in [0, 1] (`preprocess_depth`), at
+        `input_hw`; the model's input transform is applied here."""
+        images = self.transform(as_batch(images, self.input_hw, "preprocessed images"))
         parts: dict[str, list[np.ndarray]] = {}
         for start in range(0, len(images), self.batch):
             x = torch.from_numpy(np.ascontiguousarray(images[start : start + self.batch]))
@@ -177,10 +187,15 @@ def load_model(directory: str | Path):
         _check_state(net, state, directory)
         net.load_state_dict(state)
         return StateModel(net, meta, directory)
-    net = build(meta["architecture"], tuple(meta["input_hw"]), **params)
+    net = build(meta["architecture"], model_transform(meta).input_hw, **params)
     _check_state(net, state, directory)
     net.load_state_dict(state)
     return Model(net, meta, directory)
+
+
+def model_transform(meta: dict) -> InputTransform:
+    """The input transform a model.json names (older files: none, plain)."""
+    return InputTransform.from_meta(meta.get("preprocessing", {}), meta["input_hw"])
 
 
 def _check_state(net: torch.nn.Module, state: dict, directory: Path) -> None:

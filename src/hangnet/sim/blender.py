@@ -137,6 +137,12 @@ class BlenderSimulator:
     trials_are_independent = True
 
     def __init__(self, cfg: Config, python: str | None = None, workers: int = 1):
+        p = cfg.protocol
+        if (p.start, p.release) != ("lowered", "static"):
+            raise HangnetError(
+                f"engine blender runs the lowered start released when static, not "
+                f"protocol.start: {p.start} with release: {p.release}; use --engine hangnet"
+            )
         self.cfg = cfg
         self.python = python or blender_python()
         self.workers = workers

@@ -94,6 +94,11 @@ class TrainConfig:
     # Training and validation images go through this depth sensor model
     # (data/sensors.py), its noise drawn anew in each epoch.
     sensor: str = option("ideal", "Depth sensor model for the images: ideal, kinect-v1 or tof")
+    # What the network sees of the preprocessed image (data/preprocess.py):
+    # "plain", the image itself; "published", the paper's code's resize of
+    # 240 x 320 images to 180 x 240 with anti-aliasing, in [-1, 1]. "auto" is
+    # "published" for 240 x 320 images (the published camera), else "plain".
+    input_transform: str = option("auto", "auto, plain or published: the image the network sees")
 
     @staticmethod
     def for_task(task: str, recipe: str = "paper", **overrides) -> TrainConfig:
@@ -127,7 +132,8 @@ class TrainConfig:
         for key, allowed in (("optimizer", ("adam", "adamw")),
                              ("schedule", ("constant", "onecycle")),
                              ("class_weights", ("balanced", "none")),
-                             ("mirror", ("off", "on", "auto"))):  # fmt: skip
+                             ("mirror", ("off", "on", "auto")),
+                             ("input_transform", ("auto", "plain", "published"))):  # fmt: skip
             value = getattr(self, key)
             if value not in allowed:
                 flag = key.replace("_", "-")
@@ -172,6 +178,21 @@ class TrainConfig:
         if self.task == "state":
             return "HANGstate"
         return self.architecture or ARCHITECTURE_FOR_TASK[self.task]
+
+    def transform(self, image_hw: tuple[int, int]):
+        """The input transform for images of `image_hw` (`data.preprocess.InputTransform`)."""
+        from hangnet.data.preprocess import PUBLISHED_SOURCE_HW, InputTransform
+
+        name = self.input_transform
+        if name == "auto":
+            published = tuple(image_hw) == PUBLISHED_SOURCE_HW and self.task != "state"
+            name = "published" if published and self.architecture_name() != "HANGres" else "plain"
+        if name != "plain" and self.architecture_name() in ("HANGres", "HANGstate"):
+            raise HangnetError(
+                f"--input-transform {name}: {self.architecture_name()} reads the image at "
+                "the camera's own pixels; use --input-transform plain"
+            )
+        return InputTransform.named(name, image_hw)
 
     def architecture_params(self, mirror: bool, camera: dict) -> dict:
         """What `models.nets.build` needs beyond the input size (HANGres: the camera too)."""

@@ -17,13 +17,13 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from hangnet.data.dataset import Dataset
-from hangnet.data.preprocess import preprocess_depth
+from hangnet.data.preprocess import InputTransform, preprocess_depth
 from hangnet.data.sensors import apply_sensor
 from hangnet.data.sensors import sensor as sensor_model
 from hangnet.data.split import SPLIT_NAMES, split_indices
@@ -64,10 +64,17 @@ class SensorNoise:
 
 class ZarrImages:
     """A split's images in a dataset's `depth_mm` array, preprocessed as they are read,
-    through a sensor model where `noise` is given (its draw new in each epoch)."""
+    through a sensor model where `noise` is given (its draw new in each epoch), then
+    through a model's input transform where `transform` is given."""
 
-    def __init__(self, array, index: np.ndarray, noise: SensorNoise | None = None):
-        self.array, self.index, self.noise = array, index, noise
+    def __init__(
+        self,
+        array,
+        index: np.ndarray,
+        noise: SensorNoise | None = None,
+        transform: InputTransform | None = None,
+    ):
+        self.array, self.index, self.noise, self.transform = array, index, noise, transform
         self.chunk = array.chunks[0]
 
     def __len__(self) -> int:
@@ -89,8 +96,12 @@ class ZarrImages:
             if self.noise is not None:
                 n = self.noise
                 depth = apply_sensor(n.model, depth, start + inside, n.camera, n.seed, epoch)
-            out.append(preprocess_depth(depth))
-        return np.concatenate(out) if out else np.zeros((0, *self.array.shape[1:]), np.float32)
+            images = preprocess_depth(depth)
+            out.append(images if self.transform is None else self.transform(images))
+        if out:
+            return np.concatenate(out)
+        hw = self.array.shape[1:] if self.transform is None else self.transform.input_hw
+        return np.zeros((0, *hw), np.float32)
 
 
 @dataclass
@@ -117,7 +128,7 @@ class Split:
 
         images = self.images
         if isinstance(images, ZarrImages):
-            images = ZarrImages(images.array, images.index[:n], images.noise)
+            images = ZarrImages(images.array, images.index[:n], images.noise, images.transform)
         else:
             images = ArrayImages(images.images[:n], images.chunk)
         return Split(self.index[:n], images, self.floor[:n], self.com[:n], self.pin_xyz[:n],
@@ -198,6 +209,17 @@ class LoadedData:
     mirror_symmetric: bool = False
     camera: dict | None = None  # the dataset's camera attribute
     config: dict | None = None  # the dataset's generation config
+
+    def transformed(self, transform: InputTransform) -> LoadedData:
+        """The same splits, their images read through `transform` (a network's input)."""
+        if transform.is_identity:
+            return self
+        splits = {}
+        for name, split in self.splits.items():
+            images = split.images
+            images = ZarrImages(images.array, images.index, images.noise, transform)
+            splits[name] = replace(split, images=images)
+        return replace(self, splits=splits)
 
     def describe(self) -> dict:
         return {

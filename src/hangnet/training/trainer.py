@@ -340,6 +340,8 @@ def fit(
 ) -> Path:
     """Train one model on loaded splits, writing checkpoints and the model directory `out`."""
     cfg.check(data.n_frames)
+    transform = cfg.transform(data.input_hw)
+    data = data.transformed(transform)  # the splits' images as the network sees them
     train_split, val_split = require_nonempty(data, "train"), require_nonempty(data, "val")
     dev = pick_device(device)
     if dev.type == "cuda":
@@ -357,7 +359,7 @@ def fit(
     architecture = cfg.architecture_name()
     params = cfg.architecture_params(mirror, data.camera)
     try:
-        net = build(architecture, data.input_hw, **params)
+        net = build(architecture, transform.input_hw, **params)
     except ValueError as exc:  # the images do not fit the network
         raise HangnetError(f"{data.path}: {exc}") from None
     if hasattr(net, "set_scene"):  # HANGres finds the garment against the empty scene
@@ -406,7 +408,7 @@ def fit(
             on_epoch_end(record)
 
     chosen = best["epoch"] if cfg.select == "best_val" else history[-1]["epoch"]
-    final = build(architecture, data.input_hw, **params)
+    final = build(architecture, transform.input_hw, **params)
     if cfg.select == "best_val":
         final.load_state_dict(best["state"])
     else:
@@ -424,7 +426,7 @@ def fit(
         "selected_epoch": chosen,
         "metrics": {"val": {k: v for k, v in history[chosen - 1].items() if k.startswith("val")}},
     }
-    save_model(out, final, meta)
+    save_model(out, final, meta, transform)
     return out
 
 
