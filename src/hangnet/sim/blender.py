@@ -29,6 +29,7 @@ from hangnet.config import Config
 from hangnet.data.records import STATUS_FAILED, STATUS_OK, TrialBatch, label_floor
 from hangnet.errors import HangnetError
 from hangnet.sim.camera import Camera
+from hangnet.sim.engine import check_engine_runs
 from hangnet.sim.garment import build_garment
 from hangnet.sim.rest import first_contact_lift, lowering_frames, turn_about_z
 from hangnet.sim.sampling import sample_pins
@@ -137,12 +138,7 @@ class BlenderSimulator:
     trials_are_independent = True
 
     def __init__(self, cfg: Config, python: str | None = None, workers: int = 1):
-        p = cfg.protocol
-        if (p.start, p.release) != ("lowered", "static"):
-            raise HangnetError(
-                f"engine blender runs the lowered start released when static, not "
-                f"protocol.start: {p.start} with release: {p.release}; use --engine hangnet"
-            )
+        check_engine_runs(cfg.with_engine("blender"))
         self.cfg = cfg
         self.python = python or blender_python()
         self.workers = workers
