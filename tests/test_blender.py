@@ -14,6 +14,7 @@ import torch
 from cli_helper import run_cli
 from conftest import tiny_config
 
+import hangnet
 from hangnet.config import CameraConfig, Config, SceneConfig
 from hangnet.data.dataset import Dataset
 from hangnet.errors import HangnetError
@@ -266,3 +267,18 @@ def test_cloth_settings_cannot_override_what_the_trial_drives():
     with pytest.raises(HangnetError, match="air_damping"):
         config_from_dict({"engine": {"blender": {"cloth_settings": {"air_damping": 1.0}}}})
     assert BlenderConfig(cloth_settings={"bending_model": "LINEAR"}).cloth_settings
+
+
+def test_a_flat_start_in_blender_is_held_at_its_pin_for_the_hold_time(blender):
+    """The published preset's protocol in Blender: laid flat at the pin, held for
+    200/24 s whether static or not, then released."""
+    from hangnet.sim.blender import BlenderSimulator
+
+    cfg = hangnet.preset("published").with_engine("blender")
+    batch = BlenderSimulator(cfg).run(sample_seeds(0, np.arange(2)))
+    assert (batch.status == 1).all()
+    assert batch.settle_s == pytest.approx([200 / 24] * 2)
+    released = batch.verts_release.astype(np.float32)
+    at_pin = released[np.arange(2), batch.pin_vertex]
+    assert at_pin == pytest.approx(batch.pin_xyz, abs=2e-3)  # float16 storage
+    assert (batch.com[:, 0, 2] < batch.pin_xyz[:, 2] - 0.1).all()  # hanging from the pin

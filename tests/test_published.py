@@ -145,9 +145,3 @@ def test_configs_written_before_the_flat_start_read_as_lowered_and_static():
     cfg = config_from_dict(old)
     assert (cfg.protocol.start, cfg.protocol.release) == ("lowered", "static")
     assert cfg == hangnet.preset("paper")
-
-
-def test_blender_refuses_the_flat_start_before_writing_anything(tmp_path):
-    with pytest.raises(HangnetError, match="engine blender runs the lowered start"):
-        hangnet.generate(PUBLISHED.with_engine("blender"), 2, tmp_path / "b.zarr", progress=False)
-    assert not (tmp_path / "b.zarr").exists()

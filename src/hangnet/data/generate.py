@@ -28,7 +28,7 @@ from hangnet.config import Config
 from hangnet.data.dataset import Dataset, DatasetWriter, dataset_attrs
 from hangnet.errors import HangnetError
 from hangnet.sim.camera import Camera
-from hangnet.sim.engine import Engine, check_device, check_engine_runs, make_engine
+from hangnet.sim.engine import Engine, check_device, make_engine
 from hangnet.sim.garment import build_garment
 from hangnet.sim.rest import RestShapes, load_rest, rest_cache_path, save_rest, uses_rest_shapes
 from hangnet.sim.sampling import sample_seeds
@@ -355,7 +355,6 @@ def generate(
     if workers <= 0:
         raise HangnetError(f"--workers must be positive (got {workers})")
     check_device(device)
-    check_engine_runs(cfg)
     out = str(out)
     t0 = time.perf_counter()
     cfg = with_engine_version(cfg)

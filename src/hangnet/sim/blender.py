@@ -29,9 +29,8 @@ from hangnet.config import Config
 from hangnet.data.records import STATUS_FAILED, STATUS_OK, TrialBatch, label_floor
 from hangnet.errors import HangnetError
 from hangnet.sim.camera import Camera
-from hangnet.sim.engine import check_engine_runs
 from hangnet.sim.garment import build_garment
-from hangnet.sim.rest import first_contact_lift, lowering_frames, turn_about_z
+from hangnet.sim.rest import first_contact_lift, flat_placed, lowering_frames, turn_about_z
 from hangnet.sim.sampling import sample_pins
 from hangnet.sim.world import World
 
@@ -138,7 +137,6 @@ class BlenderSimulator:
     trials_are_independent = True
 
     def __init__(self, cfg: Config, python: str | None = None, workers: int = 1):
-        check_engine_runs(cfg.with_engine("blender"))
         self.cfg = cfg
         self.python = python or blender_python()
         self.workers = workers
@@ -148,8 +146,13 @@ class BlenderSimulator:
         self.rest = self.garment.rest_positions.numpy().astype(np.float64)
 
     def start_positions(self, vertex: int, xyz: np.ndarray, yaw_deg: float):
-        """World positions of the raised hanging sheet, and frames of lowering to the pin."""
+        """World positions of the raised hanging sheet, and frames of lowering to the pin;
+        for a flat start, the flat sheet at its pin and no lowering."""
         p = self.cfg.protocol
+        if p.start == "flat":
+            flat = torch.tensor(self.rest, dtype=torch.float32)
+            shape, _ = flat_placed(flat, np.array([vertex]), xyz[None], np.array([yaw_deg]))
+            return shape[0].numpy().astype(np.float64), 0
         sheet = torch.tensor(hanging_sheet(self.rest, vertex), dtype=torch.float32)
         sheet = turn_about_z(sheet[None], torch.tensor([math.radians(yaw_deg)]))[0]
         at_pin = sheet + torch.tensor(xyz, dtype=torch.float32)

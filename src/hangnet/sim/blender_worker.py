@@ -17,6 +17,9 @@ The trial follows hangnet's protocol (section 2 of the paper):
 2. lower: the pin comes down to its sampled location at the protocol's speed;
 3. hold: the pin stays there until the garment is static (or the cap);
 4. release: the pin lets go and the garment is tracked for n_frames frames.
+With `protocol.start: flat` (the paper's published script) the sheet starts
+flat at its pin instead, with no hang or lowering, and with `release: timed`
+the hold lasts `hold_s` whether the garment is static or not.
 
 The pin is the object itself: its pin vertex is fully pinned, so it follows
 the object's location. Location and pin weight are driven by custom properties
@@ -351,7 +354,10 @@ def run_trial(bpy, scene, obstacles, job, trial):
         return run_drop(bpy, scene, job, trial)
     p = job["protocol"]
     dt = p["frame_dt_s"]
-    cap = int(math.ceil(p["settle_max_s"] / dt))
+    timed = p.get("release") == "timed"
+    flat = p.get("start") == "flat"
+    hold_frames = round(p["hold_s"] / dt) if timed else 0
+    cap = hold_frames if timed else int(math.ceil(p["settle_max_s"] / dt))
     start = np.asarray(trial["start_positions"], float)  # world
     n_lower = int(trial["n_lower"])
     lift0 = n_lower * p["lower_speed_m_s"] * dt
@@ -363,14 +369,15 @@ def run_trial(bpy, scene, obstacles, job, trial):
     run = Run(bpy, scene, job, local, origin, trial["pin_vertex"], pin_z + lift0, n_cache)
     result = {"status": STATUS_FAILED, "settle_s": math.inf}
     try:
-        # 1. Hang high above the pin location until static.
-        if not any(run.advance() < p["settle_speed_m_s"] for _ in range(cap)):
+        # 1. Hang high above the pin location until static (not from flat).
+        if not flat and not any(run.advance() < p["settle_speed_m_s"] for _ in range(cap)):
             raise Diverged("not static while hanging in free space within the cap")
-        # 2. Lower, then 3. hold until static.
+        # 2. Lower, then 3. hold until static (or, timed, for hold_s).
         settled_at = None
         for k in range(cap):
             scene["lift"] = pin_z + max(0.0, lift0 - (k + 1) * p["lower_speed_m_s"] * dt)
-            if run.advance() < p["settle_speed_m_s"] and k + 1 >= n_lower:
+            static = run.advance() < p["settle_speed_m_s"] and k + 1 >= n_lower
+            if static and not timed or timed and k + 1 == hold_frames:
                 settled_at = (k + 1) * dt
                 break
         if settled_at is None:

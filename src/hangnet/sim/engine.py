@@ -107,17 +107,6 @@ def check_device(device: str) -> None:
             raise HangnetError("--device cuda: no CUDA device is available here; use --device cpu")
 
 
-def check_engine_runs(cfg) -> None:
-    """A one-line error for a protocol that the config's engine does not run:
-    Blender runs the lowered start released when static only."""
-    p = cfg.protocol
-    if cfg.engine.name == "blender" and (p.start, p.release) != ("lowered", "static"):
-        raise HangnetError(
-            f"engine blender runs the lowered start released when static, not "
-            f"protocol.start: {p.start} with release: {p.release}; use --engine hangnet"
-        )
-
-
 def resolve_backend(backend: str, device: str) -> str:
     """The solver code that runs: "auto" is "fused" on the CPU and "torch" elsewhere.
 

@@ -171,6 +171,17 @@ def uses_rest_shapes(cfg: Config) -> bool:
     return cfg.engine.name == "hangnet" and cfg.protocol.start == "lowered"
 
 
+def flat_placed(flat: torch.Tensor, vertex: np.ndarray, xyz: np.ndarray, yaw_deg: np.ndarray):
+    """The flat garment `flat` [V, 3] turned by `yaw_deg` [B] about the vertical and
+    moved so that vertex `vertex` [B] lies at `xyz` [B, 3]: (shapes [B, V, 3], pins [B, 3])."""
+    device = flat.device
+    pins = torch.tensor(xyz, dtype=torch.float32, device=device)
+    vertex = torch.as_tensor(vertex, device=device)
+    shape = flat[None] - flat[vertex][:, None]  # pin vertex at the origin
+    shape = turn_about_z(shape, torch.tensor(np.radians(yaw_deg), device=device))
+    return shape + pins[:, None], pins
+
+
 def turn_about_z(points: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
     """Rotate points [B, V, 3] about the z axis by angle [B] (radians)."""
     c, s = torch.cos(angle)[:, None].float(), torch.sin(angle)[:, None].float()

@@ -39,8 +39,8 @@ from hangnet.sim.garment import Garment, build_garment
 from hangnet.sim.rest import (
     RestShapes,
     first_contact_lift,
+    flat_placed,
     lowering_frames,
-    turn_about_z,
     uses_rest_shapes,
 )
 from hangnet.sim.sampling import sample_pins
@@ -382,17 +382,6 @@ class _PhaseClock:
         yield
         if self.timings is not None:
             self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t
-
-
-def flat_placed(flat: torch.Tensor, vertex: np.ndarray, xyz: np.ndarray, yaw_deg: np.ndarray):
-    """The flat garment `flat` [V, 3] turned by `yaw_deg` [B] about the vertical and
-    moved so that vertex `vertex` [B] lies at `xyz` [B, 3]: (shapes [B, V, 3], pins [B, 3])."""
-    device = flat.device
-    pins = torch.tensor(xyz, dtype=torch.float32, device=device)
-    vertex = torch.as_tensor(vertex, device=device)
-    shape = flat[None] - flat[vertex][:, None]  # pin vertex at the origin
-    shape = turn_about_z(shape, torch.tensor(np.radians(yaw_deg), device=device))
-    return shape + pins[:, None], pins
 
 
 def _half(x: torch.Tensor) -> np.ndarray:
