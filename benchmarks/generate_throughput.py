@@ -14,8 +14,6 @@ flat to the release, and its goal is 25 trials/s on 2 cores (paper: 50).
 In the same run it times Blender's cloth (`--blender-trials`, needs
 `make install-blender`) on the same trials, one process, and the "x Blender"
 column divides by that measured rate instead of the issue's 1.43 s/trial.
-Blender runs the lowered start only, so with `--preset published` it runs the
-paper preset's trials: the column then compares against those.
 """
 
 from __future__ import annotations
@@ -56,7 +54,7 @@ def bench(base: Config, batch: int, trials: int, device: str, compile: bool, res
     return dict(batch=batch, trials=trials, **times, rate=trials / sum(times.values()))
 
 
-def bench_blender(trials: int) -> float | None:
+def bench_blender(trials: int, base: Config) -> float | None:
     """Blender's trials/s on one process, or None when Blender is not installed."""
     from hangnet.errors import HangnetError
     from hangnet.sim.blender import BlenderSimulator, blender_version
@@ -66,7 +64,7 @@ def bench_blender(trials: int) -> float | None:
     except HangnetError as exc:
         print(f"blender: skipped ({exc})")
         return None
-    sim = BlenderSimulator(Config())
+    sim = BlenderSimulator(base.with_engine("blender"))
     t = time.perf_counter()
     batch = sim.run(sample_seeds(0, np.arange(trials)))
     wall = time.perf_counter() - t
@@ -95,10 +93,10 @@ def main() -> None:
     p.add_argument("--blender-trials", type=int, default=16, help="0 skips Blender")
     args = p.parse_args()
     torch.set_num_threads(1)
-    blender = bench_blender(args.blender_trials) if args.blender_trials > 0 else None
+    base, goal = preset(args.preset), GOALS[args.preset]
+    blender = bench_blender(args.blender_trials, base) if args.blender_trials > 0 else None
     per_core = blender or BLENDER_PER_CORE
     compile = not args.no_compile
-    base, goal = preset(args.preset), GOALS[args.preset]
     t = time.perf_counter()
     rest = None
     if base.protocol.start == "lowered":
