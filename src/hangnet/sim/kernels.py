@@ -320,6 +320,11 @@ class Block(NamedTuple):
     bounds: np.ndarray  # [6, L] the block's bounding box per lane: low x, y, z, high x, y, z
     box_on: np.ndarray  # [Q] 1 where a box is near the block's bounding box at the last search
     ground_boxes: np.ndarray  # [V] per ground vertex, a bit per box it is near (`_box_bit`)
+    lane_boxes: np.ndarray  # [L] int64: while searching, a vertex's boxes near it per lane
+    box_lanes: np.ndarray  # [V, L] 1 where the vertex is near a box in that lane
+    box_pairs: np.ndarray  # [V * L, 3] (vertex, lane, box bits) near a box
+    box_count: np.ndarray  # [1] the length of box_pairs
+    no_boxes: np.ndarray  # [L] zeros: box_lanes' row for a vertex near no box
 
     @staticmethod
     def allocate(n_vertices: int, n_edges: int, n_capsules: int, n_boxes: int) -> Block:
@@ -342,7 +347,9 @@ class Block(NamedTuple):
             np.zeros(n_vertices, np.int64), np.zeros(n_vertices, np.int64),
             np.zeros(n_vertices, np.int64), np.zeros(4, np.int64),
             np.zeros((6, LANES), F32), np.zeros(max(n_boxes, 1), np.int64),
-            np.zeros(n_vertices, np.int64),
+            np.zeros(n_vertices, np.int64), np.zeros(LANES, np.int64), rows(LANES),
+            np.zeros((n_vertices * LANES, 3), np.int64), np.zeros(1, np.int64),
+            np.zeros(LANES, F32),
         )  # fmt: skip
 
 
@@ -769,9 +776,9 @@ def _find_ground(block, scene):
     """The vertices within reach of a plane or box in some lane, with GROUND_SLACK to spare.
 
     Boxes that no vertex of the block can reach (`box_on`) are left out, and
-    each ground vertex keeps the boxes it is near (`ground_boxes`): a box
-    farther than reach from a vertex in every lane cannot touch it before the
-    next search.
+    each ground vertex keeps the boxes it is near (`ground_boxes`), and per
+    lane (`box_lanes`, `box_pairs`): a box farther than reach from a vertex in
+    a lane cannot touch it there before the next search.
     """
     x, counts, margin = block.x, block.counts, block.scratch[:LANES]
     reach = block.scratch[LANES : 2 * LANES]
@@ -779,8 +786,11 @@ def _find_ground(block, scene):
     for lane in range(LANES):
         reach[lane] += GROUND_SLACK
     counts[3] = 0
+    block.box_count[0] = 0
+    lane_boxes = block.lane_boxes
     for i in range(x.shape[0]):
         xi, nearest, near_boxes = x[i], INF, 0
+        lane_boxes[:] = 0
         for p in range(scene.planes.shape[0]):
             q = scene.planes[p]
             for lane in range(LANES):
@@ -796,12 +806,30 @@ def _find_ground(block, scene):
                 margin[lane] = _box_gap(xi[X + lane], xi[Y + lane], xi[Z + lane], box) - reach[lane]
             least = _least(margin)
             if least < ZERO:
-                near_boxes |= _box_bit(b)
+                bit = _box_bit(b)
+                near_boxes |= bit
+                for lane in range(LANES):
+                    lane_boxes[lane] |= bit if margin[lane] < ZERO else 0
             nearest = min(nearest, least)
+        if near_boxes:
+            _list_box_lanes(block, i)
         if nearest < ZERO:
             block.ground[counts[3]] = i
             block.ground_boxes[counts[3]] = near_boxes
             counts[3] += 1
+
+
+@jit
+def _list_box_lanes(block, i):
+    """Vertex i's lanes near a box: marked in box_lanes, listed in box_pairs."""
+    n = block.box_count[0]
+    for lane in range(LANES):
+        bits = block.lane_boxes[lane]
+        block.box_lanes[i, lane] = ONE if bits else ZERO
+        if bits:
+            block.box_pairs[n, 0], block.box_pairs[n, 1], block.box_pairs[n, 2] = i, lane, bits
+            n += 1
+    block.box_count[0] = n
 
 
 @jit
@@ -972,17 +1000,18 @@ def _collide_planes_and_boxes(block, scene):
 
     A box that the last search found far from a vertex (`ground_boxes`) stays
     farther than the cloth's thickness from it, so it cannot be its contact.
-    With one plane, the vertices near no box have nothing to pick between and
-    take the floor's own loop (the common case: a garment on the floor).
+    With one plane, the (vertex, lane) pairs near no box have nothing to pick
+    between and take the floor's own loop (the common case: a garment on the
+    floor); the pairs near a box pick between the plane and those boxes, one
+    by one.
     """
-    one_plane = scene.planes.shape[0] == 1
-    if one_plane:
+    if scene.planes.shape[0] == 1:
         _collide_floor(block, scene)
+        _collide_box_pairs(block, scene)
+        return
     best = block.scratch[: 4 * LANES]  # distance and normal of the nearest so far
     for k in range(block.counts[3]):
         i, near_boxes = block.ground[k], block.ground_boxes[k]
-        if one_plane and near_boxes == 0:
-            continue
         xi = block.x[i]
         best[:LANES] = INF
         best[LANES:] = ZERO
@@ -1003,6 +1032,28 @@ def _collide_planes_and_boxes(block, scene):
 
 
 @jit
+def _collide_box_pairs(block, scene):
+    """Each (vertex, lane) near a box against the nearest of the plane and its boxes."""
+    q = scene.planes[0]
+    for k in range(block.box_count[0]):
+        i, lane, bits = block.box_pairs[k, 0], block.box_pairs[k, 1], block.box_pairs[k, 2]
+        xi, qi = block.x[i], block.x_prev[i]
+        p0, p1, p2 = xi[X + lane], xi[Y + lane], xi[Z + lane]
+        best = (p0 - q[0]) * q[3] + (p1 - q[1]) * q[4] + (p2 - q[2]) * q[5]
+        n0, n1, n2 = q[3], q[4], q[5]
+        for b in range(scene.boxes.shape[0]):
+            if bits & _box_bit(b):
+                sd, m0, m1, m2 = _box_sd(p0, p1, p2, scene.boxes[b])
+                if sd < best:
+                    best, n0, n1, n2 = sd, m0, m1, m2
+        free = ONE if xi[W + lane] > ZERO else ZERO
+        depth = max(scene.thickness - best, ZERO) * free
+        r0, r1, r2 = _respond(p0, p1, p2, qi[X + lane], qi[Y + lane], qi[Z + lane],
+                              n0, n1, n2, depth, scene.friction)  # fmt: skip
+        xi[X + lane], xi[Y + lane], xi[Z + lane] = r0, r1, r2
+
+
+@jit
 def _keep_nearest(best, lane, sd, n0, n1, n2):
     closer = sd < best[lane]
     best[lane] = sd if closer else best[lane]
@@ -1020,14 +1071,13 @@ def _collide_floor(block, scene):
         _collide_level_floor(block, q[2], thickness, friction)
         return
     for k in range(block.counts[3]):
-        if block.ground_boxes[k]:
-            continue
         i = block.ground[k]
         xi, qi = block.x[i], block.x_prev[i]
+        boxed = block.box_lanes[i] if block.ground_boxes[k] else block.no_boxes
         for lane in range(LANES):
             p0, p1, p2 = xi[X + lane], xi[Y + lane], xi[Z + lane]
             sd = (p0 - q[0]) * n0 + (p1 - q[1]) * n1 + (p2 - q[2]) * n2
-            free = ONE if xi[W + lane] > ZERO else ZERO
+            free = ONE - boxed[lane] if xi[W + lane] > ZERO else ZERO
             depth = max(thickness - sd, ZERO) * free
             r0, r1, r2 = _respond(p0, p1, p2, qi[X + lane], qi[Y + lane], qi[Z + lane],
                                   n0, n1, n2, depth, friction)  # fmt: skip
@@ -1042,12 +1092,12 @@ def _collide_level_floor(block, height, thickness, friction):
     move in x and y, so the result is bit-identical, at half the work.
     """
     for k in range(block.counts[3]):
-        if block.ground_boxes[k]:
-            continue
         i = block.ground[k]
         xi, qi = block.x[i], block.x_prev[i]
+        # A lane near a box is the box pairs' (`_collide_box_pairs`): no depth here.
+        boxed = block.box_lanes[i] if block.ground_boxes[k] else block.no_boxes
         for lane in range(LANES):
-            free = ONE if xi[W + lane] > ZERO else ZERO
+            free = ONE - boxed[lane] if xi[W + lane] > ZERO else ZERO
             depth = max(thickness - (xi[Z + lane] - height), ZERO) * free
             t0, t1 = xi[X + lane] - qi[X + lane], xi[Y + lane] - qi[Y + lane]
             f = _cancel(friction, t0, t1, ZERO, depth)
