@@ -574,10 +574,13 @@ PRESETS: dict[str, Config] = {"paper": Config(), "published": published(), "tiny
 
 
 def preset(name: str) -> Config:
-    """A named config: "paper" (the default everywhere) or "tiny" (a quick try).
+    """A named config: "paper" (the default everywhere), "published" (the setup of
+    the paper's published code) or "tiny" (a quick try).
 
     >>> preset("paper").garment.resolution
     (21, 21)
+    >>> preset("published").protocol.start
+    'flat'
     """
     if name not in PRESETS:
         raise HangnetError(f"unknown preset {name!r}: choose one of {', '.join(PRESETS)}")
