@@ -12,6 +12,7 @@ evaluation and ONNX export apply the same one.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -99,6 +100,7 @@ class InputTransform:
         return InputTransform(tuple(input_hw), tuple(resize), (float(low), float(high)))
 
 
+@lru_cache(maxsize=16)  # each training batch asks again; read-only once made
 def resize_weights(n_in: int, n_out: int) -> np.ndarray:
     """[n_out, n_in] weights of an anti-aliased linear resize along one axis.
 
@@ -113,4 +115,6 @@ def resize_weights(n_in: int, n_out: int) -> np.ndarray:
     centre = (np.arange(n_out) + 0.5) * scale
     i = np.arange(n_in) + 0.5  # source pixel centres
     weights = np.clip(1.0 - np.abs(i[None, :] - centre[:, None]) / support, 0.0, None)
-    return (weights / weights.sum(1, keepdims=True)).astype(np.float32)
+    weights = (weights / weights.sum(1, keepdims=True)).astype(np.float32)
+    weights.flags.writeable = False
+    return weights

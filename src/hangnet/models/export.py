@@ -36,7 +36,7 @@ class Deployed(torch.nn.Module):
         self.net = net
         self.names = names
         rows, cols = transform.matrices()
-        self.register_buffer("rows", torch.from_numpy(rows))
+        self.register_buffer("rows", torch.from_numpy(rows.copy()))
         self.register_buffer("cols_t", torch.from_numpy(np.ascontiguousarray(cols.T)))
         self.low, self.high = transform.output_range
         self.identity = transform.is_identity

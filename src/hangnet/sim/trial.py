@@ -352,7 +352,7 @@ class _Settling:
         static = (speed < p.settle_speed_m_s) & lowered
         diverged = ~np.isfinite(speed) | (speed > self.sim.cfg.solver.max_speed_m_s)
         due = self.age >= self.max_frames
-        if self.timed:
+        if self.timed:  # released at the hold time, static or not: a settled trial
             static = due & ~diverged
         leaving = static | diverged | due
         if not leaving.any():
