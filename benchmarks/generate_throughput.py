@@ -1,6 +1,6 @@
 """Generation throughput of a preset: trials/s and where the time goes.
 
-    .venv/bin/python benchmarks/generate_throughput.py [--preset paper] [--batches 64 128 256]
+    .venv/bin/python benchmarks/generate_throughput.py [--preset paper-text] [--batches 64 128 256]
         [--trials 1024]
 
 For each batch size it times one worker on one thread (the generator runs one
@@ -8,8 +8,9 @@ such worker per core), split into the phases of a trial: settle (lowering and
 holding the garments that meet the hanger), depth rendering, the 51-frame drop,
 and writing to Zarr. Rest shapes are computed first and reported separately:
 they are cached on disk per garment and material, so a dataset pays once.
-The `published` preset has none: its flat start simulates every garment from
-flat to the release, and its goal is 25 trials/s on 2 cores (paper: 50).
+The `paper` preset (the default) has none: its flat start simulates every
+garment from flat to the release, and its goal is 25 trials/s on 2 cores
+(paper-text: 50).
 
 In the same run it times Blender's cloth (`--blender-trials`, needs
 `make install-blender`) on the same trials, one process, and the "x Blender"
@@ -32,7 +33,7 @@ from hangnet.sim.sampling import sample_seeds
 from hangnet.sim.trial import Simulator
 
 BLENDER_PER_CORE = 1 / 1.43  # trials/s, the issue's figure (Blender 5.0.1, quality 5)
-GOALS = {"paper": 50 / 2, "published": 25 / 2}  # trials/s per core on this 2-core machine
+GOALS = {"paper": 25 / 2, "paper-text": 50 / 2}  # trials/s per core on this 2-core machine
 
 
 def bench(base: Config, batch: int, trials: int, device: str, compile: bool, rest, backend) -> dict:

@@ -37,7 +37,7 @@ GOAL_LATENCY_S = 0.010
 
 
 def camera() -> dict:
-    return Camera.from_config(preset("paper").camera).attrs()
+    return Camera.from_config(preset("paper-text").camera).attrs()
 
 
 def step_rate(cfg: TrainConfig, steps: int) -> float:

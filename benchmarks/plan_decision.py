@@ -1,6 +1,7 @@
 """The release planner's compute per decision, on the shipped models, one core.
 
     .venv/bin/python benchmarks/plan_decision.py [--decisions 50] [--threads 1]
+        [--models paper]    # or paper-text: pretrained/{models}-state, -classify
 
 Times what `hangnet plan` counts as compute (never the simulation, which on a
 robot is real time):
@@ -29,7 +30,12 @@ from hangnet.plan import model_config
 from hangnet.plan.planners import ImageSearch, StatePlanner
 
 ROOT = Path(__file__).resolve().parent.parent
-STATE, IMAGE = ROOT / "pretrained" / "paper-state", ROOT / "pretrained" / "paper-classify"
+PRETRAINED = ROOT / "pretrained"
+
+
+def example_images(models: str) -> list:
+    folder = PRETRAINED / ("examples" if models == "paper" else f"{models}-examples")
+    return [read_depth_file(p) for p in sorted(folder.glob("*.png"))]
 
 
 def seconds(fn, repeats: int) -> list[float]:
@@ -51,9 +57,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--decisions", type=int, default=50)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--models", default="paper", choices=("paper", "paper-text"))
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    state, image = hangnet.load_model(STATE), hangnet.load_model(IMAGE)
+    state = hangnet.load_model(PRETRAINED / f"{args.models}-state")
+    image = hangnet.load_model(PRETRAINED / f"{args.models}-classify")
     cfg = model_config(state)
     rng = np.random.default_rng(0)
     hangnet.plan_release(state, 0)  # warm up (grid, reachability)
@@ -63,7 +71,7 @@ def main() -> None:
     first = seconds(lambda: StatePlanner(cfg, state).choose(np.array([-1]), np.zeros(1, np.uint64)),
                     5)  # fmt: skip
     report("state, grasp and release (first)", first, 1.0)
-    images = [read_depth_file(p) for p in sorted((ROOT / "pretrained" / "examples").glob("*.png"))]
+    images = example_images(args.models)
     search = ImageSearch(image, np.zeros((args.decisions * len(images) + 1, 3)))
     search.observe(images[0])  # warm up
     per_image = []

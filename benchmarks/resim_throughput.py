@@ -2,7 +2,8 @@
 
     .venv/bin/python benchmarks/resim_throughput.py [--trials 512] [--k 8] [--sigma-mm 1]
 
-One worker on one thread, as `hangnet resim --workers W` runs one per core.
+On the paper-text preset, one worker on one thread, as `hangnet resim
+--workers W` runs one per core.
 It re-runs the trials up to the release (the settle, timed apart), then drops
 K copies of each with the early stop and, for comparison, the same copies to
 the end (`--trajectories`). The issue's goal is printed as a ratio (above 1:
@@ -33,7 +34,7 @@ def main() -> None:
     parser.add_argument("--sigma-mm", type=float, default=1.0)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    sim = Simulator(preset("paper"))
+    sim = Simulator(preset("paper-text"))
     sim.run(sample_seeds(99, np.arange(32)))  # warm-up: kernels compiled, caches filled
     seeds = sample_seeds(7, np.arange(args.trials))
     t0 = time.perf_counter()
@@ -46,7 +47,7 @@ def main() -> None:
         out = replicate_outcomes(sim, pending.shape, seeds, args.k, args.sigma_mm / 1000, ok,
                                  trajectories=full)  # fmt: skip
         rows[name] = (time.perf_counter() - t0, out)
-    print(f"{args.trials} paper trials, K = {args.k}, sigma {args.sigma_mm} mm, one thread")
+    print(f"{args.trials} paper-text trials, K = {args.k}, sigma {args.sigma_mm} mm, one thread")
     print(
         f"settle (re-run to the release): {settle_s:.1f} s, {args.trials / settle_s:.1f} trials/s"
     )

@@ -3,7 +3,7 @@
     python examples/custom_hanger.py                    # drying_rack.yaml, 256 trials
     python examples/custom_hanger.py my_rack.yaml --n 1024
 
-It prints the hang rate beside the paper hanger's and draws the depth images
+It prints the hang rate beside the paper-text hanger's and draws the depth images
 and CoM heights (hangnet show's picture). --quick runs the tiny preset's
 garment and time steps in the YAML's scene, in seconds.
 """
@@ -25,7 +25,7 @@ def main() -> None:
     dataset = out / f"{Path(args.config).stem}.zarr"
     summary = hangnet.generate(cfg, args.n, dataset, seed=0, workers=2)
     print(f"{Path(args.config).name}: hang rate {summary.hang_rate:.1%} of {summary.ok} trials "
-          "(the paper hanger: 22 % of 1,000)")  # fmt: skip
+          "(the paper-text hanger: 22 % of 1,000)")  # fmt: skip
     picture = hangnet.show(dataset, n=16, out=out / f"{Path(args.config).stem}.png")
     print(f"wrote {picture}")
 

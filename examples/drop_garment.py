@@ -1,9 +1,9 @@
-"""Drop a garment from a mesh file onto the paper's hanger and plot its centre of mass.
+"""Drop a garment from a mesh file onto the round-bar hanger and plot its centre of mass.
 
     python examples/drop_garment.py                       # tshirt.obj, 8 drops
     python examples/drop_garment.py my_shirt.obj --scale 0.01 --n 32
 
-The `Simulator` runs the paper's protocol (hold by one vertex, settle, take
+The `Simulator` runs the paper-text protocol (hold by one vertex, settle, take
 the depth image, release, 51 frames) on a batch of trials, one per seed, and
 returns their arrays. --quick uses the tiny preset's time steps (seconds).
 """
@@ -26,7 +26,7 @@ HERE = Path(__file__).parent
 
 def main() -> None:
     args = parse_args()
-    cfg = hangnet.preset("tiny" if args.quick else "paper")
+    cfg = hangnet.preset("tiny" if args.quick else "paper-text")
     garment = GarmentConfig(kind="mesh", mesh_path=str(args.mesh), mesh_scale=args.scale,
                             mass_kg=args.mass_kg)  # fmt: skip
     cfg = cfg.model_copy(update={"garment": garment}).with_seed(args.seed)

@@ -1,6 +1,7 @@
 # A drying rack in place of the paper's hanger: two parallel bars 20 cm apart
 # at 1 m, on four posts, above the floor (metres). Keys left out take the
-# paper preset's values; `hangnet config` prints them all.
+# paper-text preset's values (Config()'s defaults); `hangnet config --preset
+# paper-text` prints them all.
 scene:
   primitives:
     - {kind: plane, point: [0, 0, 0], normal: [0, 0, 1]}

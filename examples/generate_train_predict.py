@@ -1,6 +1,6 @@
 """Generate a dataset, train HANGnet_classify on it, and predict from depth images.
 
-    python examples/generate_train_predict.py                 # paper preset, ~10 min on 2 cores
+    python examples/generate_train_predict.py                 # the paper preset (the default)
     python examples/generate_train_predict.py --preset tiny --n 64 --epochs 1   # seconds
 
 Everything it writes goes under --out; rerun it and finished work is reused
@@ -37,7 +37,9 @@ def main() -> None:
 
 def parse_args() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--preset", default="paper", help="paper, or tiny for a quick try")
+    parser.add_argument(
+        "--preset", default="paper", help="paper (the default), paper-text, or tiny for a quick try"
+    )
     parser.add_argument("--n", type=int, default=1024, help="trials to simulate")
     parser.add_argument("--epochs", type=int, default=3, help="training epochs")
     parser.add_argument("--seed", type=int, default=0, help="the dataset's seed")

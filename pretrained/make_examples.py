@@ -2,6 +2,8 @@
 
     python pretrained/make_examples.py DATASET MODEL_DIR [--out pretrained/examples]
 
+(`--out pretrained/paper-text-examples` for the paper-text models.)
+
 Takes the first test samples (by index) of each outcome that the model gets
 right with some confidence (P(floor) below 0.2 or above 0.8), three of each,
 and writes them as 16-bit PNGs in millimetres named `{hanged|floor}-{index}.png`.

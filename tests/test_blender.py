@@ -270,11 +270,11 @@ def test_cloth_settings_cannot_override_what_the_trial_drives():
 
 
 def test_a_flat_start_in_blender_is_held_at_its_pin_for_the_hold_time(blender):
-    """The published preset's protocol in Blender: laid flat at the pin, held for
-    200/24 s whether static or not, then released."""
+    """The paper preset's protocol (the published code's) in Blender: laid flat at
+    the pin, held for 200/24 s whether static or not, then released."""
     from hangnet.sim.blender import BlenderSimulator
 
-    cfg = hangnet.preset("published").with_engine("blender")
+    cfg = hangnet.preset("paper").with_engine("blender")
     batch = BlenderSimulator(cfg).run(sample_seeds(0, np.arange(2)))
     assert (batch.status == 1).all()
     assert batch.settle_s == pytest.approx([200 / 24] * 2)

@@ -24,12 +24,23 @@ from hangnet.config import (
     config_from_dict,
     load_config,
     preset,
+    published,
 )
 from hangnet.errors import HangnetError
 
 
-def test_paper_preset_is_the_default_and_matches_section_4_1_1():
-    cfg = preset("paper")
+def test_the_default_preset_is_the_published_setup():
+    """`paper`, what the CLI uses without --preset, is the published code's setup."""
+    from hangnet.cli import named_config
+
+    cfg = named_config(None, None)
+    assert cfg == preset("paper") == published()
+    assert cfg.protocol.start == "flat" and cfg.garment.resolution == (12, 12)
+    assert (cfg.camera.width, cfg.camera.height) == (320, 240)
+
+
+def test_paper_text_preset_is_config_defaults_and_matches_section_4_1_1():
+    cfg = preset("paper-text")
     assert cfg == Config()
     assert cfg.sampling.pin_mean == (0.0, 0.0, 1.5)
     assert cfg.sampling.pin_std == (0.01, 0.4, 0.2)

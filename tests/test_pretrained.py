@@ -1,5 +1,8 @@
-"""The shipped models: they load and predict from the repository as cloned, and they
-were trained on the default preset (change the preset, retrain them)."""
+"""The shipped models: they load and predict from the repository as cloned, and each
+was trained on its preset (change a preset, retrain its models: pretrained/README.md).
+
+`paper-*` are the default preset's (the published code's setup), `paper-text-*`
+the paper-text preset's."""
 
 import json
 import subprocess
@@ -15,28 +18,31 @@ from hangnet.models.depth_input import read_depth_file
 
 ROOT = Path(__file__).resolve().parent.parent
 PRETRAINED = ROOT / "pretrained"
-MODELS = ("paper-classify", "paper-state")
+PRESETS = ("paper", "paper-text")
+EXAMPLES = {"paper": PRETRAINED / "examples", "paper-text": PRETRAINED / "paper-text-examples"}
 
 
 def config_without_seed(config: dict) -> dict:
     return {k: v for k, v in config.items() if k != "seed"}
 
 
-@pytest.mark.parametrize("name", MODELS)
-def test_a_shipped_model_matches_the_default_preset(name):
-    """If this fails, the default preset changed: retrain the model (pretrained/README.md)."""
-    meta = json.loads((PRETRAINED / name / "model.json").read_text())
+@pytest.mark.parametrize("kind", ["classify", "state"])
+@pytest.mark.parametrize("name", PRESETS)
+def test_a_shipped_model_matches_its_preset(name, kind):
+    """If this fails, the preset changed: retrain its models (pretrained/README.md)."""
+    meta = json.loads((PRETRAINED / f"{name}-{kind}" / "model.json").read_text())
     # Through Config, as a resume compares: keys added since, at their defaults, change nothing.
     trained = config_without_seed(config_from_dict(meta["dataset"]["config"]).to_dict())
-    assert trained == config_without_seed(preset("paper").to_dict())
+    assert trained == config_without_seed(preset(name).to_dict())
 
 
-def test_the_classifier_predicts_the_example_images_from_the_command_line():
+@pytest.mark.parametrize("name", PRESETS)
+def test_the_classifier_predicts_the_example_images_from_the_command_line(name):
     """Each example is named after its simulated outcome; the model gets them right."""
-    examples = sorted((PRETRAINED / "examples").glob("*.png"))
+    examples = sorted(EXAMPLES[name].glob("*.png"))
     assert len(examples) >= 4
     res = subprocess.run(
-        [sys.executable, "-m", "hangnet.cli", "predict", str(PRETRAINED / "paper-classify"),
+        [sys.executable, "-m", "hangnet.cli", "predict", str(PRETRAINED / f"{name}-classify"),
          *map(str, examples), "--json"], capture_output=True, text=True, cwd=ROOT,
     )  # fmt: skip
     assert res.returncode == 0, res.stderr
@@ -45,27 +51,40 @@ def test_the_classifier_predicts_the_example_images_from_the_command_line():
     assert all(np.shape(r["trajectory"]) == (51, 3) for r in rows)
 
 
-def test_the_state_model_answers_for_a_pin():
-    model = hangnet.load_model(PRETRAINED / "paper-state")
+@pytest.mark.parametrize("name", PRESETS)
+def test_the_examples_are_the_models_input_size(name):
+    model = hangnet.load_model(PRETRAINED / f"{name}-classify")
+    for path in EXAMPLES[name].glob("*.png"):
+        assert read_depth_file(path).shape == tuple(model.input_hw)
+
+
+def test_the_paper_text_state_model_answers_for_a_pin():
+    model = hangnet.load_model(PRETRAINED / "paper-text-state")
     # Held by the middle of an edge straight over the bar's middle: it hangs.
     # Held by a corner a metre beside the bar: it falls.
     p = model.predict([10, 0], [[0.0, 0.0, 1.4], [0.0, 1.0, 1.5]])["p_floor"]
     assert p[0] < 0.5 < p[1]
 
 
-def test_the_examples_are_the_models_input_size():
-    model = hangnet.load_model(PRETRAINED / "paper-classify")
-    for path in (PRETRAINED / "examples").glob("*.png"):
-        assert read_depth_file(path).shape == tuple(model.input_hw)
+def test_the_paper_state_model_knows_a_centre_hold_hangs_more_than_a_corner():
+    """The published setup's drops depend on the pin far less (its hang rate is 20 %
+    by the edge and 59 % by the four middle vertices, on 15,000 trials): a garment
+    held by a middle vertex high over the bar hangs more often than one held low by
+    a corner."""
+    model = hangnet.load_model(PRETRAINED / "paper-state")
+    p = model.predict([65, 0], [[-0.005, 0.0, 1.65], [0.005, 0.0, 1.35]])["p_floor"]
+    assert p[0] < 0.6 and p[1] > 0.7 and p[0] < p[1] - 0.2
 
 
-def test_the_planner_answers_with_the_shipped_state_model_in_the_region():
-    """plan_release from a clone: a point of the default region, reachable from above,
-    and for vertex 10 (the middle of an edge, held so the towel folds over the bar
-    along its centre line) a confident P(hang)."""
+@pytest.mark.parametrize("name, vertex", [("paper", 65), ("paper-text", 10)])
+def test_the_planner_answers_with_the_shipped_state_model_in_the_region(name, vertex):
+    """plan_release from a clone: a point of the preset's region, reachable, and a
+    P(hang) above the dataset's hang rate for a vertex that hangs well (paper-text:
+    the middle of an edge, held so the towel folds over the bar along its centre
+    line; paper: a middle vertex)."""
     from hangnet.plan.region import ReleaseRegion, reachable
 
-    xyz, p_hang = hangnet.plan_release(PRETRAINED / "paper-state", grasp_vertex=10)
-    assert ReleaseRegion.default(preset("paper")).contains(xyz).all()
-    assert reachable(preset("paper"), xyz[None]).all()
-    assert p_hang > 0.9
+    xyz, p_hang = hangnet.plan_release(PRETRAINED / f"{name}-state", grasp_vertex=vertex)
+    assert ReleaseRegion.default(preset(name)).contains(xyz).all()
+    assert reachable(preset(name), xyz[None]).all()
+    assert p_hang > {"paper": 0.5, "paper-text": 0.9}[name]

@@ -16,7 +16,7 @@ from hangnet.sim.solver import ClothState, Solver
 from hangnet.sim.trial import Simulator
 from hangnet.sim.world import World, box_distance, inscribed_capsule
 
-PUBLISHED = hangnet.preset("published")
+PUBLISHED = hangnet.preset("paper")
 TOP_BAR = PUBLISHED.scene.primitives[1]  # x in [-0.02, 0], y in [-0.54, 0.50], z in [0.98, 1]
 
 
@@ -139,9 +139,9 @@ def test_a_timed_release_shorter_than_a_frame_is_refused():
 
 
 def test_configs_written_before_the_flat_start_read_as_lowered_and_static():
-    old = hangnet.preset("paper").to_dict()
+    old = hangnet.preset("paper-text").to_dict()
     for key in ("start", "release", "hold_s"):
         del old["protocol"][key]
     cfg = config_from_dict(old)
     assert (cfg.protocol.start, cfg.protocol.release) == ("lowered", "static")
-    assert cfg == hangnet.preset("paper")
+    assert cfg == hangnet.preset("paper-text")

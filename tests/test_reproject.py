@@ -81,17 +81,17 @@ def test_predict_remaps_a_sensor_png_to_the_shipped_model(tmp_path, capsys):
     cam = tmp_path / "cam.json"
     cam.write_text(json.dumps(SENSOR_CV))
     png = write_png_mm(tmp_path / "sensor.png", plane_depth(read_intrinsics(cam)))
-    code, _, err = run_cli(["predict", "pretrained/paper-classify", png], capsys)
+    code, _, err = run_cli(["predict", "pretrained/paper-text-classify", png], capsys)
     assert code == 1 and "the model expects 240x240" in err
-    code, out, err = run_cli(["predict", "pretrained/paper-classify", png, "--intrinsics", cam,
+    code, out, err = run_cli(["predict", "pretrained/paper-text-classify", png, "--intrinsics", cam,
                               "--json"], capsys)  # fmt: skip
     assert code == 0, err
     assert 0 <= json.loads(out)["p_floor"] <= 1
     Image.fromarray(np.zeros((240, 320), np.uint8)).save(tmp_path / "eight.png")
-    code, _, err = run_cli(["predict", "pretrained/paper-classify", tmp_path / "eight.png",
+    code, _, err = run_cli(["predict", "pretrained/paper-text-classify", tmp_path / "eight.png",
                             "--intrinsics", cam], capsys)  # fmt: skip
     assert code == 1 and "16-bit PNG" in err
     wrong = write_png_mm(tmp_path / "wrong.png", np.full((100, 100), 1000, np.uint16))
-    code, _, err = run_cli(["predict", "pretrained/paper-classify", wrong, "--intrinsics", cam],
-                           capsys)  # fmt: skip
+    code, _, err = run_cli(["predict", "pretrained/paper-text-classify", wrong,
+                            "--intrinsics", cam], capsys)  # fmt: skip
     assert code == 1 and "its intrinsics say 320x240" in err

@@ -175,7 +175,7 @@ def test_the_early_stop_never_decides_a_drop_that_ends_hanged():
     from hangnet.sim.solver import ClothState
     from hangnet.sim.trial import Simulator
 
-    cfg = preset("paper")
+    cfg = preset("paper-text")
     sim = Simulator(cfg)
     batch = sim.run(sample_seeds(11, np.arange(96)))
     ok = np.flatnonzero(batch.status == 1)

@@ -26,7 +26,7 @@ def towel(cfg):
 
 
 def test_the_paper_setup_has_all_four_mirrors_and_the_camera_sees_one():
-    cfg = preset("paper")
+    cfg = preset("paper-text")
     assert scene_mirrors(cfg.scene) == ALL
     mirrors = trial_mirrors(cfg, towel(cfg))
     assert list(mirrors) == ALL
@@ -38,7 +38,7 @@ def test_the_paper_setup_has_all_four_mirrors_and_the_camera_sees_one():
 
 
 def test_a_bar_off_centre_or_a_camera_off_the_plane_breaks_the_mirror():
-    cfg = preset("paper")
+    cfg = preset("paper-text")
     shifted = [p.model_copy(update={"start": (0.0, -0.54, 1.0), "end": (0.0, 0.5, 1.0)})
                if isinstance(p, Capsule) and p.start[2] == p.end[2] else p
                for p in cfg.scene.primitives]  # fmt: skip
@@ -54,7 +54,7 @@ def test_a_bar_off_centre_or_a_camera_off_the_plane_breaks_the_mirror():
 
 
 def test_canonical_maps_the_four_mirror_images_of_a_trial_onto_one():
-    cfg = preset("paper")
+    cfg = preset("paper-text")
     mirrors = trial_mirrors(cfg, towel(cfg))
     rng = np.random.default_rng(0)
     vertex = rng.integers(0, 441, 200)

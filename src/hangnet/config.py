@@ -2,7 +2,9 @@
 
 Everything that decides what a dataset contains lives here, typed and
 validated, so that `Config` alone (plus a seed) reproduces a dataset. The
-`paper` preset is the default and follows section 4.1.1 of the paper.
+`paper` preset is the default: the setup of the paper's published code,
+which made its tables (`published`). `Config()`'s field defaults are the
+`paper-text` preset, which follows the text of section 4.1.1 instead.
 """
 
 from __future__ import annotations
@@ -80,7 +82,7 @@ def paper_hanger() -> list[Primitive]:
     it" (paper, section 2): garments are held within centimetres of the bar's
     vertical plane, anywhere along its length and beyond its ends. With the
     wide spread across the bar instead, only about 4 % of garments hang (see
-    docs/simulator.md). The default camera at (1.5, 0, 1.2) faces the hanger.
+    docs/simulator.md). The paper-text camera at (1.5, 0, 1.2) faces the hanger.
     """
     return [
         Plane(point=(0.0, 0.0, 0.0), normal=(0.0, 0.0, 1.0)),
@@ -130,7 +132,7 @@ class MaterialConfig(_Strict):
     bend_compliance: NonNeg = 2e-1
     thickness_m: PositiveFloat = 0.004
     # Coulomb coefficient against the bar and floor: cotton on a smooth metal
-    # tube (about 0.2-0.5). With it the paper preset hangs 22 % of 1,000
+    # tube (about 0.2-0.5). With it the paper-text preset hangs 22 % of 1,000
     # garments (the paper: about 27 %); on 256 of them 0.3 hangs 16 %, 0.4 27 %
     # and 0.5 29 % (docs/decisions.md, "96 substeps per frame").
     friction: NonNeg = 0.4
@@ -393,7 +395,7 @@ class Config(_Strict):
     seed reproduce a dataset bit for bit. Copies are made with `model_copy`,
     `with_seed`, `with_engine` and `with_batch`.
 
-    >>> cfg = Config()  # the paper preset
+    >>> cfg = Config()  # the field defaults: the paper-text preset
     >>> wide = cfg.model_copy(update={"garment": GarmentConfig(width_m=0.6)})
     >>> wide.garment.width_m, cfg.garment.width_m
     (0.6, 0.5)
@@ -507,7 +509,7 @@ def tiny() -> Config:
     """A 7 x 7 towel in the paper's scene, with coarse time steps and a 3 s
     settle cap: seconds per dataset instead of minutes. For trying the
     pipeline, the examples and the tests; its physics is not converged
-    (use "paper" for results)."""
+    (use "paper" or "paper-text" for results)."""
     return Config(
         garment=GarmentConfig(width_m=0.3, height_m=0.3, resolution=(7, 7), mass_kg=0.05),
         solver=SolverConfig(substeps_per_frame=12, held_substeps_per_frame=24),
@@ -570,17 +572,20 @@ def published() -> Config:
     )
 
 
-PRESETS: dict[str, Config] = {"paper": Config(), "published": published(), "tiny": tiny()}
+# "paper", the default, is what the paper's numbers came from; "paper-text" is
+# the paper's text read with guesses where it is silent (Config()'s defaults).
+PRESETS: dict[str, Config] = {"paper": published(), "paper-text": Config(), "tiny": tiny()}
 
 
 def preset(name: str) -> Config:
-    """A named config: "paper" (the default everywhere), "published" (the setup of
-    the paper's published code) or "tiny" (a quick try).
+    """A named config: "paper" (the default everywhere: the setup of the paper's
+    published code), "paper-text" (the paper's text, `Config()`) or "tiny" (a
+    quick try).
 
-    >>> preset("paper").garment.resolution
+    >>> preset("paper").garment.resolution, preset("paper").protocol.start
+    ((12, 12), 'flat')
+    >>> preset("paper-text").garment.resolution
     (21, 21)
-    >>> preset("published").protocol.start
-    'flat'
     """
     if name not in PRESETS:
         raise HangnetError(f"unknown preset {name!r}: choose one of {', '.join(PRESETS)}")
@@ -609,7 +614,8 @@ def describe_validation_error(exc: ValidationError) -> str:
 
 
 def load_config(path: str | Path) -> Config:
-    """Read a YAML or TOML config; keys left out take the paper defaults.
+    """Read a YAML or TOML config; keys left out take `Config()`'s defaults (the
+    paper-text preset's: `hangnet config --preset paper` writes a whole file to edit).
 
     >>> _ = Path("towel.yaml").write_text("garment:\\n  width_m: 0.45\\n")
     >>> load_config("towel.yaml").garment.width_m

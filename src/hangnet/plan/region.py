@@ -34,14 +34,18 @@ class ReleaseRegion:
 
     @staticmethod
     def default(cfg: Config) -> ReleaseRegion:
-        """The paper's sampling region, widened to the bar's whole length.
+        """The region the dataset's pins were drawn from, where a state model has seen
+        data.
 
-        Across the bar: the sampling mean +- 3 cm. Along it: the bar's whole
-        length (the highest horizontal capsule), or +- 2 sampling sigmas
-        without one. Up: the sampling mean +- 2 sigmas, but never under 5 cm
-        above the bar's top.
+        Uniform sampling (the paper preset): the sampling box itself. Normal
+        sampling (paper-text): across the bar, the sampling mean +- 3 cm;
+        along it, the bar's whole length (the highest horizontal capsule), or
+        +- 2 sampling sigmas without one; up, the sampling mean +- 2 sigmas,
+        but never under 5 cm above the bar's top.
         """
         s = cfg.sampling
+        if s.distribution == "uniform":
+            return ReleaseRegion(*zip(s.pin_min, s.pin_max))
         mx, my, mz = s.location_mean()
         _, sy, sz = s.location_std()
         bar = _bar(cfg)

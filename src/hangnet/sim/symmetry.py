@@ -12,7 +12,7 @@ Two uses:
   the four mirror images of a trial are one input;
 - an image model may train on mirrored images where the reflection also maps
   the camera onto itself with its image flipped left to right
-  (`image_mirror`): the default camera, in the plane y = 0, sees a trial
+  (`image_mirror`): the paper-text camera, in the plane y = 0, sees a trial
   reflected in y = 0 as its image flipped.
 """
 
