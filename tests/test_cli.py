@@ -16,7 +16,7 @@ from test_label import fetch
 from toy_dataset import N_VERTICES, toy_batch, write_toy_dataset
 
 import hangnet.eval.crosscheck as crosscheck_module
-from hangnet.config import Config, config_from_dict, load_config
+from hangnet.config import Config, config_from_dict, load_config, preset
 from hangnet.data.dataset import DatasetWriter, dataset_attrs
 from hangnet.data.records import STATUS_FAILED, STATUS_OK, TrialBatch
 from hangnet.models.files import load_model
@@ -78,16 +78,29 @@ def test_config_prints_the_paper_config_and_an_edited_copy_loads(tmp_path, capsy
     code, out, err = run_cli(["config"], capsys)
     assert code == 0, err
     data = yaml.safe_load(out)
+    assert config_from_dict(data) == preset("paper")
+    # The published code's setup, by hand: a 12 x 12 cloth, pins in its box, a flat start.
+    assert data["garment"]["resolution"] == [12, 12] and data["protocol"]["start"] == "flat"
+    assert data["sampling"]["pin_min"] == [-0.01, -0.4, 1.3]
+    # What the command is for: copy the text, change a value, load it.
+    mass = f"mass_kg: {data['garment']['mass_kg']!r}\n"
+    assert out.count(mass) == 1
+    edited = tmp_path / "mine.yaml"
+    edited.write_text(out.replace(mass, "mass_kg: 0.2\n"))
+    paper = preset("paper")
+    heavier = paper.garment.model_copy(update={"mass_kg": 0.2})
+    expected = paper.model_copy(update={"garment": heavier})
+    assert load_config(edited) == expected != paper
+
+
+def test_config_prints_paper_text_as_config_defaults(capsys):
+    """paper-text is Config(): section 4.1.1, a 21 x 21 towel of 150 g, pins around (0, 0, 1.5)."""
+    code, out, err = run_cli(["config", "--preset", "paper-text"], capsys)
+    assert code == 0, err
+    data = yaml.safe_load(out)
     assert config_from_dict(data) == Config()
-    # Paper section 4.1.1, by hand: a 21 x 21 towel of 150 g, pins around (0, 0, 1.5) m.
     assert data["garment"]["resolution"] == [21, 21] and data["garment"]["mass_kg"] == 0.15
     assert data["sampling"]["pin_mean"] == [0.0, 0.0, 1.5]
-    # What the command is for: copy the text, change a value, load it.
-    assert out.count("mass_kg: 0.15\n") == 1
-    edited = tmp_path / "mine.yaml"
-    edited.write_text(out.replace("mass_kg: 0.15\n", "mass_kg: 0.2\n"))
-    expected = Config(garment=Config().garment.model_copy(update={"mass_kg": 0.2}))
-    assert load_config(edited) == expected != Config()
 
 
 @pytest.mark.parametrize("suffix", [".yaml", ".toml"])
@@ -95,7 +108,7 @@ def test_config_out_writes_a_file_that_loads_back(tmp_path, capsys, suffix):
     path = tmp_path / f"c{suffix}"
     code, out, err = run_cli(["config", "--out", path], capsys)
     assert code == 0 and out == f"wrote {path}\n", err
-    assert load_config(path) == Config()  # TOML has no null: engine.version must drop out
+    assert load_config(path) == preset("paper")  # TOML has no null: engine.version must drop out
 
 
 def test_config_refuses_an_unknown_preset_in_one_line(capsys):

@@ -67,24 +67,23 @@ def test_the_paper_text_state_model_answers_for_a_pin():
 
 
 def test_the_paper_state_model_knows_a_centre_hold_hangs_more_than_a_corner():
-    """The published setup's drops depend on the pin far less (its hang rate is 20 %
-    by the edge and 59 % by the four middle vertices, on 15,000 trials): a garment
-    held by a middle vertex high over the bar hangs more often than one held low by
-    a corner."""
+    """In the published setup a garment held by the edge hangs in 20 % of drops and
+    by the four middle vertices in 59 % (15,000 trials): held by a middle vertex
+    high over the bar it hangs, held low by a corner it falls."""
     model = hangnet.load_model(PRETRAINED / "paper-state")
     p = model.predict([65, 0], [[-0.005, 0.0, 1.65], [0.005, 0.0, 1.35]])["p_floor"]
-    assert p[0] < 0.6 and p[1] > 0.7 and p[0] < p[1] - 0.2
+    assert p[0] < 0.5 < p[1]
 
 
 @pytest.mark.parametrize("name, vertex", [("paper", 65), ("paper-text", 10)])
 def test_the_planner_answers_with_the_shipped_state_model_in_the_region(name, vertex):
     """plan_release from a clone: a point of the preset's region, reachable, and a
-    P(hang) above the dataset's hang rate for a vertex that hangs well (paper-text:
-    the middle of an edge, held so the towel folds over the bar along its centre
-    line; paper: a middle vertex)."""
+    confident P(hang) for a vertex that hangs well (paper-text: the middle of an
+    edge, held so the towel folds over the bar along its centre line; paper: a
+    middle vertex)."""
     from hangnet.plan.region import ReleaseRegion, reachable
 
     xyz, p_hang = hangnet.plan_release(PRETRAINED / f"{name}-state", grasp_vertex=vertex)
     assert ReleaseRegion.default(preset(name)).contains(xyz).all()
     assert reachable(preset(name), xyz[None]).all()
-    assert p_hang > {"paper": 0.5, "paper-text": 0.9}[name]
+    assert p_hang > 0.9

@@ -20,7 +20,7 @@ def plan_release(model, grasp_vertex: int, candidates=None) -> tuple[np.ndarray,
     (`plan.region.ReleaseRegion.default`).
 
     >>> import hangnet
-    >>> xyz, p_hang = hangnet.plan_release("pretrained/paper-state", grasp_vertex=10)
+    >>> xyz, p_hang = hangnet.plan_release("pretrained/paper-state", grasp_vertex=65)
     >>> bool(p_hang > 0.5)
     True
     """

@@ -144,7 +144,7 @@ class CentrePlanner(Planner):
             [np.mean(self.region.x), np.mean(self.region.y), self.cfg.sampling.location_mean()[2]]
         )
         if vertex < 0:  # the vertex nearest the flat garment's centre
-            vertex = int(np.argmin(self.garment.rest_positions.norm(dim=1)))
+            vertex = int(self.garment.rest_positions.norm(dim=1).argmin())
         return vertex, point, float("nan"), 0
 
 
