@@ -183,6 +183,20 @@ def test_the_cli_plans_reports_and_refuses_bad_input(models, tmp_path, capsys):
     assert list(ran) == ["random", "centre", "image", "simulate"]
 
 
+def test_plan_release_keeps_its_grid_and_gives_the_grids_best_point(models, sim):
+    _, state, _ = models
+    grid = candidate_points(sim.cfg, ReleaseRegion.default(sim.cfg))
+    p_hang = 1 - state.predict(np.full(len(grid), 24), grid)["p_floor"]
+    first = plan_release(state, 24)
+    second = plan_release(state, 24)  # from the grid kept on the model
+    for xyz, p in (first, second):
+        np.testing.assert_array_equal(xyz, grid[np.argmax(p_hang)])
+        assert p == pytest.approx(p_hang.max())
+    xyz = first[0]
+    xyz += 0.001  # the caller's own array, not a view of the kept grid
+    np.testing.assert_array_equal(plan_release(state, 24)[0], second[0])
+
+
 def test_plan_release_and_the_image_search_refuse_bad_input(models, sim):
     _, state, image = models
     xyz, p = plan_release(state, 24)

@@ -46,6 +46,13 @@ def test_an_inscribed_capsule_stays_inside_its_box():
     assert inscribed_capsule(Box(center=(0, 0, 0), half_extents=(0.1, 0.08, 0.05))) is None
 
 
+def test_the_crosscheck_marks_the_bar_end_where_the_box_ends():
+    from hangnet.eval.crosscheck import _bar_end
+
+    # The bar's box runs over y in [-0.54, 0.50]: its far end is 0.54 m out.
+    assert _bar_end(World.from_config(PUBLISHED.scene)) == pytest.approx(0.54)
+
+
 def flat_sheet_over(garment, x, z):
     positions = garment.rest_positions + torch.tensor([x, 0.0, z])
     return ClothState.from_positions(positions[None].contiguous())

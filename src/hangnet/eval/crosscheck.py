@@ -152,9 +152,12 @@ def compare(cfg: Config, runs: dict[str, TrialBatch]) -> dict:
 
 
 def _bar_end(world: World):
-    """Where the highest horizontal capsule (the bar) ends along y, for the offset plot."""
+    """Where the bar's surface ends along y, for the offset plot: its farther
+    end point plus its cap (the radius)."""
     bar = world.bar()
-    return None if bar is None else float(max(abs(bar.start[1]), abs(bar.end[1])))
+    if bar is None:
+        return None
+    return float(max(abs(bar.start[1]), abs(bar.end[1])) + bar.radius)
 
 
 def _agreement(confusion: np.ndarray):

@@ -26,7 +26,8 @@ def describe(result: dict[str, np.ndarray]) -> list[dict]:
             traj = result["trajectory"][i]
             row["trajectory"] = traj.tolist()
             final = ", ".join(f"{v:+.3f}" for v in traj[-1])
-            text.append(f"final CoM {final} m")
+            # A mean over the outcomes (the loss is squared error), not one of them.
+            text.append(f"expected final CoM {final} m")
         row["text"] = "; ".join(text)
         rows.append(row)
     return rows

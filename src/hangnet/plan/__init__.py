@@ -26,7 +26,6 @@ def plan_release(model, grasp_vertex: int, candidates=None) -> tuple[np.ndarray,
     """
     from hangnet.models.files import load_model
     from hangnet.plan.planners import best_release, check_task
-    from hangnet.plan.region import ReleaseRegion, candidate_points
 
     state = load_model(model) if not hasattr(model, "predict") else model
     check_task(state, ("state",), "plan_release")
@@ -36,8 +35,7 @@ def plan_release(model, grasp_vertex: int, candidates=None) -> tuple[np.ndarray,
             f"(0..{state.n_vertices - 1})"
         )
     if candidates is None:
-        cfg = model_config(state)
-        candidates = candidate_points(cfg, ReleaseRegion.default(cfg))
+        candidates = default_candidates(state)
     candidates = np.atleast_2d(np.asarray(candidates, np.float64))
     if candidates.size == 0 or candidates.shape[1] != 3:
         raise HangnetError(
@@ -45,6 +43,24 @@ def plan_release(model, grasp_vertex: int, candidates=None) -> tuple[np.ndarray,
         )
     xyz, p_hang, _ = best_release(state, int(grasp_vertex), candidates)
     return xyz, p_hang
+
+
+def default_candidates(model) -> np.ndarray:
+    """The reachable grid [K, 3] of the default release region of a model's setup.
+
+    Kept on the model after the first call: testing each point's way down
+    through the scene takes a few hundred milliseconds, ten times the
+    state model's own work for a decision.
+    """
+    from hangnet.plan.region import ReleaseRegion, candidate_points
+
+    grid = getattr(model, "_default_candidates", None)
+    if grid is None:
+        cfg = model_config(model)
+        grid = candidate_points(cfg, ReleaseRegion.default(cfg))
+        grid.flags.writeable = False  # shared by every later call
+        model._default_candidates = grid
+    return grid
 
 
 def model_config(model):

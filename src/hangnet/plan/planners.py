@@ -51,7 +51,7 @@ def best_release(
     that P(hang), and P(hang) at every candidate [K]."""
     p_floor = state.predict(np.full(len(candidates), vertex), candidates)["p_floor"]
     k = int(np.argmin(p_floor))
-    return candidates[k], float(1 - p_floor[k]), 1 - p_floor
+    return candidates[k].copy(), float(1 - p_floor[k]), 1 - p_floor
 
 
 def best_grasp(state, n_vertices: int, candidates: np.ndarray) -> tuple[int, np.ndarray, float]:
