@@ -101,12 +101,17 @@ class SceneConfig(_Strict):
 
 
 class GarmentConfig(_Strict):
-    """A square towel by default; `kind: mesh` loads any OBJ/PLY triangle mesh."""
+    """A square towel by default; `kind: mesh` loads any OBJ/PLY triangle mesh;
+    `tshirt` and `shorts` are two layers sewn from a flat outline (sim/sewing.py),
+    `width_m` across the body (the waist) and `height_m` long, with edges about
+    `edge_m` long. Sewn garments need `material.self_collision_m` to keep their
+    layers apart."""
 
-    kind: Literal["towel", "mesh"] = "towel"
+    kind: Literal["towel", "mesh", "tshirt", "shorts"] = "towel"
     width_m: PositiveFloat = 0.5
     height_m: PositiveFloat = 0.5
     resolution: tuple[PositiveInt, PositiveInt] = (21, 21)
+    edge_m: Annotated[float, Field(ge=0.01)] = 0.05
     mesh_path: str | None = None
     mesh_scale: PositiveFloat = 1.0
     mass_kg: PositiveFloat = 0.15
@@ -131,6 +136,11 @@ class MaterialConfig(_Strict):
     shear_compliance: NonNeg = 1e-3
     bend_compliance: NonNeg = 2e-1
     thickness_m: PositiveFloat = 0.004
+    # Self-collision: the least distance kept between a vertex and the garment's
+    # other triangles, m; 0 turns it off. Two layers (a sewn garment, a fold)
+    # need it; a single sheet hanging from a bar barely touches itself, and the
+    # paper-text and paper presets leave it off. The fused (CPU) solver only.
+    self_collision_m: NonNeg = 0.0
     # Coulomb coefficient against the bar and floor: cotton on a smooth metal
     # tube (about 0.2-0.5). With it the paper-text preset hangs 22 % of 1,000
     # garments (the paper: about 27 %); on 256 of them 0.3 hangs 16 %, 0.4 27 %

@@ -17,6 +17,7 @@ import torch
 
 from hangnet.config import GarmentConfig, MaterialConfig
 from hangnet.errors import HangnetError
+from hangnet.sim.sewing import garment_outline, sew
 
 
 @dataclass(frozen=True)
@@ -79,11 +80,20 @@ def build_garment(cfg: GarmentConfig, material: MaterialConfig) -> Garment:
         # of them, so the quads' diagonals need not collide.
         edges = pairs["stretch"]
         name = f"towel {cfg.width_m}x{cfg.height_m} m, {cfg.resolution[0]}x{cfg.resolution[1]}"
-    else:
+    elif cfg.kind == "mesh":
         verts, tris = _load_mesh(Path(cfg.mesh_path), cfg.mesh_scale)
         pairs = _mesh_pairs(tris)
         edges = _unique_edges(tris)
         name = f"mesh {Path(cfg.mesh_path).name}"
+    else:
+        outline = garment_outline(cfg.kind, cfg.width_m, cfg.height_m)
+        # The layers start apart by the self-collision distance (the contact
+        # thickness when it is off), so the flat garment touches nothing.
+        gap = material.self_collision_m or material.thickness_m
+        verts, tris, _ = sew(outline, cfg.edge_m, gap)
+        pairs = _mesh_pairs(tris)
+        edges = _unique_edges(tris)
+        name = f"{cfg.kind} {cfg.width_m}x{cfg.height_m} m, {len(verts)} vertices"
     compliance = {
         "stretch": material.stretch_compliance,
         "shear": material.shear_compliance,

@@ -78,6 +78,7 @@ F32 = np.float32
 ZERO, ONE, HALF = F32(0.0), F32(1.0), F32(0.5)
 TINY, SMALL = F32(1e-12), F32(1e-9)
 INF = F32(np.inf)
+TWO, FAR = F32(2.0), F32(1e6)
 PACK = 256  # edge-capsule pairs computed together; a constant, so rows sit at fixed offsets
 # Contact search: 1.5x the farthest a vertex can move, plus 0.1 mm (Contacts.find).
 MARGIN, SLACK = F32(1.5), F32(1e-4)
@@ -221,6 +222,7 @@ class FusedSolver:
         self.block = Block.allocate(
             len(self.mass), len(edges), len(world.capsules), len(world.boxes)
         )
+        self.self_contact = SelfContact.build(garment, material.self_collision_m)
 
     def step_frame(
         self, state, w, pin, keep: float, substeps: int, refresh: int, damping: float
@@ -245,8 +247,13 @@ class FusedSolver:
             )
         w = np.ascontiguousarray(w.numpy(), dtype=F32)
         step_frame(x.numpy(), v.numpy(), w, self.mass, self.constraints, self.edges, self.scene,
-                   held, substeps, self.dt, refresh, F32(damping), self.block)  # fmt: skip
+                   held, substeps, self.dt, refresh, F32(damping), self.block,
+                   self.self_contact)  # fmt: skip
         state.x, state.v = x, v
+        if self.self_contact.count[1]:
+            raise RuntimeError(
+                f"self-collision: {self.self_contact.count[1]} candidate pairs did not fit"
+            )
 
 
 class Scene(NamedTuple):
@@ -358,12 +365,15 @@ class Block(NamedTuple):
 
 @jit
 def step_frame(
-    x, v, w, mass, constraints, edges, scene, held, substeps, dt, refresh, damping, block
-):
+    x, v, w, mass, constraints, edges, scene, held, substeps, dt, refresh, damping, block,
+    self_contact,
+):  # fmt: skip
     """Advance x, v [3, V, B] (float32, in place) by `substeps` substeps of dt.
 
     Contact candidates are found every `refresh` substeps; at the end, the
     fraction `damping` of each trial's deformation velocity is removed.
+    With `self_contact.on`, the garment's vertices also keep their distance
+    from its other triangles.
     """
     batch = x.shape[2]
     horizon = F32(refresh) * dt
@@ -373,7 +383,9 @@ def step_frame(
         for k in range(substeps):
             if k % refresh == 0 or _outran(block):
                 find_contacts(block, edges, scene, horizon)
-            substep(block, mass, constraints, edges, scene, held.on, held.keep, dt)
+                if self_contact.on:
+                    find_self_contacts(block, self_contact)
+            substep(block, mass, constraints, edges, scene, held.on, held.keep, dt, self_contact)
         if damping > ZERO:
             damp_deformation(block, mass, damping)
         _store_block(x, v, held, lanes, block)
@@ -428,8 +440,12 @@ def _store_block(x, v, held, lanes, block):
 
 
 @jit
-def substep(block, mass, constraints, edges, scene, held, keep, dt):
-    """Gravity, the pin, one constraint pass, the tethers, contacts, velocities."""
+def substep(block, mass, constraints, edges, scene, held, keep, dt, self_contact):
+    """Gravity, the pin, one constraint pass, the tethers, self-contacts, contacts, velocities.
+
+    Self-contacts go before the scene's, so that the floor and hanger have the
+    last word: a layer pushed by another never ends inside them.
+    """
     x, v, x_prev = block.x, block.v, block.x_prev
     gravity_dt = block.scratch[: 3 * LANES]
     for c in range(3):
@@ -446,6 +462,8 @@ def substep(block, mass, constraints, edges, scene, held, keep, dt):
     project_distances(x, *constraints)
     if held:
         _tethers(x, block.pin[0], block.tether)
+    if self_contact.on and self_contact.count[0]:
+        collide_self(block, self_contact)
     collide(block, edges, scene)
     _velocities(block, ONE / dt, dt)
 
@@ -1310,6 +1328,306 @@ def _segment_segment(a0, a1, a2, d10, d11, d12, cap):
     g1 = a1 + s * d11 - (cap[1] + t * d21)
     g2 = a2 + s * d12 - (cap[2] + t * d22)
     return s, g0, g1, g2
+
+
+# --- self-contact: the garment's vertices against its own triangles -------------------
+# Two layers of cloth (a sewn garment, a folded sheet) must not pass through
+# each other. Each vertex keeps `distance` from every triangle of the garment
+# that is not next to it, on the side it came from: vertex-triangle contacts,
+# found with a spatial hash at each contact search and resolved in every
+# substep. They are few and differ from trial to trial, so they run pair by
+# pair, like the capsule contacts, not across lanes.
+
+HASH_A, HASH_B, HASH_C = 73856093, 19349663, 83492791  # Teschner et al. 2003
+EDGE_TOLERANCE = F32(0.01)  # barycentric slack, a fraction of the triangle
+MAX_CELLS = 64  # a triangle spanning more hash cells belongs to a lane that blew up
+
+
+class SelfContact(NamedTuple):
+    """The garment's self-contact data and scratch space; with `on` False, all unused."""
+
+    on: bool
+    distance: np.float32  # the least distance kept between a vertex and a triangle, m
+    triangles: np.ndarray  # [F, 3] int64
+    skip: np.ndarray  # [V, V] uint8: 1 where two vertices are too close along the cloth
+    cell: np.float32  # the hash's cell side, m
+    first: np.ndarray  # [S + 1] int64: where each hash slot's vertices start in `entries`
+    cursor: np.ndarray  # [S] int64 scratch, for filling `entries`
+    entries: np.ndarray  # [V] int64: the lane's vertices, slot by slot
+    slot: np.ndarray  # [V] int64: each vertex's slot, -1 for a NaN
+    found: np.ndarray  # [V] int64: one triangle's candidate vertices
+    pairs: np.ndarray  # [P, 3] int64: candidate (vertex, triangle, lane)
+    count: np.ndarray  # [2] int64: the candidates found, and those that did not fit
+
+    @staticmethod
+    def build(garment, distance: float, pairs_per_vertex: int = 48) -> SelfContact:
+        """For `garment`; `distance` 0 turns self-contact off."""
+        n = garment.n_vertices
+        if distance <= 0:
+            z = np.zeros(1, np.int64)
+            return SelfContact(False, ZERO, np.zeros((0, 3), np.int64), np.zeros((0, 0), np.uint8),
+                               ONE, z, z, z, z, z, np.zeros((0, 3), np.int64), np.zeros(2, np.int64))  # fmt: skip
+        # Vertices this close along the cloth are its own neighbourhood (a fold's
+        # bend, a seam's two sides), not another layer: they never collide.
+        near = max(garment.max_edge_length, 2 * distance) * 1.001
+        skip = (garment.geodesic.cpu().numpy() <= near).astype(np.uint8)
+        slots = 2 * n + 1
+        return SelfContact(
+            True,
+            F32(distance),
+            np.ascontiguousarray(garment.triangles.cpu().numpy(), dtype=np.int64),
+            skip,
+            # A triangle and its reach then span two or three cells a side.
+            F32(max(garment.max_edge_length, 2 * distance)),
+            np.zeros(slots + 1, np.int64),
+            np.zeros(slots, np.int64),
+            np.zeros(n, np.int64),
+            np.zeros(n, np.int64),
+            np.zeros(n, np.int64),
+            np.zeros((pairs_per_vertex * n * LANES, 3), np.int64),
+            np.zeros(2, np.int64),
+        )
+
+
+@jit
+def find_self_contacts(block, sc):
+    """Every (vertex, triangle, lane) that may come within `sc.distance` before the next search.
+
+    A pair's ends each move at most the lane's allowed travel, so a vertex is
+    a candidate if it lies in the triangle's bounding box grown by the
+    distance and twice the travel. A triangle's candidates are listed in
+    vertex order, so a lane's pairs come in an order set by its own state
+    alone, whatever else the search finds.
+    """
+    x = block.x
+    n_slots = sc.cursor.shape[0]
+    sc.count[0] = 0
+    inv = ONE / sc.cell
+    for lane in range(LANES):
+        _hash_lane(x, sc, lane, inv, n_slots)
+        grow = sc.distance + TWO * block.travel[0, lane]
+        for t in range(sc.triangles.shape[0]):
+            a, b, c = sc.triangles[t, 0], sc.triangles[t, 1], sc.triangles[t, 2]
+            lo = np.empty(3, F32)
+            hi = np.empty(3, F32)
+            for k in range(3):
+                o = k * LANES + lane
+                lo[k] = min(x[a, o], x[b, o], x[c, o]) - grow
+                hi[k] = max(x[a, o], x[b, o], x[c, o]) + grow
+            n_found = _vertices_in_box(x, sc, lane, lo, hi, inv, n_slots, a, b, c)
+            _sort_unique(sc.found, n_found)
+            for k in range(n_found):
+                i = sc.found[k]
+                if i < 0:
+                    continue
+                if sc.count[0] < sc.pairs.shape[0]:
+                    p = sc.pairs[sc.count[0]]
+                    p[0], p[1], p[2] = i, t, lane
+                    sc.count[0] += 1
+                else:
+                    sc.count[1] += 1
+
+
+@jit
+def _hash_lane(x, sc, lane, inv, n_slots):
+    """Sort the lane's vertices into hash slots (a counting sort): `first`, `entries`."""
+    sc.first[:] = 0
+    for i in range(x.shape[0]):
+        px, py, pz = x[i, X + lane], x[i, Y + lane], x[i, Z + lane]
+        if px != px or py != py or pz != pz or abs(px) + abs(py) + abs(pz) > FAR:
+            sc.slot[i] = -1
+            continue
+        s = _hash_cell(math.floor(px * inv), math.floor(py * inv), math.floor(pz * inv), n_slots)
+        sc.slot[i] = s
+        sc.first[s + 1] += 1
+    for s in range(n_slots):
+        sc.first[s + 1] += sc.first[s]
+        sc.cursor[s] = sc.first[s]
+    for i in range(x.shape[0]):
+        s = sc.slot[i]
+        if s >= 0:
+            sc.entries[sc.cursor[s]] = i
+            sc.cursor[s] += 1
+
+
+@jit
+def _hash_cell(ix, iy, iz, n_slots):
+    h = (np.int64(ix) * HASH_A) ^ (np.int64(iy) * HASH_B) ^ (np.int64(iz) * HASH_C)
+    return abs(h) % n_slots
+
+
+@jit
+def _vertices_in_box(x, sc, lane, lo, hi, inv, n_slots, a, b, c):
+    """The lane's vertices inside the box [lo, hi] and not next to a, b or c, into `found`.
+
+    Two cells may share a slot, so a vertex can be listed twice (`_sort_unique`
+    removes it); the box test rules out the slot's vertices from other cells.
+    """
+    for k in range(3):
+        if not (lo[k] == lo[k] and hi[k] == hi[k]):
+            return 0  # a NaN corner: the lane has failed
+    c0 = np.empty(3, np.int64)
+    c1 = np.empty(3, np.int64)
+    cells = 1
+    for k in range(3):
+        c0[k] = np.int64(math.floor(max(lo[k], -FAR) * inv))
+        c1[k] = np.int64(math.floor(min(hi[k], FAR) * inv))
+        cells *= c1[k] - c0[k] + 1
+    if cells > MAX_CELLS:
+        return 0
+    n = 0
+    for ix in range(c0[0], c1[0] + 1):
+        for iy in range(c0[1], c1[1] + 1):
+            for iz in range(c0[2], c1[2] + 1):
+                s = _hash_cell(ix, iy, iz, n_slots)
+                for e in range(sc.first[s], sc.first[s + 1]):
+                    i = sc.entries[e]
+                    if sc.skip[i, a] or sc.skip[i, b] or sc.skip[i, c]:
+                        continue
+                    px, py, pz = x[i, X + lane], x[i, Y + lane], x[i, Z + lane]
+                    inside = lo[0] <= px <= hi[0] and lo[1] <= py <= hi[1] and lo[2] <= pz <= hi[2]
+                    if inside and n < sc.found.shape[0]:
+                        sc.found[n] = i
+                        n += 1
+    return n
+
+
+@jit
+def _sort_unique(values, n):
+    """Sort values[:n] (an insertion sort: lists are short) and mark repeats -1."""
+    for k in range(1, n):
+        v, j = values[k], k - 1
+        while j >= 0 and values[j] > v:
+            values[j + 1] = values[j]
+            j -= 1
+        values[j + 1] = v
+    for k in range(n - 1, 0, -1):
+        if values[k] == values[k - 1]:
+            values[k] = -1
+
+
+@jit
+def collide_self(block, sc):
+    """Push each candidate vertex out to `distance` from its triangle, pair by pair.
+
+    Over the triangle's face (the vertex's projection inside it), the vertex
+    stays on the side of the plane it was on at the substep's start: one that
+    crossed it in this substep is pushed back. Elsewhere it keeps `distance`
+    from the triangle's nearest edge or corner, so a layer's border cannot
+    slip past another's. The correction is XPBD's with zero compliance for
+    C = |p - (u a + v b + w c)| - distance >= 0 (signed along the face's normal
+    over the face): the vertex and the triangle's corners move in inverse
+    proportion to their masses, the corners by their barycentric weights.
+    """
+    x, q, h = block.x, block.x_prev, sc.distance
+    for k in range(sc.count[0]):
+        i, t, lane = sc.pairs[k, 0], sc.pairs[k, 1], sc.pairs[k, 2]
+        a, b, c = sc.triangles[t, 0], sc.triangles[t, 1], sc.triangles[t, 2]
+        bu, bv, bw, nx, ny, nz, depth = _face_contact(x, q, i, a, b, c, lane, h)
+        if not depth > ZERO:
+            continue
+        wi, wa, wb, wc = x[i, W + lane], x[a, W + lane], x[b, W + lane], x[c, W + lane]
+        total = wi + wa * bu * bu + wb * bv * bv + wc * bw * bw
+        if not total > TINY:
+            continue
+        step = depth / total
+        _move(x, i, lane, wi * step, nx, ny, nz)
+        _move(x, a, lane, -wa * bu * step, nx, ny, nz)
+        _move(x, b, lane, -wb * bv * step, nx, ny, nz)
+        _move(x, c, lane, -wc * bw * step, nx, ny, nz)
+
+
+@jit
+def _face_contact(x, q, i, a, b, c, lane, h):
+    """Vertex i against triangle (a, b, c) in `lane`: the contact point's barycentric
+    weights, the unit direction in which the vertex must move, and how far (<= 0: none)."""
+    none = (ZERO, ZERO, ZERO, ZERO, ZERO, ZERO, ZERO)
+    ax, ay, az = x[a, X + lane], x[a, Y + lane], x[a, Z + lane]
+    e1x, e1y, e1z = x[b, X + lane] - ax, x[b, Y + lane] - ay, x[b, Z + lane] - az
+    e2x, e2y, e2z = x[c, X + lane] - ax, x[c, Y + lane] - ay, x[c, Z + lane] - az
+    nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
+    norm = math.sqrt(nx * nx + ny * ny + nz * nz)
+    if not norm > TINY:
+        return none
+    nx, ny, nz = nx / norm, ny / norm, nz / norm
+    dx, dy, dz = x[i, X + lane] - ax, x[i, Y + lane] - ay, x[i, Z + lane] - az
+    height = dx * nx + dy * ny + dz * nz
+    # Barycentric coordinates of the vertex's projection on the plane.
+    fx, fy, fz = dx - height * nx, dy - height * ny, dz - height * nz
+    d00 = e1x * e1x + e1y * e1y + e1z * e1z
+    d01 = e1x * e2x + e1y * e2y + e1z * e2z
+    d11 = e2x * e2x + e2y * e2y + e2z * e2z
+    d20 = fx * e1x + fy * e1y + fz * e1z
+    d21 = fx * e2x + fy * e2y + fz * e2z
+    det = d00 * d11 - d01 * d01
+    if not det > TINY * TINY:
+        return none
+    bv = (d11 * d20 - d01 * d21) / det
+    bw = (d00 * d21 - d01 * d20) / det
+    bu = ONE - bv - bw
+    # Rounding can put a vertex right over a shared edge or corner just outside
+    # every triangle at it: a small slack keeps the face's rule for it.
+    if bu >= -EDGE_TOLERANCE and bv >= -EDGE_TOLERANCE and bw >= -EDGE_TOLERANCE:
+        if abs(height) >= h:
+            return none
+        before = (
+            (q[i, X + lane] - q[a, X + lane]) * nx
+            + (q[i, Y + lane] - q[a, Y + lane]) * ny
+            + (q[i, Z + lane] - q[a, Z + lane]) * nz
+        )
+        side = ONE if before >= ZERO else -ONE
+        bu, bv, bw = max(bu, ZERO), max(bv, ZERO), max(bw, ZERO)
+        total = bu + bv + bw
+        return (bu / total, bv / total, bw / total, side * nx, side * ny, side * nz,
+                h - height * side)  # fmt: skip
+    # Off the face: the nearest point of the triangle's three edges.
+    best, bu, bv, bw = INF, ZERO, ZERO, ZERO
+    for edge in range(3):
+        s = _edge_param(dx, dy, dz, e1x, e1y, e1z, e2x, e2y, e2z, edge)
+        u, v, w = _edge_weights(edge, s)
+        gx, gy, gz = dx - v * e1x - w * e2x, dy - v * e1y - w * e2y, dz - v * e1z - w * e2z
+        d2 = gx * gx + gy * gy + gz * gz
+        if d2 < best:
+            best, bu, bv, bw = d2, u, v, w
+    dist = math.sqrt(best)
+    if not (dist < h and dist > TINY):
+        return none
+    gx, gy, gz = dx - bv * e1x - bw * e2x, dy - bv * e1y - bw * e2y, dz - bv * e1z - bw * e2z
+    return bu, bv, bw, gx / dist, gy / dist, gz / dist, h - dist
+
+
+@jit
+def _edge_param(dx, dy, dz, e1x, e1y, e1z, e2x, e2y, e2z, edge):
+    """Where the point d (relative to corner a) is nearest on edge 0 (a-b), 1 (b-c) or
+    2 (c-a), as the fraction s along it, clamped to [0, 1]."""
+    if edge == 0:
+        ox, oy, oz, sx, sy, sz = ZERO, ZERO, ZERO, e1x, e1y, e1z
+    elif edge == 1:
+        ox, oy, oz, sx, sy, sz = e1x, e1y, e1z, e2x - e1x, e2y - e1y, e2z - e1z
+    else:
+        ox, oy, oz, sx, sy, sz = e2x, e2y, e2z, -e2x, -e2y, -e2z
+    ss = sx * sx + sy * sy + sz * sz
+    if not ss > TINY:
+        return ZERO
+    s = ((dx - ox) * sx + (dy - oy) * sy + (dz - oz) * sz) / ss
+    return min(max(s, ZERO), ONE)
+
+
+@jit
+def _edge_weights(edge, s):
+    """The barycentric weights (a, b, c) of the point at fraction s along edge `edge`."""
+    if edge == 0:
+        return ONE - s, s, ZERO
+    if edge == 1:
+        return ZERO, ONE - s, s
+    return s, ZERO, ONE - s
+
+
+@jit
+def _move(x, i, lane, amount, nx, ny, nz):
+    x[i, X + lane] += amount * nx
+    x[i, Y + lane] += amount * ny
+    x[i, Z + lane] += amount * nz
 
 
 # --- the settle's first-contact sweep -------------------------------------------------

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import torch
 
 from hangnet.config import Config, MaterialConfig
+from hangnet.errors import HangnetError
 from hangnet.sim.compiling import compile_dynamic
 from hangnet.sim.contact import Contacts
 from hangnet.sim.engine import resolve_backend
@@ -133,6 +134,11 @@ class Solver:
         # 24, with bit-identical results (every 6: no faster; docs/decisions.md).
         self.refresh = max(1, substeps // 12)
         self.backend = resolve_backend(backend, garment.mass.device.type)
+        if material.self_collision_m > 0 and self.backend != "fused":
+            raise HangnetError(
+                "material.self_collision_m runs in the fused CPU solver only: "
+                "use --device cpu (backend auto or fused), or set it to 0"
+            )
         self.fused = (
             FusedSolver(garment, world, material, self.colors, self.dt)
             if self.backend == "fused"
