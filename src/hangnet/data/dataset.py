@@ -25,6 +25,8 @@ if TYPE_CHECKING:
     from hangnet.config import Config
 
 FORMAT = 1
+# The `garment` column's codes: the config's garment.kind, one per sample.
+GARMENTS = ("towel", "mesh", "tshirt", "shorts")
 # The config keys `Dataset.info` prints, by section.
 DESCRIBED = {
     "engine": ("name", "version"),
@@ -54,6 +56,7 @@ def array_specs(n: int, height: int, width: int, n_vertices: int, n_frames: int)
         "settle_s": ("float32", (n,)),
         "verts_release": ("float16", (n, n_vertices, 3)),
         "verts_final": ("float16", (n, n_vertices, 3)),
+        "garment": ("uint8", (n,)),
     }
 
 
@@ -96,7 +99,7 @@ class DatasetWriter:
             group.create_array(
                 name, shape=shape, chunks=(chunk, *shape[1:]), dtype=dtype, fill_value=0
             )
-        group.attrs.update({**attrs, "hangnet_format": FORMAT, "n": n})
+        group.attrs.update({**attrs, "hangnet_format": FORMAT, "n": n, "garments": GARMENTS})
         return DatasetWriter(group, cfg)
 
     def missing(self) -> np.ndarray:
@@ -119,6 +122,9 @@ class DatasetWriter:
         for f in fields(batch):
             if f.name != "status":
                 self.group[f.name][start:stop] = getattr(batch, f.name)
+        if "garment" in self.group:  # datasets written before the column lack it
+            code = GARMENTS.index(self.cfg.garment.kind)
+            self.group["garment"][start:stop] = np.full(stop - start, code, np.uint8)
         if outcomes is not None:
             self.write_resim(start, outcomes)
         self.group["status"][start:stop] = batch.status
@@ -243,6 +249,14 @@ class Dataset:
     def status(self) -> np.ndarray:
         return self["status"]
 
+    def garments(self) -> np.ndarray:
+        """Each sample's garment kind [N] (str): the `garment` column, or the config's
+        garment for a dataset written before the column."""
+        if "garment" in self:
+            names = self.attrs.get("garments", GARMENTS)
+            return np.asarray(names)[self["garment"]]
+        return np.full(len(self), self.attrs["config"]["garment"].get("kind", "towel"))
+
     @property
     def arrays(self) -> list[str]:
         """The names of the arrays stored (docs/dataset.md says what each holds)."""
@@ -282,8 +296,7 @@ class Dataset:
             f"samples   {s['n']}  written {s['written']}  ok {s['ok']}  failed {s['failed']}",
             f"hang rate {s['hang_rate']:.1%} of ok samples "
             f"(floor threshold {self.attrs['floor_threshold_m']} m)",
-            f"garment   {g['kind']} {g['width_m']}x{g['height_m']} m, "
-            f"{g['resolution'][0]}x{g['resolution'][1]} vertices, {g['mass_kg']} kg",
+            f"garment   {self._describe_garment(g)}",
             f"pins      {pin_distribution(c['sampling'])}",
             f"camera    {cam['width']}x{cam['height']} px, range {cam['max_range_m']} m",
             f"frames    {self.attrs['n_frames']} at {fps:.0f} fps; seed {c['seed']}",
@@ -300,6 +313,13 @@ class Dataset:
                 + (" ..." if len(failed) > 10 else "")
             )
         return "\n".join(lines)
+
+    def _describe_garment(self, g: dict) -> str:
+        if g["kind"] == "towel":
+            grid = f"{g['resolution'][0]}x{g['resolution'][1]} vertices"
+        else:
+            grid = f"{self.group['verts_release'].shape[1]} vertices"
+        return f"{g['kind']} {g['width_m']}x{g['height_m']} m, {grid}, {g['mass_kg']} kg"
 
     def _described_config(self) -> dict:
         """The config as `info` prints it: the stored dict, a full dump of the config,

@@ -78,7 +78,7 @@ F32 = np.float32
 ZERO, ONE, HALF = F32(0.0), F32(1.0), F32(0.5)
 TINY, SMALL = F32(1e-12), F32(1e-9)
 INF = F32(np.inf)
-TWO, FAR = F32(2.0), F32(1e6)
+TWO, QUARTER, FAR = F32(2.0), F32(0.25), F32(1e6)
 PACK = 256  # edge-capsule pairs computed together; a constant, so rows sit at fixed offsets
 # Contact search: 1.5x the farthest a vertex can move, plus 0.1 mm (Contacts.find).
 MARGIN, SLACK = F32(1.5), F32(1e-4)
@@ -246,14 +246,21 @@ class FusedSolver:
                 F32(keep),
             )
         w = np.ascontiguousarray(w.numpy(), dtype=F32)
-        step_frame(x.numpy(), v.numpy(), w, self.mass, self.constraints, self.edges, self.scene,
-                   held, substeps, self.dt, refresh, F32(damping), self.block,
-                   self.self_contact)  # fmt: skip
+        xs, vs = x.numpy(), v.numpy()
+        # Self-contact candidates go in a list of fixed size. If a frame finds
+        # more, it runs again from its start with a list twice as long: the
+        # same candidates, so the same result.
+        start = (xs.copy(), vs.copy(), held.target.copy()) if self.self_contact.on else None
+        while True:
+            self.self_contact.count[1] = 0
+            step_frame(xs, vs, w, self.mass, self.constraints, self.edges, self.scene,
+                       held, substeps, self.dt, refresh, F32(damping), self.block,
+                       self.self_contact)  # fmt: skip
+            if not self.self_contact.count[1]:
+                break
+            xs[:], vs[:], held.target[:] = start
+            self.self_contact = self.self_contact.grown()
         state.x, state.v = x, v
-        if self.self_contact.count[1]:
-            raise RuntimeError(
-                f"self-collision: {self.self_contact.count[1]} candidate pairs did not fit"
-            )
 
 
 class Scene(NamedTuple):
@@ -377,15 +384,22 @@ def step_frame(
     """
     batch = x.shape[2]
     horizon = F32(refresh) * dt
+    # Self-contacts are searched less often: the search costs more than the
+    # capsules', and layers move little relative to each other.
+    self_refresh = SELF_REFRESH * refresh
+    self_horizon = F32(self_refresh) * dt
     for b0 in range(0, batch, LANES):
         lanes = _lanes(b0, batch)
         _load_block(x, v, w, held, lanes, block)
         for k in range(substeps):
             if k % refresh == 0 or _outran(block):
                 find_contacts(block, edges, scene, horizon)
-                if self_contact.on:
-                    find_self_contacts(block, self_contact)
-            substep(block, mass, constraints, edges, scene, held.on, held.keep, dt, self_contact)
+            if self_contact.on and k % self_refresh == 0:
+                find_self_contacts(block, self_contact, self_horizon)
+            substep(block, mass, constraints, edges, scene, held.on, held.keep, dt,
+                    self_contact, self_horizon)  # fmt: skip
+            if self_contact.on:
+                track_self_travel(block, self_contact, dt)
         if damping > ZERO:
             damp_deformation(block, mass, damping)
         _store_block(x, v, held, lanes, block)
@@ -440,7 +454,7 @@ def _store_block(x, v, held, lanes, block):
 
 
 @jit
-def substep(block, mass, constraints, edges, scene, held, keep, dt, self_contact):
+def substep(block, mass, constraints, edges, scene, held, keep, dt, self_contact, self_horizon):
     """Gravity, the pin, one constraint pass, the tethers, self-contacts, contacts, velocities.
 
     Self-contacts go before the scene's, so that the floor and hanger have the
@@ -462,8 +476,14 @@ def substep(block, mass, constraints, edges, scene, held, keep, dt, self_contact
     project_distances(x, *constraints)
     if held:
         _tethers(x, block.pin[0], block.tether)
-    if self_contact.on and self_contact.count[0]:
-        collide_self(block, self_contact)
+    if self_contact.on:
+        # Searched again first if some lane has moved further than the last
+        # search allowed for (this substep's move so far included), so that no
+        # lane's contacts depend on when another lane had it searched.
+        if self_outran(block, self_contact):
+            find_self_contacts(block, self_contact, self_horizon)
+        if self_contact.count[0]:
+            collide_self(block, self_contact)
     collide(block, edges, scene)
     _velocities(block, ONE / dt, dt)
 
@@ -1339,8 +1359,9 @@ def _segment_segment(a0, a1, a2, d10, d11, d12, cap):
 # pair, like the capsule contacts, not across lanes.
 
 HASH_A, HASH_B, HASH_C = 73856093, 19349663, 83492791  # Teschner et al. 2003
+SELF_REFRESH = 4  # self-contact searches are this many capsule searches apart
 EDGE_TOLERANCE = F32(0.01)  # barycentric slack, a fraction of the triangle
-MAX_CELLS = 64  # a triangle spanning more hash cells belongs to a lane that blew up
+MAX_CELLS = 4096  # a triangle spanning more hash cells belongs to a lane that blew up
 
 
 class SelfContact(NamedTuple):
@@ -1357,16 +1378,29 @@ class SelfContact(NamedTuple):
     slot: np.ndarray  # [V] int64: each vertex's slot, -1 for a NaN
     found: np.ndarray  # [V] int64: one triangle's candidate vertices
     pairs: np.ndarray  # [P, 3] int64: candidate (vertex, triangle, lane)
-    count: np.ndarray  # [2] int64: the candidates found, and those that did not fit
+    count: np.ndarray  # [2] int64: the candidates found, and those that did not fit this frame
+    travel: np.ndarray  # [2, L]: relative travel the last search allowed for, and the most since
+    mean: np.ndarray  # [3L] scratch: a lane's mean velocity
+    spread: np.ndarray  # [L] scratch: a lane's largest squared speed relative to it
+    points: np.ndarray  # [V, 3] scratch: one lane's positions
+    sorted_points: np.ndarray  # [V, 3] scratch: the same, in `entries` order
+    moves: np.ndarray  # [V, 3L] scratch: a substep's moves so far
+
+    def grown(self) -> SelfContact:
+        """The same, with room for twice as many candidates."""
+        return self._replace(pairs=np.zeros((2 * len(self.pairs), 3), np.int64))
 
     @staticmethod
-    def build(garment, distance: float, pairs_per_vertex: int = 48) -> SelfContact:
+    def build(garment, distance: float, pairs_per_vertex: int = 16) -> SelfContact:
         """For `garment`; `distance` 0 turns self-contact off."""
         n = garment.n_vertices
         if distance <= 0:
             z = np.zeros(1, np.int64)
             return SelfContact(False, ZERO, np.zeros((0, 3), np.int64), np.zeros((0, 0), np.uint8),
-                               ONE, z, z, z, z, z, np.zeros((0, 3), np.int64), np.zeros(2, np.int64))  # fmt: skip
+                               ONE, z, z, z, z, z, np.zeros((0, 3), np.int64), np.zeros(2, np.int64),
+                               np.zeros((2, 1), F32), np.zeros(1, F32), np.zeros(1, F32),
+                               np.zeros((1, 3), F32), np.zeros((1, 3), F32),
+                               np.zeros((1, 3 * LANES), F32))  # fmt: skip
         # Vertices this close along the cloth are its own neighbourhood (a fold's
         # bend, a seam's two sides), not another layer: they never collide.
         near = max(garment.max_edge_length, 2 * distance) * 1.001
@@ -1386,35 +1420,48 @@ class SelfContact(NamedTuple):
             np.zeros(n, np.int64),
             np.zeros((pairs_per_vertex * n * LANES, 3), np.int64),
             np.zeros(2, np.int64),
+            np.zeros((2, LANES), F32),
+            np.zeros(3 * LANES, F32),
+            np.zeros(LANES, F32),
+            np.zeros((n, 3), F32),
+            np.zeros((n, 3), F32),
+            np.zeros((n, 3 * LANES), F32),
         )
 
 
 @jit
-def find_self_contacts(block, sc):
-    """Every (vertex, triangle, lane) that may come within `sc.distance` before the next search.
+def find_self_contacts(block, sc, horizon):
+    """Every (vertex, triangle, lane) that may come within `sc.distance` in `horizon` s.
 
-    A pair's ends each move at most the lane's allowed travel, so a vertex is
-    a candidate if it lies in the triangle's bounding box grown by the
-    distance and twice the travel. A triangle's candidates are listed in
-    vertex order, so a lane's pairs come in an order set by its own state
+    Layers that touch move together, so the search bounds how far a vertex
+    can move relative to its lane's mean motion, |v - v_mean| t, not how far
+    it moves (a falling garment's layers do not close in on each other). A pair's distance then changes by at most twice that bound, and
+    a vertex is a candidate where it lies within the distance plus twice the
+    bound of the triangle (tested first on the triangle's bounding box). The
+    travel since is tracked (`track_self_travel`), and a lane that exceeds
+    the bound has the search run again. A triangle's candidates are listed
+    in vertex order, so a lane's pairs come in an order set by its own state
     alone, whatever else the search finds.
     """
-    x = block.x
+    x, v = block.x, block.v
     n_slots = sc.cursor.shape[0]
     sc.count[0] = 0
     inv = ONE / sc.cell
+    _spread(v, sc)
     for lane in range(LANES):
+        allowed = math.sqrt(sc.spread[lane]) * horizon * MARGIN + SLACK
+        # Between a quarter of the distance and all of it: less would have a
+        # garment at rest searched again for its solver's jitter alone; more,
+        # for a garment swinging round the bar, would list every pair within a
+        # long reach, where searching again sooner costs less.
+        allowed = min(max(allowed, QUARTER * sc.distance), sc.distance)
+        sc.travel[0, lane] = allowed
+        sc.travel[1, lane] = ZERO
         _hash_lane(x, sc, lane, inv, n_slots)
-        grow = sc.distance + TWO * block.travel[0, lane]
+        grow = sc.distance + TWO * allowed
         for t in range(sc.triangles.shape[0]):
             a, b, c = sc.triangles[t, 0], sc.triangles[t, 1], sc.triangles[t, 2]
-            lo = np.empty(3, F32)
-            hi = np.empty(3, F32)
-            for k in range(3):
-                o = k * LANES + lane
-                lo[k] = min(x[a, o], x[b, o], x[c, o]) - grow
-                hi[k] = max(x[a, o], x[b, o], x[c, o]) + grow
-            n_found = _vertices_in_box(x, sc, lane, lo, hi, inv, n_slots, a, b, c)
+            n_found = _vertices_near_triangle(sc, grow, inv, n_slots, a, b, c)
             _sort_unique(sc.found, n_found)
             for k in range(n_found):
                 i = sc.found[k]
@@ -1429,11 +1476,66 @@ def find_self_contacts(block, sc):
 
 
 @jit
+def _spread(v, sc):
+    """Each lane's largest squared v relative to its mean v (v: [V, 3L] or wider), into
+    sc.spread."""
+    mean = sc.mean
+    mean[:] = ZERO
+    for i in range(v.shape[0]):
+        vi = v[i]
+        for k in range(3 * LANES):
+            mean[k] += vi[k]
+    scale = ONE / F32(v.shape[0])
+    for k in range(3 * LANES):
+        mean[k] *= scale
+    spread = sc.spread
+    spread[:] = ZERO
+    for i in range(v.shape[0]):
+        vi = v[i]
+        for lane in range(LANES):
+            dx = vi[X + lane] - mean[X + lane]
+            dy = vi[Y + lane] - mean[Y + lane]
+            dz = vi[Z + lane] - mean[Z + lane]
+            s2 = dx * dx + dy * dy + dz * dz
+            spread[lane] = s2 if s2 > spread[lane] else spread[lane]
+
+
+@jit
+def track_self_travel(block, sc, dt):
+    """Add each lane's largest move relative to its mean move in this substep to sc.travel[1]."""
+    _spread(block.v, sc)
+    for lane in range(LANES):
+        sc.travel[1, lane] += math.sqrt(sc.spread[lane]) * dt
+
+
+@jit
+def self_outran(block, sc):
+    """Whether some lane has moved further, relative to its mean, than the last search
+    allowed for: the substeps since, and this one's move so far (x - x_prev)."""
+    moves = sc.moves
+    x, q = block.x, block.x_prev
+    for i in range(x.shape[0]):
+        xi, qi, mi = x[i], q[i], moves[i]
+        for k in range(3 * LANES):
+            mi[k] = xi[k] - qi[k]
+    _spread(moves, sc)
+    for lane in range(LANES):
+        if sc.travel[1, lane] + math.sqrt(sc.spread[lane]) > sc.travel[0, lane]:
+            return True
+    return False
+
+
+@jit
 def _hash_lane(x, sc, lane, inv, n_slots):
-    """Sort the lane's vertices into hash slots (a counting sort): `first`, `entries`."""
+    """Sort the lane's vertices into hash slots (a counting sort): `first`, `entries`.
+
+    The lane's positions are copied to `points`, and in slot order to `sorted_points`,
+    so that a search reads them from contiguous rows, not across the block's lanes.
+    """
     sc.first[:] = 0
     for i in range(x.shape[0]):
         px, py, pz = x[i, X + lane], x[i, Y + lane], x[i, Z + lane]
+        sc.points[i, 0], sc.points[i, 1], sc.points[i, 2] = px, py, pz
         if px != px or py != py or pz != pz or abs(px) + abs(py) + abs(pz) > FAR:
             sc.slot[i] = -1
             continue
@@ -1446,7 +1548,10 @@ def _hash_lane(x, sc, lane, inv, n_slots):
     for i in range(x.shape[0]):
         s = sc.slot[i]
         if s >= 0:
-            sc.entries[sc.cursor[s]] = i
+            e = sc.cursor[s]
+            sc.entries[e] = i
+            for k in range(3):
+                sc.sorted_points[e, k] = sc.points[i, k]
             sc.cursor[s] += 1
 
 
@@ -1457,36 +1562,47 @@ def _hash_cell(ix, iy, iz, n_slots):
 
 
 @jit
-def _vertices_in_box(x, sc, lane, lo, hi, inv, n_slots, a, b, c):
-    """The lane's vertices inside the box [lo, hi] and not next to a, b or c, into `found`.
+def _vertices_near_triangle(sc, grow, inv, n_slots, a, b, c):
+    """The lane's vertices within `grow` of the triangle's bounding box and of its plane,
+    and not next to a, b or c, into `found`; returns how many.
 
     Two cells may share a slot, so a vertex can be listed twice (`_sort_unique`
     removes it); the box test rules out the slot's vertices from other cells.
     """
-    for k in range(3):
-        if not (lo[k] == lo[k] and hi[k] == hi[k]):
-            return 0  # a NaN corner: the lane has failed
-    c0 = np.empty(3, np.int64)
-    c1 = np.empty(3, np.int64)
-    cells = 1
-    for k in range(3):
-        c0[k] = np.int64(math.floor(max(lo[k], -FAR) * inv))
-        c1[k] = np.int64(math.floor(min(hi[k], FAR) * inv))
-        cells *= c1[k] - c0[k] + 1
-    if cells > MAX_CELLS:
+    pts = sc.points
+    ax, ay, az = pts[a, 0], pts[a, 1], pts[a, 2]
+    bx, by, bz = pts[b, 0], pts[b, 1], pts[b, 2]
+    cx, cy, cz = pts[c, 0], pts[c, 1], pts[c, 2]
+    lo_x, hi_x = min(ax, bx, cx) - grow, max(ax, bx, cx) + grow
+    lo_y, hi_y = min(ay, by, cy) - grow, max(ay, by, cy) + grow
+    lo_z, hi_z = min(az, bz, cz) - grow, max(az, bz, cz) + grow
+    if not (abs(lo_x) + abs(hi_x) + abs(lo_y) + abs(hi_y) + abs(lo_z) + abs(hi_z) < FAR):
+        return 0  # a NaN or a corner far off: the lane has failed
+    x0, x1 = math.floor(lo_x * inv), math.floor(hi_x * inv)
+    y0, y1 = math.floor(lo_y * inv), math.floor(hi_y * inv)
+    z0, z1 = math.floor(lo_z * inv), math.floor(hi_z * inv)
+    if (x1 - x0 + 1) * (y1 - y0 + 1) * (z1 - z0 + 1) > MAX_CELLS:
         return 0
+    e1x, e1y, e1z = bx - ax, by - ay, bz - az
+    e2x, e2y, e2z = cx - ax, cy - ay, cz - az
+    nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
+    reach = grow * math.sqrt(nx * nx + ny * ny + nz * nz)  # the plane test, unnormalised
     n = 0
-    for ix in range(c0[0], c1[0] + 1):
-        for iy in range(c0[1], c1[1] + 1):
-            for iz in range(c0[2], c1[2] + 1):
+    for ix in range(x0, x1 + 1):
+        for iy in range(y0, y1 + 1):
+            for iz in range(z0, z1 + 1):
                 s = _hash_cell(ix, iy, iz, n_slots)
                 for e in range(sc.first[s], sc.first[s + 1]):
+                    px, py, pz = sc.sorted_points[e, 0], sc.sorted_points[e, 1], sc.sorted_points[e, 2]
+                    inside = lo_x <= px <= hi_x and lo_y <= py <= hi_y and lo_z <= pz <= hi_z
+                    if not inside:
+                        continue
+                    if abs((px - ax) * nx + (py - ay) * ny + (pz - az) * nz) >= reach:
+                        continue
                     i = sc.entries[e]
                     if sc.skip[i, a] or sc.skip[i, b] or sc.skip[i, c]:
                         continue
-                    px, py, pz = x[i, X + lane], x[i, Y + lane], x[i, Z + lane]
-                    inside = lo[0] <= px <= hi[0] and lo[1] <= py <= hi[1] and lo[2] <= pz <= hi[2]
-                    if inside and n < sc.found.shape[0]:
+                    if n < sc.found.shape[0]:
                         sc.found[n] = i
                         n += 1
     return n
@@ -1552,6 +1668,8 @@ def _face_contact(x, q, i, a, b, c, lane, h):
     nx, ny, nz = nx / norm, ny / norm, nz / norm
     dx, dy, dz = x[i, X + lane] - ax, x[i, Y + lane] - ay, x[i, Z + lane] - az
     height = dx * nx + dy * ny + dz * nz
+    if abs(height) >= h:
+        return none  # the plane is at least this far, so the triangle is
     # Barycentric coordinates of the vertex's projection on the plane.
     fx, fy, fz = dx - height * nx, dy - height * ny, dz - height * nz
     d00 = e1x * e1x + e1y * e1y + e1z * e1z
@@ -1568,8 +1686,6 @@ def _face_contact(x, q, i, a, b, c, lane, h):
     # Rounding can put a vertex right over a shared edge or corner just outside
     # every triangle at it: a small slack keeps the face's rule for it.
     if bu >= -EDGE_TOLERANCE and bv >= -EDGE_TOLERANCE and bw >= -EDGE_TOLERANCE:
-        if abs(height) >= h:
-            return none
         before = (
             (q[i, X + lane] - q[a, X + lane]) * nx
             + (q[i, Y + lane] - q[a, Y + lane]) * ny
