@@ -71,10 +71,11 @@ def nondefault_config() -> Config:
             Box(center=(0.5, 0.0, 0.4), half_extents=(0.2, 0.3, 0.4), yaw_deg=30.0),
         ], gravity=(0.0, 0.0, -9.8)),
         garment=GarmentConfig(kind="mesh", mesh_path="garments/shirt.obj", mesh_scale=0.01,
-                              width_m=0.6, height_m=0.7, resolution=(15, 25), mass_kg=0.2),
+                              width_m=0.6, height_m=0.7, resolution=(15, 25), edge_m=0.04,
+                              mass_kg=0.2),
         material=MaterialConfig(stretch_compliance=2e-5, shear_compliance=5e-4,
                                 bend_compliance=0.1, thickness_m=0.003, friction=0.25,
-                                damping_per_s=0.5),
+                                damping_per_s=0.5, self_collision_m=0.006),
         sampling=SamplingConfig(distribution="uniform", pin_min=(0.0, -0.4, 1.3),
                                 pin_max=(0.04, 0.2, 1.7), pin_mean=(0.02, -0.1, 1.6),
                                 pin_std=(0.0, 0.3, 0.1), pin_clearance_m=0.0,
@@ -136,6 +137,7 @@ mesh_scale = 0.01
 width_m = 0.6
 height_m = 0.7
 resolution = [15, 25]
+edge_m = 0.04
 mass_kg = 0.2
 
 [material]
@@ -145,6 +147,7 @@ bend_compliance = 0.1
 thickness_m = 0.003
 friction = 0.25
 damping_per_s = 0.5
+self_collision_m = 0.006
 
 [sampling]
 distribution = "uniform"

@@ -43,6 +43,8 @@ def test_layout_follows_docs_dataset_md(reference):
     assert a["com"].shape == (N, 51, 3) and a["com"].dtype == np.float32
     assert a["verts_release"].dtype == np.float16 and a["verts_release"].shape == (N, 49, 3)
     assert a["seed"].dtype == np.uint64
+    assert a["garment"].dtype == np.uint8 and ds.attrs["garments"][0] == "towel"
+    assert (ds.garments() == "towel").all()
     assert zarr.open_group(str(out), mode="r")["depth_mm"].chunks[0] <= 64
     assert (a["status"] > 0).all()
     ok = a["status"] == 1

@@ -582,15 +582,37 @@ def published() -> Config:
     )
 
 
+def sewn(kind: str) -> Config:
+    """The `paper` setup with a sewn garment in place of the towel: a T-shirt
+    (body 0.4 x 0.5 m, sleeves beyond) or shorts (0.4 m waist, 0.5 m long),
+    0.15 kg, edges about 5 cm, its two layers kept 5 mm apart by self-collision."""
+    base = published()
+    return base.model_copy(
+        update={
+            "garment": GarmentConfig(kind=kind, width_m=0.4, height_m=0.5, edge_m=0.05, mass_kg=0.15),
+            "material": base.material.model_copy(update={"self_collision_m": 0.005}),
+            # A sewn trial costs about 70 towel trials: smaller shards keep
+            # both workers busy to the end and the progress bar moving.
+            "generation": GenerationConfig(batch_size=64),
+        }
+    )
+
+
 # "paper", the default, is what the paper's numbers came from; "paper-text" is
 # the paper's text read with guesses where it is silent (Config()'s defaults).
-PRESETS: dict[str, Config] = {"paper": published(), "paper-text": Config(), "tiny": tiny()}
+PRESETS: dict[str, Config] = {
+    "paper": published(),
+    "paper-text": Config(),
+    "tiny": tiny(),
+    "tshirt": sewn("tshirt"),
+    "shorts": sewn("shorts"),
+}
 
 
 def preset(name: str) -> Config:
     """A named config: "paper" (the default everywhere: the setup of the paper's
-    published code), "paper-text" (the paper's text, `Config()`) or "tiny" (a
-    quick try).
+    published code), "paper-text" (the paper's text, `Config()`), "tiny" (a
+    quick try), or "tshirt" and "shorts" (the paper's setup with a sewn garment).
 
     >>> preset("paper").garment.resolution, preset("paper").protocol.start
     ((12, 12), 'flat')

@@ -1354,9 +1354,10 @@ def _segment_segment(a0, a1, a2, d10, d11, d12, cap):
 # Two layers of cloth (a sewn garment, a folded sheet) must not pass through
 # each other. Each vertex keeps `distance` from every triangle of the garment
 # that is not next to it, on the side it came from: vertex-triangle contacts,
-# found with a spatial hash at each contact search and resolved in every
-# substep. They are few and differ from trial to trial, so they run pair by
-# pair, like the capsule contacts, not across lanes.
+# found with a spatial hash (`find_self_contacts`, every SELF_REFRESH capsule
+# searches and whenever a lane outruns it) and resolved in every substep.
+# They differ from trial to trial, so they run pair by pair, like the capsule
+# contacts, not across lanes.
 
 HASH_A, HASH_B, HASH_C = 73856093, 19349663, 83492791  # Teschner et al. 2003
 SELF_REFRESH = 4  # self-contact searches are this many capsule searches apart

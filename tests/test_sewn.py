@@ -1,0 +1,137 @@
+"""Sewn garments (sim/sewing.py) and self-collision (material.self_collision_m).
+
+The folded sheet is written here as a mesh file, its two layers a known
+distance apart; what the layers must do follows from that distance alone.
+"""
+
+import numpy as np
+import pytest
+import torch
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+import hangnet
+from hangnet.config import GarmentConfig, MaterialConfig, Plane, SceneConfig
+from hangnet.errors import HangnetError
+from hangnet.sim.garment import build_garment
+from hangnet.sim.sampling import sample_seeds
+from hangnet.sim.sewing import garment_outline, sew
+from hangnet.sim.solver import ClothState, Solver
+from hangnet.sim.world import World
+
+GAP = 0.01  # the folded sheet's layers start this far apart
+
+
+def folded_sheet(path, nx=11, ny=21, dx=0.03):
+    """A 0.3 x 0.6 m sheet folded in two across its length: the first half flat at
+    z = 0, the fold's row at GAP / 2, the second half back over the first at GAP."""
+    half = ny // 2
+    verts = []
+    for j in range(ny):
+        y, z = (j * dx, 0.0) if j < half else ((2 * half - j) * dx, GAP if j > half else GAP / 2)
+        verts += [((i - (nx - 1) / 2) * dx, y, z) for i in range(nx)]
+    tris = []
+    for j in range(ny - 1):
+        for i in range(nx - 1):
+            a = j * nx + i
+            tris += [(a, a + 1, a + nx + 1), (a, a + nx + 1, a + nx)]
+    lines = [f"v {x} {y} {z}" for x, y, z in verts] + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in tris]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def drop_on_the_floor(mesh, self_collision_m, seconds=1.0):
+    material = MaterialConfig(self_collision_m=self_collision_m)
+    garment = build_garment(GarmentConfig(kind="mesh", mesh_path=str(mesh), mass_kg=0.05), material)
+    solver = Solver(garment, World.from_config(SceneConfig(primitives=[Plane()])), material,
+                    1 / 24, 96)  # fmt: skip
+    start = garment.rest_positions[None] + torch.tensor([0.0, 0.0, 0.05])
+    state = ClothState.from_positions(start)
+    for _ in range(int(seconds * 24)):
+        solver.step_frame(state)
+    rest = garment.rest_positions[:, 2] - garment.rest_positions[:, 2].min()
+    return state.positions()[0], rest
+
+
+def test_a_folded_sheet_dropped_flat_on_the_floor_keeps_its_layers_apart(tmp_path):
+    mesh = folded_sheet(tmp_path / "folded.obj")
+    x, rest = drop_on_the_floor(mesh, self_collision_m=GAP)
+    top, bottom = rest > 0.75 * GAP, rest < 0.25 * GAP
+    thickness = MaterialConfig().thickness_m  # how far the floor keeps a vertex
+    assert torch.isfinite(x).all()
+    # The bottom layer lies on the floor; the top layer lies GAP above it, everywhere.
+    assert x[bottom, 2].max() == pytest.approx(thickness, abs=2e-4)
+    assert x[top, 2].min() == pytest.approx(thickness + GAP, abs=2e-4)
+    assert x[top, 2].max() == pytest.approx(thickness + GAP, abs=2e-4)
+
+
+def test_without_self_collision_the_folded_sheet_falls_through_itself(tmp_path):
+    mesh = folded_sheet(tmp_path / "folded.obj")
+    x, rest = drop_on_the_floor(mesh, self_collision_m=0.0)
+    top = rest > 0.75 * GAP
+    # Both layers end on the floor: the test above can fail.
+    assert x[top, 2].max() == pytest.approx(MaterialConfig().thickness_m, abs=2e-4)
+
+
+def boundary_loops(tris):
+    """The mesh's boundary edges (used by one triangle) and how many loops they make."""
+    e = np.sort(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), axis=1)
+    edges, uses = np.unique(e, axis=0, return_counts=True)
+    assert set(uses) <= {1, 2}, "an edge shared by more than two triangles"
+    border = edges[uses == 1]
+    n = tris.max() + 1
+    graph = coo_matrix((np.ones(len(border)), (border[:, 0], border[:, 1])), shape=(n, n))
+    on_border = np.unique(border)
+    labels = connected_components(graph, directed=False)[1]
+    return border, len(np.unique(labels[on_border]))
+
+
+@pytest.mark.parametrize("kind, openings", [("tshirt", 4), ("shorts", 3)])
+def test_a_sewn_garment_is_closed_along_its_seams_and_open_at_its_openings(kind, openings):
+    outline = garment_outline(kind, 0.4, 0.5)
+    verts, tris, seams = sew(outline, 0.05, 0.005)
+    border, loops = boundary_loops(tris)
+    # Hem, two cuffs and the neck; or the waist and two legs.
+    assert loops == openings
+    # Every sewn piece of the outline is an edge of one front and one back triangle.
+    front = len(tris) // 2  # sew lists the front layer's triangles first
+    for a, b in seams:
+        sharing = [k for k, t in enumerate(tris) if a in t and b in t]
+        assert len(sharing) == 2
+        assert sharing[0] < front <= sharing[1], "a seam must join the back layer to the front"
+    # No seam edge is on the border, and the border lies on the outline's open sides.
+    seam_set = {tuple(sorted(p)) for p in seams}
+    assert not seam_set & {tuple(e) for e in border}
+    # The two layers are apart by the gap, except at the seams, which join them.
+    assert set(np.round(verts[:, 2], 6)) == {-0.0025, 0.0, 0.0025}
+
+
+def sewn_config(kind="tshirt", **protocol):
+    cfg = hangnet.preset(kind)
+    p = cfg.protocol.model_copy(update={"hold_s": 0.5, "n_frames": 6, **protocol})
+    return cfg.model_copy(update={"protocol": p})
+
+
+def test_a_tshirt_hangs_and_drops_without_nan_each_trial_on_its_own():
+    cfg = sewn_config()
+    seeds = sample_seeds(0, np.arange(5))
+    batch = hangnet.Simulator(cfg).run(seeds)
+    assert (batch.status == 1).all()
+    assert np.isfinite(batch.com).all() and np.isfinite(np.asarray(batch.released)).all()
+    assert (batch.depth_mm > 0).any(axis=(1, 2)).all()  # the camera sees every shirt
+    # A trial's result is its own, whatever else shares its block of lanes.
+    alone = hangnet.Simulator(cfg).run(seeds[3:4])
+    np.testing.assert_array_equal(np.asarray(alone.released)[0], np.asarray(batch.released)[3])
+
+
+def test_the_torch_solver_refuses_self_collision():
+    cfg = sewn_config()
+    with pytest.raises(HangnetError, match="fused CPU solver only"):
+        hangnet.Simulator(cfg, backend="torch")
+
+
+def test_a_bad_sewn_garment_is_refused():
+    with pytest.raises(HangnetError, match="unknown sewn garment"):
+        garment_outline("sock", 0.4, 0.5)
+    with pytest.raises(ValueError, match="edge_m"):
+        GarmentConfig(kind="tshirt", edge_m=0.001)
