@@ -35,7 +35,9 @@ def folded_sheet(path, nx=11, ny=21, dx=0.03):
         for i in range(nx - 1):
             a = j * nx + i
             tris += [(a, a + 1, a + nx + 1), (a, a + nx + 1, a + nx)]
-    lines = [f"v {x} {y} {z}" for x, y, z in verts] + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in tris]
+    lines = [f"v {x} {y} {z}" for x, y, z in verts] + [
+        f"f {a + 1} {b + 1} {c + 1}" for a, b, c in tris
+    ]
     path.write_text("\n".join(lines) + "\n")
     return path
 

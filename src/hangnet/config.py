@@ -589,7 +589,9 @@ def sewn(kind: str) -> Config:
     base = published()
     return base.model_copy(
         update={
-            "garment": GarmentConfig(kind=kind, width_m=0.4, height_m=0.5, edge_m=0.05, mass_kg=0.15),
+            "garment": GarmentConfig(
+                kind=kind, width_m=0.4, height_m=0.5, edge_m=0.05, mass_kg=0.15
+            ),
             "material": base.material.model_copy(update={"self_collision_m": 0.005}),
             # A sewn trial costs about 70 towel trials: smaller shards keep
             # both workers busy to the end and the progress bar moving.

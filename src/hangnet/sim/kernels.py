@@ -1396,12 +1396,12 @@ class SelfContact(NamedTuple):
         """For `garment`; `distance` 0 turns self-contact off."""
         n = garment.n_vertices
         if distance <= 0:
-            z = np.zeros(1, np.int64)
-            return SelfContact(False, ZERO, np.zeros((0, 3), np.int64), np.zeros((0, 0), np.uint8),
-                               ONE, z, z, z, z, z, np.zeros((0, 3), np.int64), np.zeros(2, np.int64),
-                               np.zeros((2, 1), F32), np.zeros(1, F32), np.zeros(1, F32),
-                               np.zeros((1, 3), F32), np.zeros((1, 3), F32),
-                               np.zeros((1, 3 * LANES), F32))  # fmt: skip
+            i1, f1, none = np.zeros(1, np.int64), np.zeros(1, F32), np.zeros((0, 3), np.int64)
+            return SelfContact(
+                False, ZERO, none, np.zeros((0, 0), np.uint8), ONE, i1, i1, i1, i1, i1, none,
+                np.zeros(2, np.int64), np.zeros((2, 1), F32), f1, f1, np.zeros((1, 3), F32),
+                np.zeros((1, 3), F32), np.zeros((1, 3 * LANES), F32),
+            )  # fmt: skip
         # Vertices this close along the cloth are its own neighbourhood (a fold's
         # bend, a seam's two sides), not another layer: they never collide.
         near = max(garment.max_edge_length, 2 * distance) * 1.001
@@ -1436,13 +1436,14 @@ def find_self_contacts(block, sc, horizon):
 
     Layers that touch move together, so the search bounds how far a vertex
     can move relative to its lane's mean motion, |v - v_mean| t, not how far
-    it moves (a falling garment's layers do not close in on each other). A pair's distance then changes by at most twice that bound, and
-    a vertex is a candidate where it lies within the distance plus twice the
-    bound of the triangle (tested first on the triangle's bounding box). The
-    travel since is tracked (`track_self_travel`), and a lane that exceeds
-    the bound has the search run again. A triangle's candidates are listed
-    in vertex order, so a lane's pairs come in an order set by its own state
-    alone, whatever else the search finds.
+    it moves (a falling garment's layers do not close in on each other). A
+    pair's distance then changes by at most twice that bound, and a vertex
+    is a candidate where it lies within the distance plus twice the bound of
+    the triangle (tested first on the triangle's bounding box and plane). The
+    travel since is tracked (`track_self_travel`, `self_outran`), and once a
+    lane exceeds the bound the search runs again. A triangle's candidates are
+    listed in vertex order, so a lane's pairs come in an order set by its own
+    state alone, whatever else the search finds.
     """
     x, v = block.x, block.v
     n_slots = sc.cursor.shape[0]
@@ -1594,7 +1595,11 @@ def _vertices_near_triangle(sc, grow, inv, n_slots, a, b, c):
             for iz in range(z0, z1 + 1):
                 s = _hash_cell(ix, iy, iz, n_slots)
                 for e in range(sc.first[s], sc.first[s + 1]):
-                    px, py, pz = sc.sorted_points[e, 0], sc.sorted_points[e, 1], sc.sorted_points[e, 2]
+                    px, py, pz = (
+                        sc.sorted_points[e, 0],
+                        sc.sorted_points[e, 1],
+                        sc.sorted_points[e, 2],
+                    )
                     inside = lo_x <= px <= hi_x and lo_y <= py <= hi_y and lo_z <= pz <= hi_z
                     if not inside:
                         continue
