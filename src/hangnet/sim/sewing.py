@@ -103,7 +103,7 @@ def _mirrored(right) -> Outline:
     walked from the top back down, each side keeping its twin's flag.
     """
     corners = [c for c, _ in right]
-    flags = [f for (f,) in ((f,) for _, f in right[:-1])]
+    flags = [f for _, f in right[:-1]]
     left = [(-x, y) for x, y in corners[-2:0:-1]]
     return Outline(
         np.array(corners + left, dtype=np.float64),
