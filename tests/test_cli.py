@@ -18,7 +18,7 @@ from toy_dataset import N_VERTICES, toy_batch, write_toy_dataset
 import hangnet.eval.crosscheck as crosscheck_module
 from hangnet.config import Config, config_from_dict, load_config, preset
 from hangnet.data.dataset import DatasetWriter, dataset_attrs
-from hangnet.data.records import STATUS_FAILED, STATUS_OK, TrialBatch
+from hangnet.data.records import STATUS_FAILED, STATUS_OK
 from hangnet.models.files import load_model
 from hangnet.sim.camera import Camera
 from hangnet.training.config import TrainConfig
@@ -159,7 +159,7 @@ def test_info_on_a_half_written_dataset_counts_only_what_is_written(tmp_path, ca
     batch = toy_batch(24, (cfg.camera.height, cfg.camera.width), seed=1)
     batch.status[17] = STATUS_FAILED
     for start in (0, 16):  # chunks 0 and 2 of 3; chunk 1 was never written
-        writer.write(start, TrialBatch(**{k: v[start : start + 8] for k, v in vars(batch).items()}))
+        writer.write(start, batch.rows(start, start + 8))
     written = np.r_[0:8, 16:24]
     ok = written[written != 17]
     code, out, err = run_cli(["info", path], capsys)

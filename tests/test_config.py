@@ -18,6 +18,7 @@ from hangnet.config import (
     MaterialConfig,
     Plane,
     ProtocolConfig,
+    RandomiseConfig,
     SamplingConfig,
     SceneConfig,
     SolverConfig,
@@ -90,6 +91,7 @@ def nondefault_config() -> Config:
                                 pinned_damping_per_s=2.0, lower_speed_m_s=0.25,
                                 start="flat", release="timed", hold_s=4.0),
         generation=GenerationConfig(batch_size=96, chunk_size=32),
+        randomise=RandomiseConfig(camera_shift_m=(-0.02, 0.03), camera_turn_deg=(-1.0, 2.0)),
         seed=12345,
     )  # fmt: skip
 
@@ -187,6 +189,10 @@ hold_s = 4.0
 [generation]
 batch_size = 96
 chunk_size = 32
+
+[randomise]
+camera_shift_m = [-0.02, 0.03]
+camera_turn_deg = [-1.0, 2.0]
 """
 
 

@@ -179,3 +179,87 @@ def test_training_and_evaluation_read_images_through_the_sensor(tmp_path):
         api.train(toy, "classification", tmp_path / "m2", sensor="kinect", progress=False)
     with pytest.raises(HangnetError, match="applies to image models"):
         api.train(toy, "state", tmp_path / "m3", sensor="tof", progress=False)
+
+
+SQUARE = {"height": 240, "width": 240, "world_from_camera": np.eye(4).tolist()}
+
+
+def bar_scene() -> np.ndarray:
+    """An empty scene: a floor at 1.9 m behind a bar at 1.2 m (rows 100-109)."""
+    scene = plane(1.9)
+    scene[100:110] = 1200
+    return scene
+
+
+def garment_mask(net, depth_mm: np.ndarray):
+    import torch
+
+    from hangnet.data.preprocess import preprocess_depth
+
+    x = torch.as_tensor(preprocess_depth(depth_mm))[None, None]
+    return (x[:, 0] < net.scene - net.garment_mm / 2000.0)[0]
+
+
+@pytest.mark.parametrize("name", ["kinect-v1", "tof"])
+def test_the_garment_margin_keeps_sensor_noise_on_the_empty_scene_out_of_the_mask(name):
+    """Through a noisy sensor the empty scene reads as garment in hundreds of
+    pixels at exact images' 3 mm and 1 pixel (which moves HANGres's crop off the
+    garment), and in none at `garment_margin`'s; the garment's crop centre stays."""
+    from hangnet.data.preprocess import preprocess_depth
+    from hangnet.data.sensors import garment_margin
+    from hangnet.models.nets import HANGres
+
+    camera = {**CAMERA, **SQUARE, "max_range_m": 2.0}
+    model = sensor(name)
+    margin_mm, window = garment_margin(model, camera)
+    assert garment_margin(sensor("ideal"), camera) == (3.0, 1)
+    assert margin_mm > 3.0 and window > 1
+    scene = bar_scene()
+    exact = HANGres((240, 240), camera, crop=64).set_scene(preprocess_depth(scene))
+    robust = HANGres((240, 240), camera, crop=64, garment_mm=margin_mm, scene_window=window)
+    robust.set_scene(preprocess_depth(scene))
+    for i in range(10):
+        noisy = model.apply(scene, camera, sensor_rng(0, 0, i))
+        assert int(garment_mask(exact, noisy).sum()) > 20
+        assert int(garment_mask(robust, noisy).sum()) == 0
+    dressed = scene.copy()
+    dressed[60:170, 40:90] = 1000  # a garment hanging in front of the bar
+    seen = model.apply(dressed, camera, sensor_rng(0, 0, 99))
+    rows, cols = robust._crop_indices(garment_mask(robust, seen)[None])
+    clean_rows, clean_cols = exact._crop_indices(garment_mask(exact, dressed)[None])
+    assert abs(int(rows[0, 0] - clean_rows[0, 0])) <= 2
+    assert abs(int(cols[0, 0] - clean_cols[0, 0])) <= 2
+
+
+def test_hangres_holds_the_scenes_nearest_depth_over_its_window():
+    import torch
+
+    from hangnet.models.nets import HANGres
+
+    camera = {**CAMERA, **SQUARE}
+    scene = torch.full((240, 240), 0.9)
+    scene[100, 50] = 0.6
+    net = HANGres((240, 240), camera, crop=64, scene_window=5).set_scene(scene)
+    assert torch.all(net.scene[98:103, 48:53] == 0.6)
+    assert net.scene[97, 50] == 0.9 and net.scene[100, 53] == 0.9
+    with pytest.raises(ValueError, match="odd"):
+        HANGres((240, 240), camera, crop=64, scene_window=4)
+
+
+def test_training_with_a_sensor_takes_its_garment_margin_unless_given():
+    from hangnet.data.sensors import garment_margin
+    from hangnet.training.config import TrainConfig
+
+    camera = {**CAMERA, **SQUARE, "max_range_m": 2.0}
+    noisy = TrainConfig.for_task("multi", "res", sensor="kinect-v1")
+    params = noisy.architecture_params(False, camera)
+    assert (params["garment_mm"], params["scene_window"]) == garment_margin(sensor("kinect-v1"),
+                                                                             camera)  # fmt: skip
+    clean = TrainConfig.for_task("multi", "res").architecture_params(False, camera)
+    assert (clean["garment_mm"], clean["scene_window"]) == (3.0, 1)
+    given = TrainConfig.for_task("multi", "res", sensor="tof", garment_mm=20.0, scene_window=7)
+    assert given.architecture_params(False, camera)["garment_mm"] == 20.0
+    for bad, message in (({"garment_mm": -1.0}, "--garment-mm must be 0 or more"),
+                         ({"scene_window": 4}, "--scene-window must be an odd")):  # fmt: skip
+        with pytest.raises(HangnetError, match=message):
+            TrainConfig.for_task("multi", "res", **bad).check()

@@ -89,7 +89,7 @@ def synthetic_state_dataset(path, n=1600, seed=0, **update):
         verts_final=np.zeros((n, 49, 3), np.float16),
     )  # fmt: skip
     for start in range(0, n, 8):
-        writer.write(start, TrialBatch(**{k: v[start : start + 8] for k, v in vars(batch).items()}))
+        writer.write(start, batch.rows(start, start + 8))
     write_split(path, seed)
     return path
 

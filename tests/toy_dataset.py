@@ -66,7 +66,7 @@ def write_toy_dataset(path, n: int = 64, hw=(32, 32), seed: int = 0, n_failed: i
     chunk = cfg.generation.chunk_size
     batch = toy_batch(n, hw, seed, n_failed)
     for start in range(0, n, chunk):
-        part = TrialBatch(**{k: v[start : start + chunk] for k, v in vars(batch).items()})
+        part = batch.rows(start, start + chunk)
         writer.write(start, part)
     if split:
         write_split(path, seed)

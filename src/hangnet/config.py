@@ -399,6 +399,33 @@ class EngineConfig(_Strict):
     blender: BlenderConfig = BlenderConfig()
 
 
+class RandomiseConfig(_Strict):
+    """Domain randomisation: what changes from trial to trial beyond the pin.
+
+    Each range is (min, max), drawn uniformly and independently per trial from
+    the trial's own seed (so a trial's draw is the same in any batch, and
+    leaves its pin and yaw as they are), and stored per trial. (0, 0) is off.
+    """
+
+    # Added to each world axis of the camera's position, metres.
+    camera_shift_m: tuple[float, float] = (0.0, 0.0)
+    # The camera turned about its own axes, degrees: each of pitch (about x,
+    # right), yaw (about y, down) and roll (about z, forward).
+    camera_turn_deg: tuple[float, float] = (0.0, 0.0)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> RandomiseConfig:
+        for name in ("camera_shift_m", "camera_turn_deg"):
+            lo, hi = getattr(self, name)
+            if not lo <= hi:
+                raise ValueError(f"{name}: its min {lo} is above its max {hi}")
+        return self
+
+    @property
+    def moves_camera(self) -> bool:
+        return self.camera_shift_m != (0.0, 0.0) or self.camera_turn_deg != (0.0, 0.0)
+
+
 class Config(_Strict):
     """A whole setup: scene, garment, material, sampling, camera, solver,
     protocol and generation (docs/config.md has every key). A config and a
@@ -420,6 +447,7 @@ class Config(_Strict):
     solver: SolverConfig = SolverConfig()
     protocol: ProtocolConfig = ProtocolConfig()
     generation: GenerationConfig = GenerationConfig()
+    randomise: RandomiseConfig = RandomiseConfig()
     seed: Annotated[int, Field(ge=0, lt=2**63)] = 0
 
     @model_validator(mode="after")
@@ -600,6 +628,17 @@ def sewn(kind: str) -> Config:
     )
 
 
+def camera_randomised() -> Config:
+    """The `paper` setup seen by a camera off its calibrated pose: each trial's
+    camera shifted by up to 5 cm along each axis and turned by up to 3 degrees
+    about each of its axes (issue 19's example ranges)."""
+    return published().model_copy(
+        update={
+            "randomise": RandomiseConfig(camera_shift_m=(-0.05, 0.05), camera_turn_deg=(-3.0, 3.0))
+        }  # fmt: skip
+    )
+
+
 # "paper", the default, is what the paper's numbers came from; "paper-text" is
 # the paper's text read with guesses where it is silent (Config()'s defaults).
 PRESETS: dict[str, Config] = {
@@ -608,13 +647,15 @@ PRESETS: dict[str, Config] = {
     "tiny": tiny(),
     "tshirt": sewn("tshirt"),
     "shorts": sewn("shorts"),
+    "paper-camera": camera_randomised(),
 }
 
 
 def preset(name: str) -> Config:
     """A named config: "paper" (the default everywhere: the setup of the paper's
     published code), "paper-text" (the paper's text, `Config()`), "tiny" (a
-    quick try), or "tshirt" and "shorts" (the paper's setup with a sewn garment).
+    quick try), "tshirt" and "shorts" (the paper's setup with a sewn garment), or
+    "paper-camera" (the paper's setup, its camera moved a little in every trial).
 
     >>> preset("paper").garment.resolution, preset("paper").protocol.start
     ((12, 12), 'flat')

@@ -57,6 +57,7 @@ def array_specs(n: int, height: int, width: int, n_vertices: int, n_frames: int)
         "verts_release": ("float16", (n, n_vertices, 3)),
         "verts_final": ("float16", (n, n_vertices, 3)),
         "garment": ("uint8", (n,)),
+        "camera_pose": ("float32", (n, 4, 4)),
     }
 
 
@@ -120,8 +121,14 @@ class DatasetWriter:
         """
         stop = start + len(batch.status)
         for f in fields(batch):
-            if f.name != "status":
+            if f.name not in ("status", "camera_pose"):
                 self.group[f.name][start:stop] = getattr(batch, f.name)
+        if "camera_pose" in self.group:  # datasets written before the column lack it
+            pose = batch.camera_pose
+            if pose is None:  # the config's camera took every image
+                nominal = np.asarray(self.group.attrs["camera"]["world_from_camera"], np.float32)
+                pose = np.broadcast_to(nominal, (stop - start, 4, 4))
+            self.group["camera_pose"][start:stop] = pose
         if "garment" in self.group:  # datasets written before the column lack it
             code = GARMENTS.index(self.cfg.garment.kind)
             self.group["garment"][start:stop] = np.full(stop - start, code, np.uint8)
@@ -248,6 +255,14 @@ class Dataset:
     @property
     def status(self) -> np.ndarray:
         return self["status"]
+
+    def camera_poses(self) -> np.ndarray:
+        """Each sample's camera pose [N, 4, 4] (world from camera): the `camera_pose`
+        column, or the dataset's camera for a dataset written before it."""
+        if "camera_pose" in self:
+            return self["camera_pose"]
+        nominal = np.asarray(self.attrs["camera"]["world_from_camera"], np.float32)
+        return np.broadcast_to(nominal, (len(self), 4, 4)).copy()
 
     def garments(self) -> np.ndarray:
         """Each sample's garment kind [N] (str): the `garment` column, or the config's

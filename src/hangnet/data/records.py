@@ -29,16 +29,31 @@ class TrialBatch:
     settle_s: np.ndarray  # float32 [B]
     verts_release: np.ndarray  # float16 [B, V, 3]
     verts_final: np.ndarray  # float16 [B, V, 3]
+    # float32 [B, 4, 4]: the camera that took each image (world from camera);
+    # None: the config's camera for every trial (an engine that cannot move it).
+    camera_pose: np.ndarray | None = None
 
     def head(self, n: int) -> TrialBatch:
         """The first n trials, stored fields only (extras such as `frames` are not kept)."""
-        return TrialBatch(**{f.name: getattr(self, f.name)[:n] for f in fields(self)})
+        return self.rows(0, n)
+
+    def rows(self, start: int, stop: int) -> TrialBatch:
+        """Trials start..stop, stored fields only."""
+        return TrialBatch(
+            **{f.name: _rows(getattr(self, f.name), slice(start, stop)) for f in fields(self)}
+        )
 
     @staticmethod
     def concat(parts: list[TrialBatch]) -> TrialBatch:
         """The trials of `parts`, in order, stored fields only."""
         names = [f.name for f in fields(TrialBatch)]
-        return TrialBatch(**{k: np.concatenate([getattr(p, k) for p in parts]) for k in names})
+        values = {k: [getattr(p, k) for p in parts] for k in names}
+        return TrialBatch(**{k: None if any(v is None for v in vs) else np.concatenate(vs)
+                             for k, vs in values.items()})  # fmt: skip
+
+
+def _rows(values: np.ndarray | None, rows: slice):
+    return None if values is None else values[rows]
 
 
 def label_floor(com: np.ndarray, status: np.ndarray, threshold_m: float) -> np.ndarray:

@@ -197,3 +197,26 @@ def apply_sensor(model: SensorModel, depth_mm: np.ndarray, indices, camera: dict
     for k, i in enumerate(indices):
         out[k] = model.apply(depth_mm[k], camera, sensor_rng(seed, epoch, i))
     return out
+
+
+# How far a sensor's noise may carry the empty scene towards the camera before
+# a model's garment mask (HANGres) takes it for cloth: this many of its axial
+# sigmas, and this many of its lateral sigmas across the scene's edges.
+MARGIN_SIGMAS = 5.0
+
+
+def garment_margin(model: SensorModel, camera: dict) -> tuple[float, int]:
+    """(depth margin, mm; scene window, odd px) for finding the garment as the pixels
+    nearer than the empty scene in images through `model`.
+
+    The depth margin covers the axial noise and the disparity step at the
+    camera's far limit (`max_range_m`, where both are largest); the window covers
+    the lateral shift, so that the bar's edge read a few pixels off its place is
+    not cloth. Exact images need neither: 3 mm and 1 pixel.
+    """
+    far = float(camera.get("max_range_m", 2.0))
+    margin_m = MARGIN_SIGMAS * float(model.sigma_z(np.float64(far)))
+    if model.disparity_step_px:
+        margin_m += far**2 * model.disparity_step_px / (model.focal_px * model.baseline_m)
+    reach_px = int(np.ceil(MARGIN_SIGMAS * model.lateral_px - 0.5))  # shifts round to pixels
+    return max(3.0, round(1000.0 * margin_m, 1)), 2 * max(reach_px, 0) + 1

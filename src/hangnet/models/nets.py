@@ -226,11 +226,11 @@ class HANGres(nn.Module):
 
     task = "multi"
     KEYPOINTS = 16
-    GARMENT_MM = 3.0  # nearer than the empty scene by this much: the garment
 
     def __init__(self, input_hw: tuple[int, int], camera: dict, width: int = 16,
                  crop: int = 112, downsample: int = 1, mirror: bool = False,
-                 anchor: bool = False):  # fmt: skip
+                 anchor: bool = False, garment_mm: float = 3.0,
+                 scene_window: int = 1):  # fmt: skip
         super().__init__()
         h = w = crop // downsample
         if h < 16 or crop > min(input_hw):
@@ -239,6 +239,13 @@ class HANGres(nn.Module):
                 f"images of {input_hw[0]}x{input_hw[1]} (16 to the image's side)"
             )
         self.crop, self.mirror, self.anchor = crop, mirror, anchor
+        # The garment is the pixels at least `garment_mm` nearer than the empty
+        # scene, taken as its nearest depth over `scene_window` x `scene_window`
+        # pixels. 3 mm and 1 pixel suit exact renders; a sensor's noise and its
+        # lateral shift of the bar's edges need more (`data.sensors.garment_margin`).
+        if garment_mm < 0 or scene_window < 1 or scene_window % 2 == 0:
+            raise ValueError("garment_mm must be 0 or more, and scene_window an odd count")
+        self.garment_mm, self.scene_window = float(garment_mm), int(scene_window)
         self.downsample = nn.AvgPool2d(downsample) if downsample > 1 else nn.Identity()
         rays, eye = camera_rays(camera, input_hw, margin=crop // 2)
         self.register_buffer("rays", rays, persistent=False)  # [3, H + crop, W + crop]
@@ -264,14 +271,19 @@ class HANGres(nn.Module):
         self.floor_head = nn.Linear(256, 1)
 
     def set_scene(self, scene: torch.Tensor) -> HANGres:
-        """The empty scene's depth, preprocessed as the images are [H, W]."""
-        self.scene.copy_(torch.as_tensor(scene, dtype=torch.float32))
+        """The empty scene's depth, preprocessed as the images are [H, W]; held as
+        its nearest value over `scene_window` pixels, so computed once, not per image."""
+        scene = torch.as_tensor(scene, dtype=torch.float32)
+        if self.scene_window > 1:
+            pool = nn.functional.max_pool2d
+            scene = -pool(-scene[None, None], self.scene_window, 1, self.scene_window // 2)[0, 0]
+        self.scene.copy_(scene)
         return self
 
     def point_map(self, x: torch.Tensor) -> torch.Tensor:
         """Preprocessed depth [N, 1, H, W] -> the garment's crop as [N, 4, S, S], at the
         image's full resolution: world X, Y, Z (m) and 1 where the pixel is garment."""
-        garment = x[:, 0] < self.scene - self.GARMENT_MM / 2000.0  # preprocessing halves metres
+        garment = x[:, 0] < self.scene - self.garment_mm / 2000.0  # preprocessing halves metres
         rows, cols = self._crop_indices(garment)
         n = torch.arange(x.shape[0], device=x.device)[:, None, None]
         r, c = rows[:, :, None], cols[:, None, :]

@@ -10,7 +10,7 @@ planar, so interpolating 1/depth with screen-space barycentrics is exact).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -64,6 +64,20 @@ class Camera:
             "max_range_m": self.max_range_m,
         }
 
+    def moved(self, shift_m, turn_deg) -> Camera:
+        """This camera shifted by `shift_m` [3] (world axes, metres) and turned by
+        `turn_deg` [3]: pitch about its x (right), then yaw about its y (down), then
+        roll about its z (forward), each about the camera's own axes."""
+        pitch, yaw, roll = np.radians(np.asarray(turn_deg, np.float64))
+        c, s = np.cos([pitch, yaw, roll]), np.sin([pitch, yaw, roll])
+        rx = np.array([[1, 0, 0], [0, c[0], -s[0]], [0, s[0], c[0]]])
+        ry = np.array([[c[1], 0, s[1]], [0, 1, 0], [-s[1], 0, c[1]]])
+        rz = np.array([[c[2], -s[2], 0], [s[2], c[2], 0], [0, 0, 1]])
+        pose = self.world_from_camera.copy()
+        pose[:3, :3] = pose[:3, :3] @ rx @ ry @ rz
+        pose[:3, 3] += np.asarray(shift_m, np.float64)
+        return replace(self, world_from_camera=pose)
+
     # --- static scene --------------------------------------------------------
 
     def pixel_rays(self) -> torch.Tensor:
@@ -80,6 +94,13 @@ class Camera:
         origin = torch.tensor(self.world_from_camera[:3, 3])
         t = world.ray_cast(origin, self.pixel_rays())
         return t.reshape(self.height, self.width).float()
+
+    def scene_depth_kernel(self, scene_arrays) -> torch.Tensor:
+        """`scene_depth` by the Numba ray caster (sim/raycast.py), 50x faster: for a
+        camera that moves in every trial. `scene_arrays` is `raycast.scene_arrays(world)`."""
+        from hangnet.sim import raycast
+
+        return torch.from_numpy(raycast.scene_depth(self, scene_arrays)).float()
 
     # --- garment -------------------------------------------------------------
 

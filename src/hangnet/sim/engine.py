@@ -94,6 +94,11 @@ def make_engine(
     if name == "blender":
         from hangnet.sim.blender import BlenderSimulator
 
+        if cfg.randomise.moves_camera:
+            raise HangnetError(
+                "randomise.camera_* moves the camera in hangnet's own engine only: "
+                "use --engine hangnet, or set both ranges to [0, 0]"
+            )
         return BlenderSimulator(cfg, workers=workers)
     raise HangnetError(f"unknown engine {name!r}: use {' or '.join(ENGINES)}")
 

@@ -51,6 +51,23 @@ def sample_pins(cfg: Config, seeds: np.ndarray, n_vertices: int):
     return vertex, xyz, yaw
 
 
+# The camera's draws come from a stream of their own, so that randomising the
+# camera leaves every trial's pin, vertex and yaw as they were.
+CAMERA_STREAM = 0xCA3E8A
+
+
+def sample_camera_offsets(cfg: Config, seeds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each trial's camera shift [B, 3] (metres, world axes) and turn [B, 3] (degrees:
+    pitch, yaw, roll about the camera's own axes), uniform in `randomise`'s ranges."""
+    r = cfg.randomise
+    shift, turn = np.zeros((len(seeds), 3)), np.zeros((len(seeds), 3))
+    for k, seed in enumerate(seeds):
+        rng = np.random.default_rng([int(seed), CAMERA_STREAM])
+        shift[k] = rng.uniform(*r.camera_shift_m, 3)
+        turn[k] = rng.uniform(*r.camera_turn_deg, 3)
+    return shift, turn
+
+
 MAX_PIN_DRAWS = 100
 PATH_STEP_M = 0.005  # spacing of the points tested along a gripper's way down
 

@@ -32,7 +32,7 @@ import torch
 
 from hangnet.config import Config
 from hangnet.data.records import STATUS_FAILED, STATUS_OK, TrialBatch, label_floor
-from hangnet.sim import kernels
+from hangnet.sim import kernels, raycast
 from hangnet.sim.camera import Camera
 from hangnet.sim.engine import resolve_backend
 from hangnet.sim.garment import Garment, build_garment
@@ -43,7 +43,7 @@ from hangnet.sim.rest import (
     lowering_frames,
     uses_rest_shapes,
 )
-from hangnet.sim.sampling import sample_pins
+from hangnet.sim.sampling import sample_camera_offsets, sample_pins
 from hangnet.sim.solver import ClothState, make_solver
 from hangnet.sim.world import World
 
@@ -80,6 +80,7 @@ class Simulator:
         self.held_solver = make_solver(cfg, self.garment, self.world, True, compile, self.backend)
         self.camera = Camera.from_config(cfg.camera)
         self.scene_depth = self.camera.scene_depth(self.world).to(self.device)
+        self._scene_arrays = None  # the scene for `raycast`, made when the camera moves
         self.rest = rest_shapes
         if self.rest is None and uses_rest_shapes(cfg):
             self.rest = RestShapes.compute(cfg, device, compile, self.backend)
@@ -206,7 +207,7 @@ class Simulator:
         status[~pending.settled] = STATUS_FAILED
         released = pending.shape
         with clock("depth"):
-            depth = self.camera.depth_mm(released, self.garment.triangles, self.scene_depth)
+            depth, poses = self.photograph(released, pending.seeds)
         with clock("drop"):
             com, final, exploded, frames = self.drop(released, record_frames)
         status[exploded] = STATUS_FAILED
@@ -223,11 +224,32 @@ class Simulator:
             settle_s=pending.settle_s.astype(np.float32),
             verts_release=_half(released),
             verts_final=_half(final),
+            camera_pose=poses,
         )
         batch.released = released  # float32 [B, V, 3], not stored: for re-drops
         if record_frames:
             batch.frames = frames  # [T, B, V, 3] float32, for tests and debugging
         return batch
+
+    def photograph(self, released: torch.Tensor, seeds: np.ndarray):
+        """Depth images [B, H, W] uint16 mm of the released garments, and the pose
+        [B, 4, 4] float32 of the camera that took each: the config's camera, or,
+        under `randomise`, that camera moved by each trial's own draw, the scene
+        ray cast again from there."""
+        triangles = self.garment.triangles
+        if not self.cfg.randomise.moves_camera:
+            depth = self.camera.depth_mm(released, triangles, self.scene_depth)
+            pose = self.camera.world_from_camera.astype(np.float32)
+            return depth, np.broadcast_to(pose, (len(seeds), 4, 4)).copy()
+        if self._scene_arrays is None:
+            self._scene_arrays = raycast.scene_arrays(self.world)
+        depth, poses = [], []
+        for k, (shift, turn) in enumerate(zip(*sample_camera_offsets(self.cfg, seeds))):
+            camera = self.camera.moved(shift, turn)
+            scene = camera.scene_depth_kernel(self._scene_arrays)
+            depth.append(camera.depth_mm(released[k : k + 1], triangles, scene))
+            poses.append(camera.world_from_camera.astype(np.float32))
+        return np.concatenate(depth), np.stack(poses)
 
     def settle(self, vertex: np.ndarray, xyz: np.ndarray, yaw_deg=None):
         """Release positions [B, V, 3] of garments lowered onto their pins and held still.

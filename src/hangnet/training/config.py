@@ -58,6 +58,15 @@ class TrainConfig:
     crop: int = option(112, "HANGres: the garment's crop, in pixels of the image")
     downsample: int = option(1, "HANGres: image pixels per input pixel")
     anchor: bool = option(False, "HANGres: the trajectory as offsets from the visible centroid")
+    # HANGres's garment is the pixels nearer than the empty scene. None takes
+    # the margins that --sensor's noise needs (data/sensors.py, garment_margin):
+    # 3 mm and 1 pixel for exact images.
+    garment_mm: float | None = option(
+        None, "HANGres: garment pixels lie this much nearer than the empty scene (none: --sensor's)"
+    )
+    scene_window: int | None = option(
+        None, "HANGres: the empty scene's nearest depth over this many pixels (none: --sensor's)"
+    )
     init: str | None = option(None, "Start from this model directory's weights (fine-tuning)")
     optimizer: str = option("adam", "adam (the paper's) or adamw (decoupled weight decay)")
     weight_decay: float = option(0.0, "adamw's weight decay")
@@ -164,6 +173,11 @@ class TrainConfig:
             raise HangnetError("--anchor is HANGres's: use --recipe res")
         if self.width <= 0 or self.downsample <= 0 or self.crop <= 0:
             raise HangnetError("--width, --crop and --downsample must be positive")
+        if self.garment_mm is not None and not self.garment_mm >= 0:
+            raise HangnetError(f"--garment-mm must be 0 or more (got {self.garment_mm})")
+        window = self.scene_window
+        if window is not None and (window < 1 or window % 2 == 0):
+            raise HangnetError(f"--scene-window must be an odd count of pixels (got {window})")
         if self.task == "regression":
             if self.time_step is None or not 0 <= self.time_step < n_frames:
                 raise HangnetError(
@@ -198,8 +212,13 @@ class TrainConfig:
         """What `models.nets.build` needs beyond the input size (HANGres: the camera too)."""
         if self.architecture_name() != "HANGres":
             return {}
+        from hangnet.data.sensors import garment_margin, sensor
+
+        margin_mm, window = garment_margin(sensor(self.sensor), camera)
         return {"camera": camera, "width": self.width, "crop": self.crop,
-                "downsample": self.downsample, "mirror": mirror, "anchor": self.anchor}  # fmt: skip
+                "downsample": self.downsample, "mirror": mirror, "anchor": self.anchor,
+                "garment_mm": margin_mm if self.garment_mm is None else self.garment_mm,
+                "scene_window": self.scene_window or window}  # fmt: skip
 
     def to_dict(self) -> dict:
         d = asdict(self)

@@ -1,0 +1,121 @@
+"""Camera pose randomisation: each trial's camera moved by its own draw, stored with it."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+from cli_helper import run_cli
+
+import hangnet
+from hangnet.config import RandomiseConfig
+from hangnet.data.dataset import Dataset
+from hangnet.sim import raycast
+from hangnet.sim.camera import Camera
+from hangnet.sim.sampling import sample_seeds
+from hangnet.sim.trial import Simulator
+from hangnet.sim.world import World
+
+MOVED = RandomiseConfig(camera_shift_m=(-0.05, 0.05), camera_turn_deg=(-3.0, 3.0))
+
+
+@pytest.mark.parametrize("name", ["paper", "paper-text"])
+def test_the_kernel_ray_caster_gives_world_ray_casts_depth(name):
+    """The Numba scene depth is `World.ray_cast`'s, miss for miss, from moved
+    cameras too (its rectangles must not cut a primitive short)."""
+    cfg = hangnet.preset(name)
+    camera, world = Camera.from_config(cfg.camera), World.from_config(cfg.scene)
+    arrays = raycast.scene_arrays(world)
+    for shift, turn in (((0, 0, 0), (0, 0, 0)), ((0.05, -0.05, 0.03), (3, -3, 2)),
+                        ((-0.05, 0.04, -0.05), (-3, 2.5, -3))):  # fmt: skip
+        moved = camera.moved(shift, turn)
+        exact, fast = moved.scene_depth(world), moved.scene_depth_kernel(arrays)
+        assert torch.equal(torch.isfinite(exact), torch.isfinite(fast))
+        hit = torch.isfinite(exact)
+        assert float((exact[hit] - fast[hit]).abs().max()) < 1e-6
+
+
+def test_a_moved_camera_sees_a_fixed_point_where_the_pinhole_says():
+    """Shifted right by s, a point at depth z moves left by fx s / z pixels; turned
+    by yaw t to the right, a point on the optical axis moves left by fx tan t."""
+    camera = Camera.from_config(hangnet.preset("paper").camera)
+    pose = camera.world_from_camera
+    z = 1.2
+    ahead = torch.tensor(pose[:3, 3] + z * pose[:3, 2])[None, None]
+    u0, v0, _ = camera.project(ahead)
+    assert abs(float(u0) - camera.cx) < 1e-9 and abs(float(v0) - camera.cy) < 1e-9
+    u, v, depth = camera.moved(0.04 * pose[:3, 0], (0, 0, 0)).project(ahead)
+    assert float(u) == pytest.approx(camera.cx - camera.fx * 0.04 / z)
+    assert float(v) == pytest.approx(camera.cy) and float(depth) == pytest.approx(z)
+    u, v, _ = camera.moved((0, 0, 0), (0, 2.0, 0)).project(ahead)
+    assert float(u) == pytest.approx(camera.cx - camera.fx * np.tan(np.radians(2.0)))
+    turned = camera.moved((0, 0, 0), (1.0, -2.0, 3.0)).world_from_camera[:3, :3]
+    np.testing.assert_allclose(turned.T @ turned, np.eye(3), atol=1e-12)
+
+
+def test_a_randomised_trial_keeps_its_physics_and_is_photographed_from_its_own_pose():
+    """Same seeds, with and without randomisation: the same drops and labels, other
+    images. Each image is the z-buffer from its stored pose, each pose within the
+    ranges, and a trial's draw is its own whatever its batch."""
+    cfg = hangnet.preset("tiny")
+    moved = cfg.model_copy(update={"randomise": MOVED})
+    seeds = sample_seeds(3, np.arange(6))
+    still, jittered = Simulator(cfg).run(seeds), Simulator(moved).run(seeds)
+    np.testing.assert_array_equal(still.com, jittered.com)
+    np.testing.assert_array_equal(still.floor, jittered.floor)
+    assert ((still.depth_mm != jittered.depth_mm).mean((1, 2)) > 0.01).all()
+    nominal = Camera.from_config(cfg.camera).world_from_camera
+    np.testing.assert_allclose(still.camera_pose, np.broadcast_to(nominal, (6, 4, 4)), atol=1e-6)
+    shift = jittered.camera_pose[:, :3, 3] - nominal[:3, 3]
+    assert (np.abs(shift) <= 0.05 + 1e-6).all() and np.abs(shift).max() > 0.01
+    sim = Simulator(moved)
+    for k in (0, 4):
+        # The stored pose is float32: render from it and allow for the rounding.
+        at_pose = replace(sim.camera, world_from_camera=jittered.camera_pose[k].astype(np.float64))
+        scene = at_pose.scene_depth(sim.world)
+        again = at_pose.depth_mm(jittered.released[k : k + 1], sim.garment.triangles, scene)
+        assert (np.abs(again[0].astype(int) - jittered.depth_mm[k]) > 1).mean() < 0.001
+    alone = Simulator(moved).run(seeds[4:5])
+    np.testing.assert_array_equal(alone.depth_mm[0], jittered.depth_mm[4])
+    np.testing.assert_array_equal(alone.camera_pose[0], jittered.camera_pose[4])
+
+
+def test_the_dataset_stores_each_trials_camera_pose(tmp_path, capsys):
+    path = tmp_path / "moved.zarr"
+    config = tmp_path / "moved.yaml"
+    hangnet.preset("tiny").model_copy(update={"randomise": MOVED}).save(config)
+    code, _, err = run_cli(["generate", "--config", config, "--n", "4", "--out", path], capsys)
+    assert code == 0, err
+    ds = Dataset(path)
+    poses = ds.camera_poses()
+    assert poses.shape == (4, 4, 4) and len({p.tobytes() for p in poses}) == 4
+    nominal = np.asarray(ds.attrs["camera"]["world_from_camera"], np.float32)
+    assert np.abs(poses[:, :3, 3] - nominal[:3, 3]).max() <= 0.05 + 1e-6
+
+
+@pytest.mark.parametrize(
+    "yaml, message",
+    [
+        ("randomise:\n  camera_shift_m: [0.05, -0.05]\n",
+         "randomise: camera_shift_m: its min 0.05 is above its max -0.05"),
+        ("randomise:\n  camera_turn_deg: [3, 1]\n",
+         "randomise: camera_turn_deg: its min 3.0 is above its max 1.0"),
+    ],
+)  # fmt: skip
+def test_a_range_with_min_above_max_is_a_one_line_error(tmp_path, capsys, yaml, message):
+    config = tmp_path / "bad.yaml"
+    config.write_text(yaml)
+    code, _, err = run_cli(["generate", "--config", config, "--n", "2", "--out",
+                            tmp_path / "x.zarr"], capsys)  # fmt: skip
+    assert code != 0 and message in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert not (tmp_path / "x.zarr").exists()
+
+
+def test_blender_refuses_a_moving_camera():
+    from hangnet.errors import HangnetError
+    from hangnet.sim.engine import make_engine
+
+    cfg = hangnet.preset("tiny").model_copy(update={"randomise": MOVED}).with_engine("blender")
+    with pytest.raises(HangnetError, match="moves the camera in hangnet's own engine only"):
+        make_engine(cfg)
