@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+from cli_helper import run_cli
 from toy_dataset import write_toy_dataset
 
 from hangnet.data.dataset import Dataset
@@ -283,3 +284,34 @@ def test_the_physics_ceiling_row_and_brier_scores_match_a_hand_count(report, tmp
     assert "## Physics ceiling" in text and "4 times with 1.0 mm" in text
     hanged = ceiling["per_class"]["hanged"]
     assert f"| hanged | {hanged['precision']:.2f} | {hanged['recall']:.2f} |" in text
+
+
+def test_robustness_scores_every_model_on_every_condition(tmp_path, capsys):
+    """Rows: models; columns: each dataset's test split through each sensor. A cell
+    is the model's ROC-AUC and hanged F1 there (the clean one as `evaluate` gives
+    it), n/a where the model cannot read the samples; bad names fail first."""
+    from hangnet import api
+
+    toy = write_toy_dataset(tmp_path / "toy.zarr", n=96, hw=(48, 48))
+    other = write_toy_dataset(tmp_path / "wide.zarr", n=96, hw=(48, 64), seed=1)
+    model = api.train(toy, "classification", tmp_path / "m", epochs=1, progress=False)
+    state = api.train(toy, "state", tmp_path / "s", epochs=2, progress=False)
+    code, stdout, err = run_cli(["robustness", model, state, "--test", toy, "--test", other,
+                                 "--sensor", "ideal", "--sensor", "tof", "--out",
+                                 tmp_path / "r"], capsys)  # fmt: skip
+    assert code == 0, err
+    summary = json.loads((tmp_path / "r" / "robustness.json").read_text())
+    assert [c["sensor"] for c in summary["conditions"]] == ["ideal", "tof"] * 2
+    image, pins = summary["models"]
+    clean, noisy, wide, _ = summary["conditions"]
+    report = api.evaluate(toy, [model], tmp_path / "e")
+    expected = json.loads((report.parent / "metrics.json").read_text())["classifiers"]
+    (auc,) = [m["roc_auc"] for m in expected.values()]
+    assert clean["cells"][image]["roc_auc"] == pytest.approx(auc)
+    assert noisy["cells"][image]["roc_auc"] != clean["cells"][image]["roc_auc"]
+    assert noisy["cells"][pins] == clean["cells"][pins]  # the state model reads no image
+    assert wide["cells"][image] is None and wide["cells"][pins] is not None
+    table = (tmp_path / "r" / "robustness.md").read_text()
+    assert "towel, tof" in table and "n/a" in table
+    code, _, err = run_cli(["robustness", model, "--test", toy, "--sensor", "kinect-v9"], capsys)
+    assert code == 1 and "unknown sensor 'kinect-v9'" in err

@@ -45,6 +45,7 @@ __all__ = [
     "split",
     "train",
     "evaluate",
+    "robustness",
     "load_model",
     "plan_release",
     "Simulator",
@@ -315,6 +316,27 @@ def evaluate(
     from hangnet.eval.report import evaluate as run
 
     return run(dataset, [Path(m) for m in models], out, sensor) / "report.md"
+
+
+def robustness(
+    models: Sequence[str | Path],
+    datasets: Sequence[str | Path],
+    out: str | Path = "robustness",
+    *,
+    sensors: Sequence[str] = ("ideal",),
+) -> Path:
+    """Score classifiers (and state models) on every test condition: each
+    dataset's test split through each depth sensor model. Writes a table of
+    ROC-AUC and hanged F1, rows models and columns conditions, to
+    out/robustness.md (and robustness.json); returns its path.
+
+    >>> "kinect-v1" in robustness(["tiny-classify"], ["tiny.zarr"], "tiny-robust",
+    ...                           sensors=["ideal", "kinect-v1"]).read_text()
+    True
+    """
+    from hangnet.eval.robustness import robustness as run
+
+    return run([Path(m) for m in models], [Path(d) for d in datasets], list(sensors), out)
 
 
 def load_model(directory: str | Path):

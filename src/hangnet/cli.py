@@ -278,6 +278,23 @@ def evaluate(
     typer.echo(f"wrote {api.evaluate(dataset, models, out, sensor=sensor)}")
 
 
+@app.command()
+def robustness(
+    models: list[Path] = typer.Argument(..., help="Classifier or state model directories"),
+    test: list[Path] = typer.Option(
+        ..., "--test", help="A dataset whose test split is a condition"
+    ),
+    sensor: list[str] = typer.Option(
+        ["ideal"], "--sensor", help="Also through this depth sensor model (ideal, kinect-v1, tof)"
+    ),
+    out: Path = typer.Option(Path("robustness"), "--out", help="Report folder"),
+) -> None:
+    """ROC-AUC and hanged F1 of every model on every test split through every sensor."""
+    from hangnet import api
+
+    typer.echo(f"wrote {api.robustness(models, test, out, sensors=sensor)}")
+
+
 @app.command("plan")
 def plan_command(
     models: list[Path] = typer.Argument(..., help="A state model and/or an image classifier"),

@@ -1,0 +1,121 @@
+"""`hangnet robustness`: how far each model's P(floor) carries beyond its training images.
+
+A test condition is a dataset's test split seen through a depth sensor model:
+the same garments through `kinect-v1` or `tof` (data/sensors.py), a camera off
+its pose (a dataset generated with `randomise`), another garment (a dataset of
+T-shirts). Every classifier is scored on every condition, into one table:
+rows are models, columns conditions, cells ROC-AUC and hanged F1.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from hangnet.data.dataset import Dataset
+from hangnet.data.sensors import sensor as sensor_model
+from hangnet.errors import HangnetError
+from hangnet.eval.metrics import classification_metrics
+from hangnet.eval.report import model_name, predict_split, resolve_models
+from hangnet.training.data import load_splits, require_nonempty
+
+
+def robustness(
+    model_dirs: list[Path], datasets: list[Path], sensors: list[str], out: str | Path
+) -> Path:
+    """Score every classifier on every (dataset, sensor) test condition; writes
+    out/robustness.md and out/robustness.json, returns the markdown's path."""
+    for name in sensors:
+        sensor_model(name)  # an unknown name fails before any work
+    models = [
+        (p, m)
+        for p, m in resolve_models(model_dirs)
+        if m.task in ("classification", "multi", "state")
+    ]
+    if not models:
+        raise HangnetError("none of these models predicts P(floor): give classifiers")
+    conditions = []
+    for dataset in datasets:
+        for name in sensors:
+            conditions.append(score_condition(Path(dataset), name, models))
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = {"models": [model_name(p, m) for p, m in models], "conditions": conditions}
+    (out / "robustness.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (out / "robustness.md").write_text(markdown(summary))
+    return out / "robustness.md"
+
+
+def score_condition(dataset: Path, sensor: str, models) -> dict:
+    """One column: the test split's size and hang rate, and each model's cell (None
+    where the model cannot read these samples: another image size or garment)."""
+    data = load_splits(dataset, ("test",), sensor)
+    test = require_nonempty(data, "test")
+    ds = Dataset(dataset)
+    cells = {}
+    for path, model in models:
+        cell = None
+        if readable(model, data.input_hw, ds):
+            m = classification_metrics(test.floor, predict_split(model, test)["p_floor"])
+            cell = {"roc_auc": m["roc_auc"], "hanged_f1": m["per_class"]["hanged"]["f1"]}
+        cells[model_name(path, model)] = cell
+    return {
+        "dataset": str(dataset),
+        "label": condition_label(ds, sensor),
+        "sensor": sensor,
+        "n": int(len(test.floor)),
+        "hang_rate": float(1.0 - np.mean(test.floor)),
+        "cells": cells,
+    }
+
+
+def readable(model, input_hw, ds: Dataset) -> bool:
+    """Whether the model reads this dataset's samples: its image size, or (a state
+    model) its garment's vertex count."""
+    if model.task == "state":
+        return model.n_vertices == ds["verts_release"].shape[1]
+    return tuple(model.input_hw) == tuple(input_hw)
+
+
+def condition_label(ds: Dataset, sensor: str) -> str:
+    """A column's name: the garment, whether the camera moves, the sensor."""
+    cfg = ds.config
+    parts = [cfg.garment.kind]
+    if cfg.randomise.moves_camera:
+        shift, turn = cfg.randomise.camera_shift_m, cfg.randomise.camera_turn_deg
+        parts.append(f"camera ±{max(map(abs, shift)) * 100:g} cm ±{max(map(abs, turn)):g}°")
+    parts.append(sensor)
+    return ", ".join(parts)
+
+
+def markdown(summary: dict) -> str:
+    conditions = summary["conditions"]
+    header = "| model | " + " | ".join(c["label"] for c in conditions) + " |"
+    lines = [
+        "# Robustness: ROC-AUC / hanged F1 per test condition",
+        "",
+        "Each column is a dataset's test split through a depth sensor model; "
+        "n/a: the model cannot read those samples.",
+        "",
+        header,
+        "|" + " --- |" * (len(conditions) + 1),
+        "| test samples (hang rate) | "
+        + " | ".join(f"{c['n']:,} ({c['hang_rate']:.1%})" for c in conditions)
+        + " |",
+    ]
+    for name in summary["models"]:
+        cells = [c["cells"][name] for c in conditions]
+        lines.append(f"| {name} | " + " | ".join(cell_text(cell) for cell in cells) + " |")
+    lines += ["", "Datasets:", ""]
+    for path in dict.fromkeys(c["dataset"] for c in conditions):
+        lines.append(f"- `{path}`")
+    return "\n".join(lines) + "\n"
+
+
+def cell_text(cell: dict | None) -> str:
+    if cell is None:
+        return "n/a"
+    auc = "-" if cell["roc_auc"] is None else f"{cell['roc_auc']:.3f}"
+    return f"{auc} / {cell['hanged_f1']:.2f}"
