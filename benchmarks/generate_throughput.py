@@ -10,7 +10,8 @@ and writing to Zarr. Rest shapes are computed first and reported separately:
 they are cached on disk per garment and material, so a dataset pays once.
 The `paper` preset (the default) has none: its flat start simulates every
 garment from flat to the release, and its goal is 25 trials/s on 2 cores
-(paper-text: 50).
+(paper-text: 50; paper-camera, which renders each trial from its own camera
+pose, 25 as paper).
 
 In the same run it times Blender's cloth (`--blender-trials`, needs
 `make install-blender`) on the same trials, one process, and the "x Blender"
@@ -33,7 +34,9 @@ from hangnet.sim.sampling import sample_seeds
 from hangnet.sim.trial import Simulator
 
 BLENDER_PER_CORE = 1 / 1.43  # trials/s, the issue's figure (Blender 5.0.1, quality 5)
-GOALS = {"paper": 25 / 2, "paper-text": 50 / 2}  # trials/s per core on this 2-core machine
+# trials/s per core on this 2-core machine; paper-camera (the camera moved in
+# every trial) keeps the paper preset's goal with randomisation on (issue 19).
+GOALS = {"paper": 25 / 2, "paper-text": 50 / 2, "paper-camera": 25 / 2}
 
 
 def bench(base: Config, batch: int, trials: int, device: str, compile: bool, rest, backend) -> dict:
