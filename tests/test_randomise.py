@@ -91,6 +91,7 @@ def test_the_dataset_stores_each_trials_camera_pose(tmp_path, capsys):
     assert poses.shape == (4, 4, 4) and len({p.tobytes() for p in poses}) == 4
     nominal = np.asarray(ds.attrs["camera"]["world_from_camera"], np.float32)
     assert np.abs(poses[:, :3, 3] - nominal[:3, 3]).max() <= 0.05 + 1e-6
+    assert "moved per trial: shift [-0.05, 0.05] m, turn [-3.0, 3.0] deg" in ds.info()
 
 
 @pytest.mark.parametrize(

@@ -74,6 +74,15 @@ def config_difference(a: dict, b: dict, prefix: str = "") -> str | None:
     return None
 
 
+def describe_camera_moves(randomise: dict) -> str:
+    """The config's camera randomisation in words ('' where the camera stays put)."""
+    shift = tuple(randomise.get("camera_shift_m", (0.0, 0.0)))
+    turn = tuple(randomise.get("camera_turn_deg", (0.0, 0.0)))
+    if shift == (0.0, 0.0) and turn == (0.0, 0.0):
+        return ""
+    return f"; moved per trial: shift {list(shift)} m, turn {list(turn)} deg per axis"
+
+
 class DatasetWriter:
     """Creates a dataset, or reopens one written with the same config to finish it."""
 
@@ -313,7 +322,8 @@ class Dataset:
             f"(floor threshold {self.attrs['floor_threshold_m']} m)",
             f"garment   {self._describe_garment(g)}",
             f"pins      {pin_distribution(c['sampling'])}",
-            f"camera    {cam['width']}x{cam['height']} px, range {cam['max_range_m']} m",
+            f"camera    {cam['width']}x{cam['height']} px, range {cam['max_range_m']} m"
+            + describe_camera_moves(c.get("randomise", {})),
             f"frames    {self.attrs['n_frames']} at {fps:.0f} fps; seed {c['seed']}",
         ]
         if "split" in self:
