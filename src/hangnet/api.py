@@ -324,19 +324,22 @@ def robustness(
     out: str | Path = "robustness",
     *,
     sensors: Sequence[str] = ("ideal",),
+    progress: bool = True,
 ) -> Path:
     """Score classifiers (and state models) on every test condition: each
     dataset's test split through each depth sensor model. Writes a table of
     ROC-AUC and hanged F1, rows models and columns conditions, to
-    out/robustness.md (and robustness.json); returns its path.
+    out/robustness.md (and robustness.json), with a progress bar unless
+    `progress` is False; returns its path.
 
     >>> "kinect-v1" in robustness(["tiny-classify"], ["tiny.zarr"], "tiny-robust",
-    ...                           sensors=["ideal", "kinect-v1"]).read_text()
+    ...                           sensors=["ideal", "kinect-v1"], progress=False).read_text()
     True
     """
     from hangnet.eval.robustness import robustness as run
 
-    return run([Path(m) for m in models], [Path(d) for d in datasets], list(sensors), out)
+    return run([Path(m) for m in models], [Path(d) for d in datasets], list(sensors), out,
+               progress)  # fmt: skip
 
 
 def load_model(directory: str | Path):

@@ -13,6 +13,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from hangnet.data.dataset import Dataset
 from hangnet.data.sensors import sensor as sensor_model
@@ -23,10 +24,15 @@ from hangnet.training.data import load_splits, require_nonempty
 
 
 def robustness(
-    model_dirs: list[Path], datasets: list[Path], sensors: list[str], out: str | Path
+    model_dirs: list[Path],
+    datasets: list[Path],
+    sensors: list[str],
+    out: str | Path,
+    progress: bool = True,
 ) -> Path:
     """Score every classifier on every (dataset, sensor) test condition; writes
-    out/robustness.md and out/robustness.json, returns the markdown's path."""
+    out/robustness.md and out/robustness.json, returns the markdown's path.
+    `progress` shows a bar over the (condition, model) pairs."""
     for name in sensors:
         sensor_model(name)  # an unknown name fails before any work
     models = [
@@ -36,10 +42,11 @@ def robustness(
     ]
     if not models:
         raise HangnetError("none of these models predicts P(floor): give classifiers")
-    conditions = []
-    for dataset in datasets:
-        for name in sensors:
-            conditions.append(score_condition(Path(dataset), name, models))
+    pairs = [(Path(dataset), name) for dataset in datasets for name in sensors]
+    bar = tqdm(total=len(pairs) * len(models), desc="robustness", unit="model",
+               disable=not progress)  # fmt: skip
+    conditions = [score_condition(dataset, name, models, bar) for dataset, name in pairs]
+    bar.close()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     summary = {"models": [model_name(p, m) for p, m in models], "conditions": conditions}
@@ -48,14 +55,16 @@ def robustness(
     return out / "robustness.md"
 
 
-def score_condition(dataset: Path, sensor: str, models) -> dict:
+def score_condition(dataset: Path, sensor: str, models, bar) -> dict:
     """One column: the test split's size and hang rate, and each model's cell (None
     where the model cannot read these samples: another image size or garment)."""
     data = load_splits(dataset, ("test",), sensor)
     test = require_nonempty(data, "test")
     ds = Dataset(dataset)
     cells = {}
+    bar.set_postfix_str(f"{dataset.name} through {sensor}")
     for path, model in models:
+        bar.update()
         cell = None
         if readable(model, data.input_hw, ds):
             m = classification_metrics(test.floor, predict_split(model, test)["p_floor"])
