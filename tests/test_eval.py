@@ -312,6 +312,6 @@ def test_robustness_scores_every_model_on_every_condition(tmp_path, capsys):
     assert noisy["cells"][pins] == clean["cells"][pins]  # the state model reads no image
     assert wide["cells"][image] is None and wide["cells"][pins] is not None
     table = (tmp_path / "r" / "robustness.md").read_text()
-    assert "towel, tof" in table and "n/a" in table
+    assert "toy: towel, tof" in table and "n/a" in table
     code, _, err = run_cli(["robustness", model, "--test", toy, "--sensor", "kinect-v9"], capsys)
     assert code == 1 and "unknown sensor 'kinect-v9'" in err

@@ -89,9 +89,9 @@ def readable(model, input_hw, ds: Dataset) -> bool:
 
 
 def condition_label(ds: Dataset, sensor: str) -> str:
-    """A column's name: the garment, whether the camera moves, the sensor."""
+    """A column's name: the dataset, its garment, whether its camera moves, the sensor."""
     cfg = ds.config
-    parts = [cfg.garment.kind]
+    parts = [f"{ds.path.name.removesuffix('.zarr')}: {cfg.garment.kind}"]
     if cfg.randomise.moves_camera:
         shift, turn = cfg.randomise.camera_shift_m, cfg.randomise.camera_turn_deg
         parts.append(f"camera ±{max(map(abs, shift)) * 100:g} cm ±{max(map(abs, turn)):g}°")
