@@ -64,12 +64,12 @@ def score_condition(dataset: Path, sensor: str, models, bar) -> dict:
     cells = {}
     bar.set_postfix_str(f"{dataset.name} through {sensor}")
     for path, model in models:
-        bar.update()
         cell = None
         if readable(model, data.input_hw, ds):
             m = classification_metrics(test.floor, predict_split(model, test)["p_floor"])
             cell = {"roc_auc": m["roc_auc"], "hanged_f1": m["per_class"]["hanged"]["f1"]}
         cells[model_name(path, model)] = cell
+        bar.update()
     return {
         "dataset": str(dataset),
         "label": condition_label(ds, sensor),
