@@ -2,7 +2,7 @@
 
 The nominal camera casts its rays once per dataset, with torch (`World.ray_cast`).
 A dataset with camera pose randomisation needs the scene's depth from every
-trial's own pose, and torch's version spends most of its 0.3 s per image in
+trial's own pose, and torch's version spends most of its 0.2 s per image in
 temporaries. This kernel runs the same tests (planes, capsules as a cylinder
 and two spheres, boxes as slabs) in float64, and skips a primitive for every
 ray that misses its bounding sphere. It has a file, and a Numba cache entry,
