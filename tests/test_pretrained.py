@@ -36,6 +36,28 @@ def test_a_shipped_model_matches_its_preset(name, kind):
     assert trained == config_without_seed(preset(name).to_dict())
 
 
+def test_the_kinect_model_is_the_paper_presets_and_reads_the_examples_through_the_sensor():
+    """Through the kinect-v1 sensor model the clean-trained classifier calls every
+    example floor; the model fine-tuned through that sensor gets each right."""
+    from hangnet.data.sensors import apply_sensor, garment_margin, sensor
+
+    meta = json.loads((PRETRAINED / "paper-kinect-classify" / "model.json").read_text())
+    trained = config_without_seed(config_from_dict(meta["dataset"]["config"]).to_dict())
+    assert trained == config_without_seed(preset("paper").to_dict())
+    params = meta["architecture_params"]
+    assert (params["garment_mm"], params["scene_window"]) == garment_margin(
+        sensor("kinect-v1"), params["camera"]
+    )
+    examples = sorted(EXAMPLES["paper"].glob("*.png"))
+    images = np.stack([read_depth_file(path) for path in examples])
+    noisy = apply_sensor(sensor("kinect-v1"), images, np.arange(len(images)), params["camera"])
+    floor = np.array([path.name.startswith("floor") for path in examples])
+    clean_model = hangnet.load_model(PRETRAINED / "paper-classify")
+    kinect_model = hangnet.load_model(PRETRAINED / "paper-kinect-classify")
+    assert (clean_model.predict_mm(noisy)["p_floor"] > 0.5).all()
+    np.testing.assert_array_equal(kinect_model.predict_mm(noisy)["p_floor"] > 0.5, floor)
+
+
 @pytest.mark.parametrize("name", PRESETS)
 def test_the_classifier_predicts_the_example_images_from_the_command_line(name):
     """Each example is named after its simulated outcome; the model gets them right."""
