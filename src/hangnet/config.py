@@ -631,7 +631,7 @@ def sewn(kind: str) -> Config:
 def camera_randomised() -> Config:
     """The `paper` setup seen by a camera off its calibrated pose: each trial's
     camera shifted by up to 5 cm along each axis and turned by up to 3 degrees
-    about each of its axes (issue 19's example ranges)."""
+    about each of its axes."""
     return published().model_copy(
         update={
             "randomise": RandomiseConfig(camera_shift_m=(-0.05, 0.05), camera_turn_deg=(-3.0, 3.0))
