@@ -74,6 +74,12 @@ def config_difference(a: dict, b: dict, prefix: str = "") -> str | None:
     return None
 
 
+def calibrated_poses(attrs, n: int) -> np.ndarray:
+    """The dataset's `camera` attribute's pose, once for each of n samples [n, 4, 4]."""
+    pose = np.asarray(attrs["camera"]["world_from_camera"], np.float32)
+    return np.broadcast_to(pose, (n, 4, 4)).copy()
+
+
 def describe_camera_moves(randomise: dict) -> str:
     """The config's camera randomisation in words ('' where the camera stays put)."""
     shift = tuple(randomise.get("camera_shift_m", (0.0, 0.0)))
@@ -135,8 +141,7 @@ class DatasetWriter:
         if "camera_pose" in self.group:  # datasets written before the column lack it
             pose = batch.camera_pose
             if pose is None:  # the config's camera took every image
-                nominal = np.asarray(self.group.attrs["camera"]["world_from_camera"], np.float32)
-                pose = np.broadcast_to(nominal, (stop - start, 4, 4))
+                pose = calibrated_poses(self.group.attrs, stop - start)
             self.group["camera_pose"][start:stop] = pose
         if "garment" in self.group:  # datasets written before the column lack it
             code = GARMENTS.index(self.cfg.garment.kind)
@@ -270,8 +275,7 @@ class Dataset:
         column, or the dataset's camera for a dataset written before it."""
         if "camera_pose" in self:
             return self["camera_pose"]
-        nominal = np.asarray(self.attrs["camera"]["world_from_camera"], np.float32)
-        return np.broadcast_to(nominal, (len(self), 4, 4)).copy()
+        return calibrated_poses(self.attrs, len(self))
 
     def garments(self) -> np.ndarray:
         """Each sample's garment kind [N] (str): the `garment` column, or the config's

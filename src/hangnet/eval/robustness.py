@@ -84,7 +84,7 @@ def readable(model, input_hw, ds: Dataset) -> bool:
     """Whether the model reads this dataset's samples: its image size, or (a state
     model) its garment's vertex count."""
     if model.task == "state":
-        return model.n_vertices == ds["verts_release"].shape[1]
+        return model.n_vertices == ds.group["verts_release"].shape[1]  # the shape, not the data
     return tuple(model.input_hw) == tuple(input_hw)
 
 
