@@ -334,3 +334,34 @@ def test_a_block_searches_again_once_a_vertex_may_have_outrun_the_search():
     assert K._outran(block)
     K.find_contacts(block, fs.edges, fs.scene, F32(8) * fs.dt)
     assert not K._outran(block)
+
+
+COLD_RUN = """
+import sys, numpy as np, hangnet
+from hangnet.sim.sampling import sample_seeds
+from hangnet.sim.trial import Simulator
+batch = Simulator(hangnet.preset("paper")).run(sample_seeds(0, np.arange(32)))
+np.savez(sys.argv[1], com=batch.com, depth=batch.depth_mm, released=batch.released.numpy())
+"""
+
+
+def test_a_cold_compile_reproduces_the_cached_kernels(tmp_path):
+    """A new install's first run compiles the kernels afresh; every later run loads
+    them from Numba's cache. Both must simulate the same trials bit for bit, or a
+    dataset made right after `pip install` could not be made again."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}  # empty: a cold compile
+    runs = []
+    for name in ("cold", "cached"):
+        out = tmp_path / f"{name}.npz"
+        proc = subprocess.run([sys.executable, "-c", COLD_RUN, str(out)], env=env,
+                              capture_output=True, text=True)  # fmt: skip
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        runs.append(np.load(out))
+    assert any((tmp_path / "numba").rglob("*.nbi")), "the first run should have filled the cache"
+    cold, cached = runs
+    for name in ("com", "depth", "released"):
+        assert np.array_equal(cold[name], cached[name]), name

@@ -185,6 +185,8 @@ def test_a_mesh_garment_runs_whole_trials(tmp_path):
     verts, tris = triangulated_grid(7, 0.3)
     path = write_obj(tmp_path / "small.obj", verts, tris)
     cfg = tiny_config(garment=GarmentConfig(kind="mesh", mesh_path=str(path), mass_kg=0.05))
+    # These garments take 2.0-3.3 s to get static, past the tiny preset's 3 s cap.
+    cfg = cfg.model_copy(update={"protocol": cfg.protocol.model_copy(update={"settle_max_s": 5.0})})
     batch = Simulator(cfg).run(sample_seeds(5, np.arange(8)))
     assert (batch.status == 1).all()
     assert batch.depth_mm.shape[0] == 8 and (batch.depth_mm > 0).any()

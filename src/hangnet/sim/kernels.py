@@ -87,11 +87,16 @@ MARGIN, SLACK = F32(1.5), F32(1e-4)
 # a substep; torch tests planes densely, so a miss here would differ from it.
 # (Garments lying crumpled on the floor miss contacts at the bare margin.)
 GROUND_SLACK = F32(0.01)
-# Reassociation and contraction let the lane loops vectorise; no "nnan" or
-# "ninf", so a diverged trial's NaN still reaches the caller's check.
-FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
-
-jit = numba.njit(fastmath=FAST, error_model="numpy", cache=True, nogil=True)
+# No fastmath, on purpose: with it, a kernel's rounding depends on where LLVM
+# compiled it. Numba links each callee's optimised IR into its callers and
+# optimises again; a callee compiled afresh and one loaded from the cache
+# reach a caller in different forms, so a reassociated sum or a fused
+# multiply-add came out differently, and a first (cold) run of a new install
+# disagreed with every later (cached) one in every trial. Strict IEEE
+# arithmetic rounds the same in any context (tests run a cold compile). The
+# lane loops still vectorise; a paper trial costs 10-15 % more
+# (docs/performance.md), a price for datasets that can be made again.
+jit = numba.njit(error_model="numpy", cache=True, nogil=True)
 
 
 # --- explicit SIMD: a row's lanes as one LLVM vector ------------------------------------
@@ -100,7 +105,6 @@ jit = numba.njit(fastmath=FAST, error_model="numpy", cache=True, nogil=True)
 # stale kernels in the cache.
 
 W_ROW = 3  # the inverse mass's place in a loaded row: [x, y, z, w]
-_FLAGS = tuple(sorted(FAST))  # `jit`'s fastmath flags, on every vector instruction
 
 
 class _Vec:
@@ -115,7 +119,7 @@ class _Vec:
 
     def _op(self, name, other):
         emit = getattr(self.builder, name)
-        return _Vec(self.builder, emit(self.value, other.value, flags=_FLAGS))
+        return _Vec(self.builder, emit(self.value, other.value))
 
     def __add__(self, other):
         return self._op("fadd", other)
@@ -154,7 +158,7 @@ class _Lanes:
 
     def sqrt(self, v: _Vec) -> _Vec:
         fn = self._intrinsic("llvm.sqrt", 1)
-        return _Vec(self.builder, self.builder.call(fn, [v.value], fastmath=_FLAGS))
+        return _Vec(self.builder, self.builder.call(fn, [v.value]))
 
     def max(self, a: _Vec, b) -> _Vec:
         """Numba's max(a, b), lane by lane: b if b > a else a (so a NaN in a stays)."""
