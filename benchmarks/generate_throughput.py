@@ -34,9 +34,9 @@ from hangnet.sim.sampling import sample_seeds
 from hangnet.sim.trial import Simulator
 
 BLENDER_PER_CORE = 1 / 1.43  # trials/s, the figure (Blender 5.0.1, quality 5)
-# trials/s per core on this 2-core machine; paper-camera (the camera moved in
-# every trial) keeps the paper preset's goal with randomisation on.
-GOALS = {"paper": 25 / 2, "paper-text": 50 / 2, "paper-camera": 25 / 2}
+# trials/s per core on this 2-core machine; paper-camera and paper-random (the
+# camera, and the material too, drawn per trial) keep the paper preset's goal.
+GOALS = {"paper": 25 / 2, "paper-text": 50 / 2, "paper-camera": 25 / 2, "paper-random": 25 / 2}
 
 
 def bench(base: Config, batch: int, trials: int, device: str, compile: bool, rest, backend) -> dict:

@@ -91,7 +91,9 @@ def nondefault_config() -> Config:
                                 pinned_damping_per_s=2.0, lower_speed_m_s=0.25,
                                 start="flat", release="timed", hold_s=4.0),
         generation=GenerationConfig(batch_size=96, chunk_size=32),
-        randomise=RandomiseConfig(camera_shift_m=(-0.02, 0.03), camera_turn_deg=(-1.0, 2.0)),
+        randomise=RandomiseConfig(camera_shift_m=(-0.02, 0.03), camera_turn_deg=(-1.0, 2.0),
+                                  stretch_compliance_scale=(0.5, 2.0),
+                                  bend_compliance_scale=(0.25, 1.5)),
         seed=12345,
     )  # fmt: skip
 
@@ -193,6 +195,8 @@ chunk_size = 32
 [randomise]
 camera_shift_m = [-0.02, 0.03]
 camera_turn_deg = [-1.0, 2.0]
+stretch_compliance_scale = [0.5, 2.0]
+bend_compliance_scale = [0.25, 1.5]
 """
 
 

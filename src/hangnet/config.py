@@ -412,10 +412,15 @@ class RandomiseConfig(_Strict):
     # The camera turned about its own axes, degrees: each of pitch (about x,
     # right), yaw (about y, down) and roll (about z, forward).
     camera_turn_deg: tuple[float, float] = (0.0, 0.0)
+    # Factors on the material's compliances (its softness): one on stretch and
+    # shear, one on bending. (1, 1) is off. Flat starts on the CPU only.
+    stretch_compliance_scale: tuple[PositiveFloat, PositiveFloat] = (1.0, 1.0)
+    bend_compliance_scale: tuple[PositiveFloat, PositiveFloat] = (1.0, 1.0)
 
     @model_validator(mode="after")
     def _ordered(self) -> RandomiseConfig:
-        for name in ("camera_shift_m", "camera_turn_deg"):
+        ranges = ("camera_shift_m", "camera_turn_deg")
+        for name in (*ranges, "stretch_compliance_scale", "bend_compliance_scale"):
             lo, hi = getattr(self, name)
             if not lo <= hi:
                 raise ValueError(f"{name}: its min {lo} is above its max {hi}")
@@ -424,6 +429,10 @@ class RandomiseConfig(_Strict):
     @property
     def moves_camera(self) -> bool:
         return self.camera_shift_m != (0.0, 0.0) or self.camera_turn_deg != (0.0, 0.0)
+
+    @property
+    def varies_material(self) -> bool:
+        return (self.stretch_compliance_scale, self.bend_compliance_scale) != ((1.0, 1.0),) * 2
 
 
 class Config(_Strict):
@@ -473,6 +482,17 @@ class Config(_Strict):
                     f"sampling puts pins under a plane (mean {height:.3f} m above it, "
                     f"5 sigma = {5 * spread:.3f} m): raise pin_mean or lower pin_std"
                 )
+        return self
+
+    @model_validator(mode="after")
+    def _material_varies_from_flat(self) -> Config:
+        # A lowered start hangs each garment in its rest shape, computed once
+        # per pin vertex for the config's material: one material only.
+        if self.randomise.varies_material and self.protocol.start != "flat":
+            raise ValueError(
+                "randomise's compliance scales need protocol.start: flat "
+                "(a lowered start reuses rest shapes of the config's one material)"
+            )
         return self
 
     def with_seed(self, seed: int) -> Config:
@@ -639,6 +659,14 @@ def camera_randomised() -> Config:
     )
 
 
+def randomised() -> Config:
+    """`paper-camera` with each trial's material too: its stretch, shear and bending
+    compliances each times a factor from 0.5 to 2."""
+    cfg = camera_randomised()
+    scales = {"stretch_compliance_scale": (0.5, 2.0), "bend_compliance_scale": (0.5, 2.0)}
+    return cfg.model_copy(update={"randomise": cfg.randomise.model_copy(update=scales)})
+
+
 # "paper", the default, is what the paper's numbers came from; "paper-text" is
 # the paper's text read with guesses where it is silent (Config()'s defaults).
 PRESETS: dict[str, Config] = {
@@ -648,14 +676,16 @@ PRESETS: dict[str, Config] = {
     "tshirt": sewn("tshirt"),
     "shorts": sewn("shorts"),
     "paper-camera": camera_randomised(),
+    "paper-random": randomised(),
 }
 
 
 def preset(name: str) -> Config:
     """A named config: "paper" (the default everywhere: the setup of the paper's
     published code), "paper-text" (the paper's text, `Config()`), "tiny" (a
-    quick try), "tshirt" and "shorts" (the paper's setup with a sewn garment), or
-    "paper-camera" (the paper's setup, its camera moved a little in every trial).
+    quick try), "tshirt" and "shorts" (the paper's setup with a sewn garment),
+    "paper-camera" (the paper's setup, its camera moved a little in every trial)
+    or "paper-random" (its camera and material drawn in every trial).
 
     >>> preset("paper").garment.resolution, preset("paper").protocol.start
     ((12, 12), 'flat')

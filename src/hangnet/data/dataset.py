@@ -58,6 +58,7 @@ def array_specs(n: int, height: int, width: int, n_vertices: int, n_frames: int)
         "verts_final": ("float16", (n, n_vertices, 3)),
         "garment": ("uint8", (n,)),
         "camera_pose": ("float32", (n, 4, 4)),
+        "compliance_scale": ("float32", (n, 2)),
     }
 
 
@@ -87,6 +88,16 @@ def describe_camera_moves(randomise: dict) -> str:
     if shift == (0.0, 0.0) and turn == (0.0, 0.0):
         return ""
     return f"; moved per trial: shift {list(shift)} m, turn {list(turn)} deg per axis"
+
+
+def describe_material_scales(randomise: dict) -> str:
+    """The config's material randomisation in words ('' where every trial has the
+    config's material)."""
+    stretch = tuple(randomise.get("stretch_compliance_scale", (1.0, 1.0)))
+    bend = tuple(randomise.get("bend_compliance_scale", (1.0, 1.0)))
+    if stretch == (1.0, 1.0) and bend == (1.0, 1.0):
+        return ""
+    return f"; compliances per trial x stretch {list(stretch)}, x bend {list(bend)}"
 
 
 class DatasetWriter:
@@ -136,13 +147,18 @@ class DatasetWriter:
         """
         stop = start + len(batch.status)
         for f in fields(batch):
-            if f.name not in ("status", "camera_pose"):
+            if f.name not in ("status", "camera_pose", "compliance_scale"):
                 self.group[f.name][start:stop] = getattr(batch, f.name)
         if "camera_pose" in self.group:  # datasets written before the column lack it
             pose = batch.camera_pose
             if pose is None:  # the config's camera took every image
                 pose = calibrated_poses(self.group.attrs, stop - start)
             self.group["camera_pose"][start:stop] = pose
+        if "compliance_scale" in self.group:  # datasets written before the column lack it
+            scale = batch.compliance_scale
+            if scale is None:  # the config's material, every trial
+                scale = np.ones((stop - start, 2), np.float32)
+            self.group["compliance_scale"][start:stop] = scale
         if "garment" in self.group:  # datasets written before the column lack it
             code = GARMENTS.index(self.cfg.garment.kind)
             self.group["garment"][start:stop] = np.full(stop - start, code, np.uint8)
@@ -277,6 +293,14 @@ class Dataset:
             return self["camera_pose"]
         return calibrated_poses(self.attrs, len(self))
 
+    def compliance_scales(self) -> np.ndarray:
+        """Each sample's factors [N, 2] on its material's stretch (and shear) and bend
+        compliances: the `compliance_scale` column, or ones for a dataset written
+        before it."""
+        if "compliance_scale" in self:
+            return self["compliance_scale"]
+        return np.ones((len(self), 2), np.float32)
+
     def garments(self) -> np.ndarray:
         """Each sample's garment kind [N] (str): the `garment` column, or the config's
         garment for a dataset written before the column."""
@@ -324,7 +348,8 @@ class Dataset:
             f"samples   {s['n']}  written {s['written']}  ok {s['ok']}  failed {s['failed']}",
             f"hang rate {s['hang_rate']:.1%} of ok samples "
             f"(floor threshold {self.attrs['floor_threshold_m']} m)",
-            f"garment   {self._describe_garment(g)}",
+            f"garment   {self._describe_garment(g)}"
+            + describe_material_scales(c.get("randomise", {})),
             f"pins      {pin_distribution(c['sampling'])}",
             f"camera    {cam['width']}x{cam['height']} px, range {cam['max_range_m']} m"
             + describe_camera_moves(c.get("randomise", {})),

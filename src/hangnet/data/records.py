@@ -32,6 +32,9 @@ class TrialBatch:
     # float32 [B, 4, 4]: the camera that took each image (world from camera);
     # None: the config's camera for every trial (an engine that cannot move it).
     camera_pose: np.ndarray | None = None
+    # float32 [B, 2]: each trial's factors on the stretch (and shear) and bend
+    # compliances (`randomise`); None: ones, the config's material.
+    compliance_scale: np.ndarray | None = None
 
     def head(self, n: int) -> TrialBatch:
         """The first n trials, stored fields only (extras such as `frames` are not kept)."""

@@ -99,6 +99,11 @@ def make_engine(
                 "randomise.camera_* moves the camera in hangnet's own engine only: "
                 "use --engine hangnet, or set both ranges to [0, 0]"
             )
+        if cfg.randomise.varies_material:
+            raise HangnetError(
+                "randomise's compliance scales vary the material in hangnet's own engine "
+                "only: use --engine hangnet, or set both to [1, 1]"
+            )
         return BlenderSimulator(cfg, workers=workers)
     raise HangnetError(f"unknown engine {name!r}: use {' or '.join(ENGINES)}")
 

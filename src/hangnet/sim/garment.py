@@ -19,6 +19,8 @@ from hangnet.config import GarmentConfig, MaterialConfig
 from hangnet.errors import HangnetError
 from hangnet.sim.sewing import garment_outline, sew
 
+CONSTRAINT_KINDS = ("stretch", "shear", "bend")
+
 
 @dataclass(frozen=True)
 class ConstraintColor:
@@ -26,6 +28,7 @@ class ConstraintColor:
     j: torch.Tensor  # [K] long, second vertex
     rest: torch.Tensor  # [K] rest length, m
     compliance: torch.Tensor  # [K] XPBD alpha, m/N
+    kind: torch.Tensor  # [K] long: the index in CONSTRAINT_KINDS (stretch, shear or bend)
 
 
 @dataclass(frozen=True)
@@ -55,7 +58,7 @@ class Garment:
             return t.to(device)
 
         colors = tuple(
-            ConstraintColor(move(c.i), move(c.j), move(c.rest), move(c.compliance))
+            ConstraintColor(move(c.i), move(c.j), move(c.rest), move(c.compliance), move(c.kind))
             for c in self.colors
         )
         return replace(
@@ -101,6 +104,7 @@ def build_garment(cfg: GarmentConfig, material: MaterialConfig) -> Garment:
     }
     ij = np.concatenate([p for p in pairs.values()])
     alpha = np.concatenate([np.full(len(p), compliance[k]) for k, p in pairs.items()])
+    kind = np.concatenate([np.full(len(p), CONSTRAINT_KINDS.index(k)) for k, p in pairs.items()])
     rest = np.linalg.norm(verts[ij[:, 0]] - verts[ij[:, 1]], axis=1)
     if cfg.kind == "towel":
         mass = _grid_mass(*cfg.resolution, cfg.mass_kg)
@@ -111,11 +115,27 @@ def build_garment(cfg: GarmentConfig, material: MaterialConfig) -> Garment:
         triangles=torch.tensor(tris, dtype=torch.long),
         edges=torch.tensor(edges, dtype=torch.long),
         mass=torch.tensor(mass, dtype=torch.float32),
-        colors=_color(ij, rest, alpha),
+        colors=_color(ij, rest, alpha, kind),
         geodesic=torch.tensor(_geodesic(verts, _unique_edges(tris)), dtype=torch.float32),
         name=name,
         symmetries=symmetries,
     )
+
+
+def garment_compliances(garment: Garment, material: MaterialConfig, scales) -> torch.Tensor:
+    """Each trial's compliance per constraint [C, B] (float32, m/N, the constraints
+    colour by colour): the material's, the stretch and shear ones times
+    scales[:, 0], the bending ones times scales[:, 1] (scales [B, 2]).
+
+    The products are those of a garment built with that trial's material, so
+    its constraints' compliances are the same float32 values."""
+    base = np.array(
+        [material.stretch_compliance, material.shear_compliance, material.bend_compliance]
+    )
+    kind = torch.cat([c.kind for c in garment.colors]).cpu().numpy()
+    scales = np.asarray(scales, np.float64)
+    factor = np.where(kind[:, None] == CONSTRAINT_KINDS.index("bend"), scales[:, 1], scales[:, 0])
+    return torch.tensor(base[kind][:, None] * factor, dtype=torch.float32)
 
 
 def _grid_mass(nx: int, ny: int, total: float) -> np.ndarray:
@@ -252,7 +272,7 @@ def _geodesic(verts: np.ndarray, edges: np.ndarray) -> np.ndarray:
     return dist
 
 
-def _color(ij: np.ndarray, rest: np.ndarray, alpha: np.ndarray) -> tuple[ConstraintColor, ...]:
+def _color(ij: np.ndarray, rest: np.ndarray, alpha: np.ndarray, kind: np.ndarray):
     """Greedy colouring: each constraint takes the first colour free at both ends."""
     n_vertices = int(ij.max()) + 1
     used: list[set[int]] = [set() for _ in range(n_vertices)]
@@ -272,6 +292,7 @@ def _color(ij: np.ndarray, rest: np.ndarray, alpha: np.ndarray) -> tuple[Constra
                 j=torch.tensor(ij[m, 1]),
                 rest=torch.tensor(rest[m], dtype=torch.float32),
                 compliance=torch.tensor(alpha[m], dtype=torch.float32),
+                kind=torch.tensor(kind[m], dtype=torch.long),
             )
         )
     return tuple(out)

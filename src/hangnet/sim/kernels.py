@@ -65,7 +65,7 @@ import numpy as np
 from llvmlite import ir
 from numba import types
 from numba.core import cgutils
-from numba.extending import intrinsic
+from numba.extending import intrinsic, overload
 
 # Trials per block. A lane loop's run-time aliasing checks are shared by the
 # block's trials, so wide blocks pay where a loop has them; with the distance
@@ -140,7 +140,7 @@ class _Lanes:
     TYPE = ir.VectorType(ir.FloatType(), LANES)
 
     def __init__(self, context, builder, array_type, array):
-        self.builder = builder
+        self.context, self.builder = context, builder
         self.data = context.make_array(array_type)(context, builder, array).data
 
     @staticmethod
@@ -155,6 +155,17 @@ class _Lanes:
             scalar = ir.Constant(ir.FloatType(), float(scalar))
         one = self.builder.insert_element(ir.Constant(self.TYPE, ir.Undefined), scalar, _I32_0)
         return _Vec(self.builder, self.builder.shuffle_vector(one, one, _SPLAT))
+
+    def per_constraint(self, array_type, array, k) -> _Vec:
+        """Constraint k's value in every lane: element k of a shared array [C],
+        splat, or row k of a per-lane array [C, LANES]."""
+        b = self.builder
+        data = self.context.make_array(array_type)(self.context, b, array).data
+        if array_type.ndim == 1:
+            return self.splat(b.load(b.gep(data, [k], inbounds=True)))
+        start = b.mul(k, ir.Constant(k.type, LANES))
+        row = b.bitcast(b.gep(data, [start], inbounds=True), self.TYPE.as_pointer())
+        return _Vec(b, b.load(row, align=4))
 
     def sqrt(self, v: _Vec) -> _Vec:
         fn = self._intrinsic("llvm.sqrt", 1)
@@ -224,17 +235,23 @@ class FusedSolver:
         self.mass = garment.mass.cpu().numpy().astype(F32)
         self.dt = F32(dt)
         self.block = Block.allocate(
-            len(self.mass), len(edges), len(world.capsules), len(world.boxes)
-        )
+            len(self.mass), len(edges), len(world.capsules), len(world.boxes),
+            len(self.constraints[0]),
+        )  # fmt: skip
         self.self_contact = SelfContact.build(garment, material.self_collision_m)
 
     def step_frame(
-        self, state, w, pin, keep: float, substeps: int, refresh: int, damping: float
+        self, state, w, pin, keep: float, substeps: int, refresh: int, damping: float, alpha=None
     ) -> None:
         """Advance state (float32 CPU tensors [3, V, B]) by one frame, in place.
 
         `damping` is the fraction of deformation velocity removed at the frame's end.
+        `alpha` [C, B], if given, is each trial's own XPBD alpha / dt^2 per
+        constraint, in the order of `constraints`.
         """
+        constraints = self.constraints
+        if alpha is not None:
+            constraints = (*constraints[:3], np.ascontiguousarray(alpha, dtype=F32))
         n_vertices = len(self.mass)
         x, v = state.x.contiguous(), state.v.contiguous()
         if pin is None:
@@ -257,7 +274,7 @@ class FusedSolver:
         start = (xs.copy(), vs.copy(), held.target.copy()) if self.self_contact.on else None
         while True:
             self.self_contact.count[1] = 0
-            step_frame(xs, vs, w, self.mass, self.constraints, self.edges, self.scene,
+            step_frame(xs, vs, w, self.mass, constraints, self.edges, self.scene,
                        held, substeps, self.dt, refresh, F32(damping), self.block,
                        self.self_contact)  # fmt: skip
             if not self.self_contact.count[1]:
@@ -343,9 +360,12 @@ class Block(NamedTuple):
     box_pairs: np.ndarray  # [V * L, 3] (vertex, lane, box bits) near a box
     box_count: np.ndarray  # [1] the length of box_pairs
     no_boxes: np.ndarray  # [L] zeros: box_lanes' row for a vertex near no box
+    alpha: np.ndarray  # [C, L] each lane's own XPBD alpha / dt^2, where trials have their own
 
     @staticmethod
-    def allocate(n_vertices: int, n_edges: int, n_capsules: int, n_boxes: int) -> Block:
+    def allocate(
+        n_vertices: int, n_edges: int, n_capsules: int, n_boxes: int, n_constraints: int
+    ) -> Block:
         def rows(width):
             return np.zeros((n_vertices, width), F32)
 
@@ -367,7 +387,7 @@ class Block(NamedTuple):
             np.zeros((6, LANES), F32), np.zeros(max(n_boxes, 1), np.int64),
             np.zeros(n_vertices, np.int64), np.zeros(LANES, np.int64), rows(LANES),
             np.zeros((n_vertices * LANES, 3), np.int64), np.zeros(1, np.int64),
-            np.zeros(LANES, F32),
+            np.zeros(LANES, F32), np.zeros((n_constraints, LANES), F32),
         )  # fmt: skip
 
 
@@ -395,12 +415,13 @@ def step_frame(
     for b0 in range(0, batch, LANES):
         lanes = _lanes(b0, batch)
         _load_block(x, v, w, held, lanes, block)
+        block_constraints = _constraints_of_block(constraints, lanes, block)
         for k in range(substeps):
             if k % refresh == 0 or _outran(block):
                 find_contacts(block, edges, scene, horizon)
             if self_contact.on and k % self_refresh == 0:
                 find_self_contacts(block, self_contact, self_horizon)
-            substep(block, mass, constraints, edges, scene, held.on, held.keep, dt,
+            substep(block, mass, block_constraints, edges, scene, held.on, held.keep, dt,
                     self_contact, self_horizon)  # fmt: skip
             if self_contact.on:
                 track_self_travel(block, self_contact, dt)
@@ -419,6 +440,27 @@ def _lanes(b0, batch):
     for lane in range(LANES):
         lanes[lane] = b0 + lane if b0 + lane < batch else -1
     return lanes
+
+
+def _constraints_of_block(constraints, lanes, block):
+    """The constraints as a block's lanes see them: shared alphas [C] as they are,
+    or each trial's own [C, B] gathered into block.alpha [C, L]."""
+
+
+@overload(_constraints_of_block)
+def _constraints_of_block_impl(constraints, lanes, block):
+    if constraints.types[3].ndim == 1:
+        return lambda constraints, lanes, block: constraints
+
+    def gather(constraints, lanes, block):
+        alpha = constraints[3]
+        for lane in range(LANES):
+            b = lanes[lane] if lanes[lane] >= 0 else lanes[0]
+            for k in range(alpha.shape[0]):
+                block.alpha[k, lane] = alpha[k, b]
+        return (constraints[0], constraints[1], constraints[2], block.alpha)
+
+    return gather
 
 
 @jit
@@ -582,11 +624,11 @@ def project_distances(x, ci, cj, rest, alpha):
     """
     flat = x.reshape(x.size)
     for k in range(ci.shape[0]):
-        _project_distance(flat, ci[k], cj[k], rest[k], alpha[k])
+        _project_distance(flat, ci[k], cj[k], rest[k], alpha, k)
 
 
 @intrinsic
-def _project_distance(typingctx, flat, i, j, rest, alpha):
+def _project_distance(typingctx, flat, i, j, rest, alpha, k):
     """The distance constraint between vertices i and j, in every lane of a block at once.
 
     Written as LLVM vector code, because a lane loop cannot say what this can:
@@ -602,18 +644,19 @@ def _project_distance(typingctx, flat, i, j, rest, alpha):
     """
 
     def codegen(context, builder, sig, args):
-        rows, row_i, row_j, r, a = _Lanes.rows(context, builder, sig, args)
+        rows, row_i, row_j, r, _, k = _Lanes.rows(context, builder, sig, args)
+        a = rows.per_constraint(sig.args[4], args[4], k)
         xi, xj = row_i.load(), row_j.load()  # [x, y, z, w], each across the lanes
         d = [xi[c] - xj[c] for c in range(3)]
         length = rows.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-        dlam = (rows.splat(r) - length) / rows.max(xi[W_ROW] + xj[W_ROW] + rows.splat(a), TINY)
+        dlam = (rows.splat(r) - length) / rows.max(xi[W_ROW] + xj[W_ROW] + a, TINY)
         scale = dlam / rows.max(length, SMALL)
         si, sj = xi[W_ROW] * scale, xj[W_ROW] * scale
         row_i.store([xi[c] + si * d[c] for c in range(3)])
         row_j.store([xj[c] - sj * d[c] for c in range(3)])
         return context.get_dummy_value()
 
-    return types.void(flat, i, j, rest, alpha), codegen
+    return types.void(flat, i, j, rest, alpha, k), codegen
 
 
 @jit

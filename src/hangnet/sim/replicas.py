@@ -81,6 +81,7 @@ def replicate_outcomes(
     which: np.ndarray | None = None,
     capacity: int = 256,
     trajectories: bool = False,
+    compliance: torch.Tensor | None = None,
 ) -> Outcomes:
     """Drop K perturbed copies of each released garment [B, V, 3]; count the outcomes.
 
@@ -88,6 +89,7 @@ def replicate_outcomes(
     failed trials). Copy r of garment b starts at rest from released[b] plus
     `replica_noise(seeds[b], r, V, sigma_m)`. With `trajectories`, every copy
     runs all frames and the mean and spread of the copies' CoM are kept.
+    `compliance` [C, B] gives each garment its own material (`Simulator.compliances`).
     """
     n, n_vertices = len(seeds), released.shape[1]
     which = np.ones(n, bool) if which is None else np.asarray(which, bool)
@@ -102,7 +104,8 @@ def replicate_outcomes(
         if taken:
             rows = np.array([b for b, _ in taken])
             noise = np.stack([replica_noise(seeds[b], r, n_vertices, sigma_m) for b, r in taken])
-            pool.add(rows, released[rows] + torch.from_numpy(noise).to(released.device))
+            own = None if compliance is None else compliance[:, rows]
+            pool.add(rows, released[rows] + torch.from_numpy(noise).to(released.device), own)
         if pool.size == 0:
             return _outcomes(floor, ok, lane_frames, sums)
         lane_frames += pool.size
@@ -148,8 +151,9 @@ class _Dropping:
     def size(self) -> int:
         return len(self.owner)
 
-    def add(self, owners: np.ndarray, positions: torch.Tensor) -> None:
+    def add(self, owners: np.ndarray, positions: torch.Tensor, compliance=None) -> None:
         state = ClothState.from_positions(positions)
+        state.compliance = compliance
         self.state = state if self.state is None else self.state.concat(state)
         self.owner = np.concatenate([self.owner, owners])
         self.age = np.concatenate([self.age, np.zeros(len(owners), np.int64)])

@@ -68,6 +68,23 @@ def sample_camera_offsets(cfg: Config, seeds: np.ndarray) -> tuple[np.ndarray, n
     return shift, turn
 
 
+# And the material's, for the same reason.
+MATERIAL_STREAM = 0x3A7E61
+
+
+def sample_compliance_scales(cfg: Config, seeds: np.ndarray) -> np.ndarray:
+    """Each trial's factors [B, 2] on the stretch (and shear) and bend compliances,
+    uniform in `randomise`'s ranges; ones where they are off."""
+    r = cfg.randomise
+    scales = np.ones((len(seeds), 2))
+    if not r.varies_material:
+        return scales
+    for k, seed in enumerate(seeds):
+        rng = np.random.default_rng([int(seed), MATERIAL_STREAM])
+        scales[k] = rng.uniform(*r.stretch_compliance_scale), rng.uniform(*r.bend_compliance_scale)
+    return scales
+
+
 MAX_PIN_DRAWS = 100
 PATH_STEP_M = 0.005  # spacing of the points tested along a gripper's way down
 

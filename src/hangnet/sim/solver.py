@@ -38,6 +38,9 @@ from hangnet.sim.world import World
 class ClothState:
     x: torch.Tensor  # [3, V, B] positions, m
     v: torch.Tensor  # [3, V, B] velocities, m/s
+    # Each trial's own XPBD compliance per constraint [C, B] (m/N, in the order
+    # of `garment_compliances`), or None: the garment's, shared.
+    compliance: torch.Tensor | None = None
 
     @property
     def batch(self) -> int:
@@ -57,11 +60,17 @@ class ClothState:
 
     def select(self, rows: torch.Tensor) -> ClothState:
         """The trials `rows` [K] of the batch, as a new state."""
-        return ClothState(self.x.index_select(2, rows), self.v.index_select(2, rows))
+        own = None if self.compliance is None else self.compliance.index_select(1, rows)
+        return ClothState(self.x.index_select(2, rows), self.v.index_select(2, rows), own)
 
     def concat(self, other: ClothState) -> ClothState:
         """This batch's trials, then `other`'s."""
-        return ClothState(torch.cat([self.x, other.x], 2), torch.cat([self.v, other.v], 2))
+        own = None
+        if (self.compliance is None) != (other.compliance is None):
+            raise ValueError("cannot join trials with their own compliances to trials without")
+        if self.compliance is not None:
+            own = torch.cat([self.compliance, other.compliance], 1)
+        return ClothState(torch.cat([self.x, other.x], 2), torch.cat([self.v, other.v], 2), own)
 
     @staticmethod
     def from_positions(positions: torch.Tensor, velocities=None) -> ClothState:
@@ -180,8 +189,16 @@ class Solver:
         damping = 1.0 - math.exp(-self.damping_per_s * self.frame_dt)
         if self.backend == "fused":  # moves x in place, and damps in the kernel
             x_start = state.x.clone()
-            self.fused.step_frame(state, w, pin, keep, self.substeps, self.refresh, damping)
+            # The same division as self.colors' alphas, so a trial's own equal the
+            # alphas of a garment built with its material, bit for bit.
+            alpha = None if state.compliance is None else (state.compliance / self.dt**2).numpy()
+            self.fused.step_frame(state, w, pin, keep, self.substeps, self.refresh, damping, alpha)
         else:  # makes new tensors
+            if state.compliance is not None:
+                raise HangnetError(
+                    "trials with their own material run in the fused CPU solver only: "
+                    "use --device cpu, or leave randomise's compliance scales at (1, 1)"
+                )
             x_start = state.x
             self._step_frame_torch(state, w, pin, keep)
             if damping > 0:

@@ -32,10 +32,11 @@ import torch
 
 from hangnet.config import Config
 from hangnet.data.records import STATUS_FAILED, STATUS_OK, TrialBatch, label_floor
+from hangnet.errors import HangnetError
 from hangnet.sim import kernels, raycast
 from hangnet.sim.camera import Camera
 from hangnet.sim.engine import resolve_backend
-from hangnet.sim.garment import Garment, build_garment
+from hangnet.sim.garment import Garment, build_garment, garment_compliances
 from hangnet.sim.rest import (
     RestShapes,
     first_contact_lift,
@@ -43,7 +44,7 @@ from hangnet.sim.rest import (
     lowering_frames,
     uses_rest_shapes,
 )
-from hangnet.sim.sampling import sample_camera_offsets, sample_pins
+from hangnet.sim.sampling import sample_camera_offsets, sample_compliance_scales, sample_pins
 from hangnet.sim.solver import ClothState, make_solver
 from hangnet.sim.world import World
 
@@ -74,6 +75,11 @@ class Simulator:
         self.cfg = cfg
         self.device = torch.device(device)
         self.backend = resolve_backend(backend, self.device.type)
+        if cfg.randomise.varies_material and self.backend != "fused":
+            raise HangnetError(
+                "randomise's compliance scales run in the fused CPU solver only: "
+                "use --device cpu, or set both to [1, 1]"
+            )
         self.garment: Garment = build_garment(cfg.garment, cfg.material).to(self.device)
         self.world = World.from_config(cfg.scene)
         self.solver = make_solver(cfg, self.garment, self.world, False, compile, self.backend)
@@ -174,7 +180,10 @@ class Simulator:
         p = self.cfg.protocol
         vertex, xyz, yaw = drawn or sample_pins(self.cfg, seeds, self.garment.n_vertices)
         if p.start == "flat":
-            return self._start_flat(batch_id, key, seeds, vertex, xyz, yaw, settling)
+            # The planner's garments (`drawn`) are of the config's own material.
+            own = drawn is None
+            scales = sample_compliance_scales(self.cfg, seeds) if own else np.ones((len(seeds), 2))
+            return self._start_flat(batch_id, key, seeds, vertex, xyz, yaw, scales, settling)
         shape, pins = self.rest.placed(vertex, xyz, yaw)
         pending = _Pending(
             batch_id, key, seeds, vertex, xyz, yaw, shape,
@@ -191,15 +200,24 @@ class Simulator:
             pending.unsettled = len(touching)
         return pending
 
-    def _start_flat(self, batch_id, key, seeds, vertex, xyz, yaw, settling: _Settling):
-        """Every garment of the batch joins `settling` flat, at rest, held at its pin."""
+    def _start_flat(self, batch_id, key, seeds, vertex, xyz, yaw, scales, settling: _Settling):
+        """Every garment of the batch joins `settling` flat, at rest, held at its pin.
+        `scales` [B, 2] are the trials' factors on the compliances."""
         shape, pins = flat_placed(self.garment.rest_positions, vertex, xyz, yaw)
         n = len(seeds)
         pending = _Pending(batch_id, key, seeds, vertex, xyz, yaw, shape,
-                           np.full(n, math.inf), np.zeros(n, bool), unsettled=n)  # fmt: skip
+                           np.full(n, math.inf), np.zeros(n, bool), unsettled=n,
+                           compliance_scale=scales)  # fmt: skip
         settling.add(batch_id, np.arange(n), shape, vertex, pins, np.zeros(n, np.int64),
-                     moving=False)  # fmt: skip
+                     moving=False, compliance=self.compliances(scales))  # fmt: skip
         return pending
+
+    def compliances(self, scales: np.ndarray) -> torch.Tensor | None:
+        """Each trial's compliances [C, B] for its factors `scales` [B, 2]; None when
+        the config's material is every trial's."""
+        if not self.cfg.randomise.varies_material:
+            return None
+        return garment_compliances(self.garment, self.cfg.material, scales).to(self.device)
 
     def _finish(self, pending: _Pending, record_frames: bool, clock) -> TrialBatch:
         """Photograph the settled garments, release them, label."""
@@ -209,7 +227,8 @@ class Simulator:
         with clock("depth"):
             depth, poses = self.photograph(released, pending.seeds)
         with clock("drop"):
-            com, final, exploded, frames = self.drop(released, record_frames)
+            own = self.compliances(pending.compliance_scale)
+            com, final, exploded, frames = self.drop(released, record_frames, own)
         status[exploded] = STATUS_FAILED
         floor = label_floor(com, status, self.cfg.protocol.floor_threshold_m)
         batch = TrialBatch(
@@ -225,6 +244,7 @@ class Simulator:
             verts_release=_half(released),
             verts_final=_half(final),
             camera_pose=poses,
+            compliance_scale=pending.compliance_scale.astype(np.float32),
         )
         batch.released = released  # float32 [B, V, 3], not stored: for re-drops
         if record_frames:
@@ -268,10 +288,12 @@ class Simulator:
                 pending.arrive(row, positions, secs)
         return pending.shape, pending.settle_s, pending.settled
 
-    def drop(self, released: torch.Tensor, record_frames: bool = False):
-        """Release and track the centre of mass; frame 0 is the release instant."""
+    def drop(self, released: torch.Tensor, record_frames: bool = False, compliance=None):
+        """Release and track the centre of mass; frame 0 is the release instant.
+        `compliance` [C, B]: each garment's own (`compliances`), or None."""
         p = self.cfg.protocol
         state = ClothState.from_positions(released)
+        state.compliance = compliance
         com = [state.com()]
         frames = [state.positions().clone()] if record_frames else None
         exploded = torch.zeros(state.batch, dtype=torch.bool, device=self.device)
@@ -301,6 +323,11 @@ class _Pending:
     settle_s: np.ndarray  # [B] seconds until static (inf: never)
     settled: np.ndarray  # [B] bool
     unsettled: int = 0  # garments still in the pool
+    compliance_scale: np.ndarray | None = None  # [B, 2] factors on stretch and bend compliances
+
+    def __post_init__(self):
+        if self.compliance_scale is None:
+            self.compliance_scale = np.ones((len(self.seeds), 2))
 
     def arrive(self, row: int, positions: torch.Tensor, secs: float) -> None:
         self.shape[row] = positions
@@ -335,14 +362,17 @@ class _Settling:
     def size(self) -> int:
         return len(self.age)
 
-    def add(self, batch_id, rows, rest_at_pin, vertex, targets, n_lower, moving=True) -> None:
+    def add(self, batch_id, rows, rest_at_pin, vertex, targets, n_lower, moving=True,
+            compliance=None) -> None:  # fmt: skip
         """Garments [K] start `n_lower` frames of lowering above their pins `targets` [K, 3],
-        moving down at the lowering speed (`moving`) or at rest."""
+        moving down at the lowering speed (`moving`) or at rest; `compliance` [C, K] is
+        their own, if they have one."""
         p, dev = self.sim.cfg.protocol, self.sim.device
         offset = torch.zeros_like(targets)
         offset[:, 2] = torch.tensor(n_lower * p.lower_speed_m_s * p.frame_dt_s, device=dev)
         down = self.down.expand_as(rest_at_pin) if moving else None
         state = ClothState.from_positions(rest_at_pin + offset[:, None], down)
+        state.compliance = compliance
         vertex = torch.as_tensor(vertex, device=dev)
         pin = self.sim.held_solver.pin(vertex, targets + offset, self.down.expand_as(targets))
         if self.state is None:
