@@ -180,6 +180,9 @@ def test_the_dataset_stores_each_trials_compliance_scales(tmp_path, capsys):
     expected = sample_compliance_scales(soft, ds["seed"][:]).astype(np.float32)
     np.testing.assert_array_equal(ds.compliance_scales(), expected)
     assert "compliances per trial x stretch [0.3, 3.0], x bend [0.3, 3.0]" in ds.info()
+    from hangnet.eval.robustness import condition_label
+
+    assert condition_label(ds, "ideal") == "soft: towel, compliance x0.3-3, ideal"
 
 
 def test_the_other_engines_refuse_per_trial_materials():

@@ -89,12 +89,18 @@ def readable(model, input_hw, ds: Dataset) -> bool:
 
 
 def condition_label(ds: Dataset, sensor: str) -> str:
-    """A column's name: the dataset, its garment, whether its camera moves, the sensor."""
+    """A column's name: the dataset, its garment, whether its camera moves and its
+    material varies, the sensor."""
     cfg = ds.config
+    r = cfg.randomise
     parts = [f"{ds.path.name.removesuffix('.zarr')}: {cfg.garment.kind}"]
-    if cfg.randomise.moves_camera:
-        shift, turn = cfg.randomise.camera_shift_m, cfg.randomise.camera_turn_deg
+    if r.moves_camera:
+        shift, turn = r.camera_shift_m, r.camera_turn_deg
         parts.append(f"camera ±{max(map(abs, shift)) * 100:g} cm ±{max(map(abs, turn)):g}°")
+    if r.varies_material:
+        low = min(r.stretch_compliance_scale[0], r.bend_compliance_scale[0])
+        high = max(r.stretch_compliance_scale[1], r.bend_compliance_scale[1])
+        parts.append(f"compliance x{low:g}-{high:g}")
     parts.append(sensor)
     return ", ".join(parts)
 
