@@ -641,6 +641,9 @@ def _project_distance(typingctx, flat, i, j, rest, alpha, k):
         d = x_i - x_j;  length = |d|
         dlam = (rest - length) / max(w_i + w_j + alpha, TINY)   # one pass: lambda starts at 0
         x_i += w_i dlam / max(length, SMALL) d;  x_j -= w_j dlam / max(length, SMALL) d
+
+    `alpha` is the constraints' shared alphas [C] or a row per lane [C, LANES]
+    (`_Lanes.per_constraint`); k is the constraint's index in it.
     """
 
     def codegen(context, builder, sig, args):

@@ -181,8 +181,9 @@ class Simulator:
         vertex, xyz, yaw = drawn or sample_pins(self.cfg, seeds, self.garment.n_vertices)
         if p.start == "flat":
             # The planner's garments (`drawn`) are of the config's own material.
-            own = drawn is None
-            scales = sample_compliance_scales(self.cfg, seeds) if own else np.ones((len(seeds), 2))
+            scales = np.ones((len(seeds), 2))
+            if drawn is None:
+                scales = sample_compliance_scales(self.cfg, seeds)
             return self._start_flat(batch_id, key, seeds, vertex, xyz, yaw, scales, settling)
         shape, pins = self.rest.placed(vertex, xyz, yaw)
         pending = _Pending(
