@@ -93,7 +93,8 @@ def nondefault_config() -> Config:
         generation=GenerationConfig(batch_size=96, chunk_size=32),
         randomise=RandomiseConfig(camera_shift_m=(-0.02, 0.03), camera_turn_deg=(-1.0, 2.0),
                                   stretch_compliance_scale=(0.5, 2.0),
-                                  bend_compliance_scale=(0.25, 1.5)),
+                                  bend_compliance_scale=(0.25, 1.5),
+                                  friction_scale=(0.5, 1.5)),
         seed=12345,
     )  # fmt: skip
 
@@ -197,6 +198,7 @@ camera_shift_m = [-0.02, 0.03]
 camera_turn_deg = [-1.0, 2.0]
 stretch_compliance_scale = [0.5, 2.0]
 bend_compliance_scale = [0.25, 1.5]
+friction_scale = [0.5, 1.5]
 """
 
 

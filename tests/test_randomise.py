@@ -13,12 +13,14 @@ from hangnet.config import RandomiseConfig
 from hangnet.data.dataset import Dataset
 from hangnet.sim import raycast
 from hangnet.sim.camera import Camera
-from hangnet.sim.sampling import sample_compliance_scales, sample_seeds
+from hangnet.sim.sampling import sample_material_scales, sample_seeds
 from hangnet.sim.trial import Simulator
 from hangnet.sim.world import World
 
 MOVED = RandomiseConfig(camera_shift_m=(-0.05, 0.05), camera_turn_deg=(-3.0, 3.0))
-SOFT = RandomiseConfig(stretch_compliance_scale=(0.3, 3.0), bend_compliance_scale=(0.3, 3.0))
+SOFT = RandomiseConfig(
+    stretch_compliance_scale=(0.3, 3.0), bend_compliance_scale=(0.3, 3.0), friction_scale=(0.25, 2.5)
+)
 
 
 @pytest.mark.parametrize("name", ["paper", "paper-text"])
@@ -107,8 +109,12 @@ def test_the_dataset_stores_each_trials_camera_pose(tmp_path, capsys):
          "randomise: stretch_compliance_scale: its min 2.0 is above its max 0.5"),
         ("protocol:\n  start: flat\nrandomise:\n  bend_compliance_scale: [0, 2]\n",
          "randomise.bend_compliance_scale"),
+        ("protocol:\n  start: flat\nrandomise:\n  friction_scale: [1.5, 1]\n",
+         "randomise: friction_scale: its min 1.5 is above its max 1.0"),
         ("randomise:\n  bend_compliance_scale: [0.5, 2]\n",
-         "compliance scales need protocol.start: flat"),
+         "material scales need protocol.start: flat"),
+        ("randomise:\n  friction_scale: [0.5, 2]\n",
+         "material scales need protocol.start: flat"),
     ],
 )  # fmt: skip
 def test_a_range_with_min_above_max_is_a_one_line_error(tmp_path, capsys, yaml, message):
@@ -131,18 +137,20 @@ def test_blender_refuses_a_moving_camera():
 
 
 def with_material_scaled(cfg, scales):
-    """cfg with its stretch and shear compliances times scales[0], bending times scales[1]."""
+    """cfg with its stretch and shear compliances times scales[0], bending times
+    scales[1] and friction times scales[2]."""
     m = cfg.material
     material = m.model_copy(update={
         "stretch_compliance": m.stretch_compliance * scales[0],
         "shear_compliance": m.shear_compliance * scales[0],
         "bend_compliance": m.bend_compliance * scales[1],
+        "friction": m.friction * scales[2],
     })  # fmt: skip
     return cfg.model_copy(update={"material": material})
 
 
 def test_a_trial_of_its_own_material_is_the_trial_of_a_garment_built_with_it():
-    """Each lane of the kernels takes its trial's compliances: bit for bit what a
+    """Each lane of the kernels takes its trial's compliances and friction: bit for bit what a
     config with that material gives, in a batch of other materials. The pins are
     those of the unrandomised config, and re-drops use the trial's material."""
     from hangnet.sim.replicas import replicate_outcomes
@@ -152,9 +160,10 @@ def test_a_trial_of_its_own_material_is_the_trial_of_a_garment_built_with_it():
     seeds = sample_seeds(0, np.arange(6))
     sim = Simulator(soft)
     varied = sim.run(seeds)
-    scales = sample_compliance_scales(soft, seeds)
-    np.testing.assert_array_equal(varied.compliance_scale, scales.astype(np.float32))
-    assert 0.3 <= scales.min() and scales.max() <= 3.0 and len(set(scales[:, 0])) == 6
+    scales = sample_material_scales(soft, seeds)
+    np.testing.assert_array_equal(varied.compliance_scale, scales[:, :2].astype(np.float32))
+    np.testing.assert_array_equal(varied.friction, np.float32(0.4 * scales[:, 2]))
+    assert 0.25 <= scales.min() and scales.max() <= 3.0 and len(set(scales[:, 2])) == 6
     for k in (1, 4):
         alone = Simulator(with_material_scaled(cfg, scales[k])).run(seeds[k : k + 1])
         for name in ("com", "depth_mm", "verts_release", "pin_xyz", "floor"):
@@ -163,26 +172,30 @@ def test_a_trial_of_its_own_material_is_the_trial_of_a_garment_built_with_it():
     np.testing.assert_array_equal(plain.pin_xyz, varied.pin_xyz)
     assert (np.abs(plain.com - varied.com).max((1, 2)) > 1e-3).all()
     np.testing.assert_array_equal(plain.compliance_scale, np.ones((6, 2), np.float32))
+    np.testing.assert_array_equal(plain.friction, np.full(6, 0.4, np.float32))
     # A copy without noise, of the trial's own material, is the trial again.
     again = replicate_outcomes(sim, varied.released, seeds, 1, 0.0,
-                               compliance=sim.compliances(scales))  # fmt: skip
+                               material=sim.materials(scales))  # fmt: skip
     ok = varied.status == 1
     np.testing.assert_array_equal(again.floor[ok], varied.floor[ok])
 
 
-def test_the_dataset_stores_each_trials_compliance_scales(tmp_path, capsys):
+def test_the_dataset_stores_each_trials_material(tmp_path, capsys):
     path, config = tmp_path / "soft.zarr", tmp_path / "soft.yaml"
     soft = hangnet.preset("paper").model_copy(update={"randomise": SOFT})
     soft.save(config)
     code, _, err = run_cli(["generate", "--config", config, "--n", "4", "--out", path], capsys)
     assert code == 0, err
     ds = Dataset(path)
-    expected = sample_compliance_scales(soft, ds["seed"][:]).astype(np.float32)
-    np.testing.assert_array_equal(ds.compliance_scales(), expected)
-    assert "compliances per trial x stretch [0.3, 3.0], x bend [0.3, 3.0]" in ds.info()
+    expected = sample_material_scales(soft, ds["seed"][:])
+    np.testing.assert_array_equal(ds.compliance_scales(), expected[:, :2].astype(np.float32))
+    np.testing.assert_array_equal(ds.frictions(), np.float32(0.4 * expected[:, 2]))
+    assert ("material per trial x stretch [0.3, 3.0], x bend [0.3, 3.0], "
+            "x friction [0.25, 2.5]") in ds.info()  # fmt: skip
     from hangnet.eval.robustness import condition_label
 
-    assert condition_label(ds, "ideal") == "soft: towel, compliance x0.3-3, ideal"
+    label = condition_label(ds, "ideal")
+    assert label == "soft: towel, compliance x0.3-3, friction x0.25-2.5, ideal"
 
 
 def test_the_other_engines_refuse_per_trial_materials():

@@ -399,6 +399,10 @@ class EngineConfig(_Strict):
     blender: BlenderConfig = BlenderConfig()
 
 
+# randomise's factors on the material, in the order of a trial's draws (`sampling`).
+MATERIAL_SCALES = ("stretch_compliance_scale", "bend_compliance_scale", "friction_scale")
+
+
 class RandomiseConfig(_Strict):
     """Domain randomisation: what changes from trial to trial beyond the pin.
 
@@ -416,11 +420,14 @@ class RandomiseConfig(_Strict):
     # shear, one on bending. (1, 1) is off. Flat starts on the CPU only.
     stretch_compliance_scale: tuple[PositiveFloat, PositiveFloat] = (1.0, 1.0)
     bend_compliance_scale: tuple[PositiveFloat, PositiveFloat] = (1.0, 1.0)
+    # A factor on the material's friction against the scene (the hanger and
+    # the floor). (1, 1) is off. Flat starts on the CPU only.
+    friction_scale: tuple[PositiveFloat, PositiveFloat] = (1.0, 1.0)
 
     @model_validator(mode="after")
     def _ordered(self) -> RandomiseConfig:
         ranges = ("camera_shift_m", "camera_turn_deg")
-        for name in (*ranges, "stretch_compliance_scale", "bend_compliance_scale"):
+        for name in (*ranges, *MATERIAL_SCALES):
             lo, hi = getattr(self, name)
             if not lo <= hi:
                 raise ValueError(f"{name}: its min {lo} is above its max {hi}")
@@ -432,7 +439,7 @@ class RandomiseConfig(_Strict):
 
     @property
     def varies_material(self) -> bool:
-        return (self.stretch_compliance_scale, self.bend_compliance_scale) != ((1.0, 1.0),) * 2
+        return any(getattr(self, name) != (1.0, 1.0) for name in MATERIAL_SCALES)
 
 
 class Config(_Strict):
@@ -490,7 +497,7 @@ class Config(_Strict):
         # per pin vertex for the config's material: one material only.
         if self.randomise.varies_material and self.protocol.start != "flat":
             raise ValueError(
-                "randomise's compliance scales need protocol.start: flat "
+                "randomise's material scales need protocol.start: flat "
                 "(a lowered start reuses rest shapes of the config's one material)"
             )
         return self
@@ -661,9 +668,10 @@ def camera_randomised() -> Config:
 
 def randomised() -> Config:
     """`paper-camera` with each trial's material too: its stretch, shear and bending
-    compliances each times a factor from 0.5 to 2."""
+    compliances and its friction each times a factor from 0.5 to 2 (friction
+    0.2 to 0.8)."""
     cfg = camera_randomised()
-    scales = {"stretch_compliance_scale": (0.5, 2.0), "bend_compliance_scale": (0.5, 2.0)}
+    scales = {name: (0.5, 2.0) for name in MATERIAL_SCALES}
     return cfg.model_copy(update={"randomise": cfg.randomise.model_copy(update=scales)})
 
 

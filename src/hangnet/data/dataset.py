@@ -59,6 +59,7 @@ def array_specs(n: int, height: int, width: int, n_vertices: int, n_frames: int)
         "garment": ("uint8", (n,)),
         "camera_pose": ("float32", (n, 4, 4)),
         "compliance_scale": ("float32", (n, 2)),
+        "friction": ("float32", (n,)),
     }
 
 
@@ -93,11 +94,11 @@ def describe_camera_moves(randomise: dict) -> str:
 def describe_material_scales(randomise: dict) -> str:
     """The config's material randomisation in words ('' where every trial has the
     config's material)."""
-    stretch = tuple(randomise.get("stretch_compliance_scale", (1.0, 1.0)))
-    bend = tuple(randomise.get("bend_compliance_scale", (1.0, 1.0)))
-    if stretch == (1.0, 1.0) and bend == (1.0, 1.0):
-        return ""
-    return f"; compliances per trial x stretch {list(stretch)}, x bend {list(bend)}"
+    words = {"stretch_compliance_scale": "stretch", "bend_compliance_scale": "bend",
+             "friction_scale": "friction"}  # fmt: skip
+    ranges = {name: tuple(randomise.get(name, (1.0, 1.0))) for name in words}
+    varied = [f"x {words[name]} {list(r)}" for name, r in ranges.items() if r != (1.0, 1.0)]
+    return f"; material per trial {', '.join(varied)}" if varied else ""
 
 
 class DatasetWriter:
@@ -147,7 +148,7 @@ class DatasetWriter:
         """
         stop = start + len(batch.status)
         for f in fields(batch):
-            if f.name not in ("status", "camera_pose", "compliance_scale"):
+            if f.name not in ("status", "camera_pose", "compliance_scale", "friction"):
                 self.group[f.name][start:stop] = getattr(batch, f.name)
         if "camera_pose" in self.group:  # datasets written before the column lack it
             pose = batch.camera_pose
@@ -159,6 +160,11 @@ class DatasetWriter:
             if scale is None:  # the config's material, every trial
                 scale = np.ones((stop - start, 2), np.float32)
             self.group["compliance_scale"][start:stop] = scale
+        if "friction" in self.group:  # datasets written before the column lack it
+            friction = batch.friction
+            if friction is None:  # the config's material, every trial
+                friction = np.full(stop - start, self.cfg.material.friction, np.float32)
+            self.group["friction"][start:stop] = friction
         if "garment" in self.group:  # datasets written before the column lack it
             code = GARMENTS.index(self.cfg.garment.kind)
             self.group["garment"][start:stop] = np.full(stop - start, code, np.uint8)
@@ -300,6 +306,13 @@ class Dataset:
         if "compliance_scale" in self:
             return self["compliance_scale"]
         return np.ones((len(self), 2), np.float32)
+
+    def frictions(self) -> np.ndarray:
+        """Each sample's friction coefficient [N] against the scene: the `friction`
+        column, or the config's material's for a dataset written before it."""
+        if "friction" in self:
+            return self["friction"]
+        return np.full(len(self), self.attrs["config"]["material"]["friction"], np.float32)
 
     def garments(self) -> np.ndarray:
         """Each sample's garment kind [N] (str): the `garment` column, or the config's

@@ -35,6 +35,9 @@ class TrialBatch:
     # float32 [B, 2]: each trial's factors on the stretch (and shear) and bend
     # compliances (`randomise`); None: ones, the config's material.
     compliance_scale: np.ndarray | None = None
+    # float32 [B]: each trial's friction coefficient against the scene;
+    # None: the config's material's.
+    friction: np.ndarray | None = None
 
     def head(self, n: int) -> TrialBatch:
         """The first n trials, stored fields only (extras such as `frames` are not kept)."""

@@ -97,10 +97,12 @@ def condition_label(ds: Dataset, sensor: str) -> str:
     if r.moves_camera:
         shift, turn = r.camera_shift_m, r.camera_turn_deg
         parts.append(f"camera ±{max(map(abs, shift)) * 100:g} cm ±{max(map(abs, turn)):g}°")
-    if r.varies_material:
-        low = min(r.stretch_compliance_scale[0], r.bend_compliance_scale[0])
-        high = max(r.stretch_compliance_scale[1], r.bend_compliance_scale[1])
+    compliance = (r.stretch_compliance_scale, r.bend_compliance_scale)
+    if compliance != ((1.0, 1.0),) * 2:
+        low, high = min(c[0] for c in compliance), max(c[1] for c in compliance)
         parts.append(f"compliance x{low:g}-{high:g}")
+    if r.friction_scale != (1.0, 1.0):
+        parts.append(f"friction x{r.friction_scale[0]:g}-{r.friction_scale[1]:g}")
     parts.append(sensor)
     return ", ".join(parts)
 

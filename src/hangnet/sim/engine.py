@@ -101,8 +101,8 @@ def make_engine(
             )
         if cfg.randomise.varies_material:
             raise HangnetError(
-                "randomise's compliance scales vary the material in hangnet's own engine "
-                "only: use --engine hangnet, or set both to [1, 1]"
+                "randomise's material scales vary the material in hangnet's own engine "
+                "only: use --engine hangnet, or set them to [1, 1]"
             )
         return BlenderSimulator(cfg, workers=workers)
     raise HangnetError(f"unknown engine {name!r}: use {' or '.join(ENGINES)}")

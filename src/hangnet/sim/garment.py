@@ -125,7 +125,7 @@ def build_garment(cfg: GarmentConfig, material: MaterialConfig) -> Garment:
 def garment_compliances(garment: Garment, material: MaterialConfig, scales) -> torch.Tensor:
     """Each trial's compliance per constraint [C, B] (float32, m/N, the constraints
     colour by colour): the material's, the stretch and shear ones times
-    scales[:, 0], the bending ones times scales[:, 1] (scales [B, 2]).
+    scales[:, 0], the bending ones times scales[:, 1] (scales [B, >= 2]).
 
     The products are those of a garment built with that trial's material, so
     its constraints' compliances are the same float32 values."""

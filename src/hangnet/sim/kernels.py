@@ -231,7 +231,8 @@ class FusedSolver:
             np.ascontiguousarray(edges[:, 1], dtype=np.int64),
             F32(HALF * garment.max_edge_length),
         )
-        self.scene = Scene.pack(world, material.thickness_m, material.friction)
+        self.scene = Scene.pack(world, material.thickness_m)
+        self.friction = F32(material.friction)  # every trial's, unless it has its own
         self.mass = garment.mass.cpu().numpy().astype(F32)
         self.dt = F32(dt)
         self.block = Block.allocate(
@@ -241,13 +242,15 @@ class FusedSolver:
         self.self_contact = SelfContact.build(garment, material.self_collision_m)
 
     def step_frame(
-        self, state, w, pin, keep: float, substeps: int, refresh: int, damping: float, alpha=None
-    ) -> None:
+        self, state, w, pin, keep: float, substeps: int, refresh: int, damping: float,
+        alpha=None, friction=None,
+    ) -> None:  # fmt: skip
         """Advance state (float32 CPU tensors [3, V, B]) by one frame, in place.
 
         `damping` is the fraction of deformation velocity removed at the frame's end.
         `alpha` [C, B], if given, is each trial's own XPBD alpha / dt^2 per
-        constraint, in the order of `constraints`.
+        constraint, in the order of `constraints`, and `friction` [B] its own
+        coefficient against the scene.
         """
         constraints = self.constraints
         if alpha is not None:
@@ -268,13 +271,16 @@ class FusedSolver:
             )
         w = np.ascontiguousarray(w.numpy(), dtype=F32)
         xs, vs = x.numpy(), v.numpy()
+        if friction is None:
+            friction = np.full(xs.shape[2], self.friction, F32)
+        friction = np.ascontiguousarray(friction, dtype=F32)
         # Self-contact candidates go in a list of fixed size. If a frame finds
         # more, it runs again from its start with a list twice as long: the
         # same candidates, so the same result.
         start = (xs.copy(), vs.copy(), held.target.copy()) if self.self_contact.on else None
         while True:
             self.self_contact.count[1] = 0
-            step_frame(xs, vs, w, self.mass, constraints, self.edges, self.scene,
+            step_frame(xs, vs, w, friction, self.mass, constraints, self.edges, self.scene,
                        held, substeps, self.dt, refresh, F32(damping), self.block,
                        self.self_contact)  # fmt: skip
             if not self.self_contact.count[1]:
@@ -290,10 +296,9 @@ class Scene(NamedTuple):
     planes: np.ndarray  # [P, 6]: point, unit normal
     boxes: np.ndarray  # [Q, 8]: centre, half extents, cos and sin of the yaw
     thickness: np.float32
-    friction: np.float32
 
     @staticmethod
-    def pack(world, thickness: float, friction: float) -> Scene:
+    def pack(world, thickness: float) -> Scene:
         yaws = [math.radians(b.yaw_deg) for b in world.boxes]
         boxes = [
             (*b.center, *b.half_extents, math.cos(y), math.sin(y))
@@ -305,7 +310,6 @@ class Scene(NamedTuple):
             np.array([(*p.point, *p.normal) for p in world.planes], F32).reshape(-1, 6),
             np.array(boxes, F32).reshape(-1, 8),
             F32(thickness),
-            F32(friction),
         )
 
 
@@ -361,6 +365,7 @@ class Block(NamedTuple):
     box_count: np.ndarray  # [1] the length of box_pairs
     no_boxes: np.ndarray  # [L] zeros: box_lanes' row for a vertex near no box
     alpha: np.ndarray  # [C, L] each lane's own XPBD alpha / dt^2, where trials have their own
+    friction: np.ndarray  # [L] each lane's friction coefficient against the scene
 
     @staticmethod
     def allocate(
@@ -387,7 +392,7 @@ class Block(NamedTuple):
             np.zeros((6, LANES), F32), np.zeros(max(n_boxes, 1), np.int64),
             np.zeros(n_vertices, np.int64), np.zeros(LANES, np.int64), rows(LANES),
             np.zeros((n_vertices * LANES, 3), np.int64), np.zeros(1, np.int64),
-            np.zeros(LANES, F32), np.zeros((n_constraints, LANES), F32),
+            np.zeros(LANES, F32), np.zeros((n_constraints, LANES), F32), np.zeros(LANES, F32),
         )  # fmt: skip
 
 
@@ -396,10 +401,13 @@ class Block(NamedTuple):
 
 @jit
 def step_frame(
-    x, v, w, mass, constraints, edges, scene, held, substeps, dt, refresh, damping, block,
-    self_contact,
+    x, v, w, friction, mass, constraints, edges, scene, held, substeps, dt, refresh, damping,
+    block, self_contact,
 ):  # fmt: skip
     """Advance x, v [3, V, B] (float32, in place) by `substeps` substeps of dt.
+
+    w [V, B] are the inverse masses (0 where held) and friction [B] each
+    trial's coefficient against the scene.
 
     Contact candidates are found every `refresh` substeps; at the end, the
     fraction `damping` of each trial's deformation velocity is removed.
@@ -414,7 +422,7 @@ def step_frame(
     self_horizon = F32(self_refresh) * dt
     for b0 in range(0, batch, LANES):
         lanes = _lanes(b0, batch)
-        _load_block(x, v, w, held, lanes, block)
+        _load_block(x, v, w, friction, held, lanes, block)
         block_constraints = _constraints_of_block(constraints, lanes, block)
         for k in range(substeps):
             if k % refresh == 0 or _outran(block):
@@ -464,9 +472,10 @@ def _constraints_of_block_impl(constraints, lanes, block):
 
 
 @jit
-def _load_block(x, v, w, held, lanes, block):
+def _load_block(x, v, w, friction, held, lanes, block):
     for lane in range(LANES):
         b = lanes[lane] if lanes[lane] >= 0 else lanes[0]
+        block.friction[lane] = friction[b]
         for i in range(x.shape[1]):
             block.x[i, W + lane] = w[i, b]
             for c in range(3):
@@ -1048,7 +1057,7 @@ def _collide_capsule_vertices(block, scene):
         for start in range(first, last, PACK):
             n = min(PACK, last - start)
             _pack_vertices(block, start, n)
-            _vertex_moves(block.pack, block.moves[:, start:], n, scene.capsules[c], scene)
+            _vertex_moves(block.pack, block.moves[:, start:], n, scene.capsules[c], scene.thickness)
     x, moves = block.x, block.moves
     for k in range(block.counts[0]):
         i, lane = block.near_vertices[k, 0], block.near_vertices[k, 1]
@@ -1059,7 +1068,8 @@ def _collide_capsule_vertices(block, scene):
 
 @jit
 def _pack_vertices(block, start, n):
-    """Copy candidates start .. start + n into block.pack: x, y, z, w, then the substep's start."""
+    """Copy candidates start .. start + n into block.pack: x, y, z, w, the substep's
+    start, then the lane's friction."""
     x, x_prev, pack = block.x, block.x_prev, block.pack
     for k in range(n):
         i, lane = block.near_vertices[start + k, 0], block.near_vertices[start + k, 1]
@@ -1067,18 +1077,19 @@ def _pack_vertices(block, start, n):
             pack[r * PACK + k] = x[i, r * LANES + lane]
         for r in range(3):
             pack[(4 + r) * PACK + k] = x_prev[i, r * LANES + lane]
+        pack[7 * PACK + k] = block.friction[lane]
 
 
 @jit
-def _vertex_moves(pack, moves, n, cap, scene):
+def _vertex_moves(pack, moves, n, cap, thickness):
     """Corrections [3, n] of n packed vertices by capsule cap, across them in SIMD."""
     for k in range(n):
         p0, p1, p2 = pack[k], pack[PACK + k], pack[2 * PACK + k]
         free = ONE if pack[3 * PACK + k] > ZERO else ZERO  # a held vertex is kinematic
         sd, n0, n1, n2 = _capsule_sd(p0, p1, p2, cap)
-        depth = max(scene.thickness - sd, ZERO) * free
+        depth = max(thickness - sd, ZERO) * free
         q0, q1, q2 = pack[4 * PACK + k], pack[5 * PACK + k], pack[6 * PACK + k]
-        r0, r1, r2 = _respond(p0, p1, p2, q0, q1, q2, n0, n1, n2, depth, scene.friction)
+        r0, r1, r2 = _respond(p0, p1, p2, q0, q1, q2, n0, n1, n2, depth, pack[7 * PACK + k])
         moves[0, k], moves[1, k], moves[2, k] = r0 - p0, r1 - p1, r2 - p2
 
 
@@ -1116,7 +1127,7 @@ def _collide_planes_and_boxes(block, scene):
             for lane in range(LANES):
                 sd, n0, n1, n2 = _box_sd(xi[X + lane], xi[Y + lane], xi[Z + lane], box)
                 _keep_nearest(best, lane, sd, n0, n1, n2)
-        _respond_nearest(xi, block.x_prev[i], best, scene)
+        _respond_nearest(xi, block.x_prev[i], best, scene.thickness, block.friction)
 
 
 @jit
@@ -1137,7 +1148,7 @@ def _collide_box_pairs(block, scene):
         free = ONE if xi[W + lane] > ZERO else ZERO
         depth = max(scene.thickness - best, ZERO) * free
         r0, r1, r2 = _respond(p0, p1, p2, qi[X + lane], qi[Y + lane], qi[Z + lane],
-                              n0, n1, n2, depth, scene.friction)  # fmt: skip
+                              n0, n1, n2, depth, block.friction[lane])  # fmt: skip
         xi[X + lane], xi[Y + lane], xi[Z + lane] = r0, r1, r2
 
 
@@ -1153,7 +1164,7 @@ def _keep_nearest(best, lane, sd, n0, n1, n2):
 @jit
 def _collide_floor(block, scene):
     """As _collide_planes_and_boxes for one plane, on the vertices near no box."""
-    q, thickness, friction = scene.planes[0], scene.thickness, scene.friction
+    q, thickness, friction = scene.planes[0], scene.thickness, block.friction
     n0, n1, n2 = q[3], q[4], q[5]
     if n0 == ZERO and n1 == ZERO and n2 == ONE:
         _collide_level_floor(block, q[2], thickness, friction)
@@ -1168,7 +1179,7 @@ def _collide_floor(block, scene):
             free = ONE - boxed[lane] if xi[W + lane] > ZERO else ZERO
             depth = max(thickness - sd, ZERO) * free
             r0, r1, r2 = _respond(p0, p1, p2, qi[X + lane], qi[Y + lane], qi[Z + lane],
-                                  n0, n1, n2, depth, friction)  # fmt: skip
+                                  n0, n1, n2, depth, friction[lane])  # fmt: skip
             xi[X + lane], xi[Y + lane], xi[Z + lane] = r0, r1, r2
 
 
@@ -1188,21 +1199,21 @@ def _collide_level_floor(block, height, thickness, friction):
             free = ONE - boxed[lane] if xi[W + lane] > ZERO else ZERO
             depth = max(thickness - (xi[Z + lane] - height), ZERO) * free
             t0, t1 = xi[X + lane] - qi[X + lane], xi[Y + lane] - qi[Y + lane]
-            f = _cancel(friction, t0, t1, ZERO, depth)
+            f = _cancel(friction[lane], t0, t1, ZERO, depth)
             xi[X + lane] -= f * t0
             xi[Y + lane] -= f * t1
             xi[Z + lane] += depth
 
 
 @jit
-def _respond_nearest(xi, qi, best, scene):
+def _respond_nearest(xi, qi, best, thickness, friction):
     for lane in range(LANES):
         free = ONE if xi[W + lane] > ZERO else ZERO
-        depth = max(scene.thickness - best[lane], ZERO) * free
+        depth = max(thickness - best[lane], ZERO) * free
         r0, r1, r2 = _respond(xi[X + lane], xi[Y + lane], xi[Z + lane],
                               qi[X + lane], qi[Y + lane], qi[Z + lane],
                               best[LANES + lane], best[2 * LANES + lane], best[3 * LANES + lane],
-                              depth, scene.friction)  # fmt: skip
+                              depth, friction[lane])  # fmt: skip
         xi[X + lane], xi[Y + lane], xi[Z + lane] = r0, r1, r2
 
 
@@ -1271,7 +1282,7 @@ def _collide_edges(block, edges, scene):
             _add_terms(block, start, n)
     for k in range(counts[2]):
         i = block.touched[k]
-        _edge_vertex_response(block.x[i], block.x_prev[i], acc[i], scene.friction)
+        _edge_vertex_response(block.x[i], block.x_prev[i], acc[i], block.friction)
         acc[i] = ZERO
         block.mark[i] = 0
 
@@ -1367,7 +1378,7 @@ def _edge_vertex_response(xi, qi, acc, friction):
         dx0, dx1, dx2 = p0 - qi[X + lane], p1 - qi[Y + lane], p2 - qi[Z + lane]
         along = dx0 * r0 + dx1 * r1 + dx2 * r2
         t0, t1, t2 = dx0 - along * r0, dx1 - along * r1, dx2 - along * r2
-        f = _cancel(friction, t0, t1, t2, math.sqrt(m0 * m0 + m1 * m1 + m2 * m2))
+        f = _cancel(friction[lane], t0, t1, t2, math.sqrt(m0 * m0 + m1 * m1 + m2 * m2))
         xi[X + lane], xi[Y + lane], xi[Z + lane] = p0 - f * t0, p1 - f * t1, p2 - f * t2
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from hangnet.config import Config
+from hangnet.config import MATERIAL_SCALES, Config
 from hangnet.errors import HangnetError
 from hangnet.sim.world import World
 
@@ -72,16 +72,20 @@ def sample_camera_offsets(cfg: Config, seeds: np.ndarray) -> tuple[np.ndarray, n
 MATERIAL_STREAM = 0x3A7E61
 
 
-def sample_compliance_scales(cfg: Config, seeds: np.ndarray) -> np.ndarray:
-    """Each trial's factors [B, 2] on the stretch (and shear) and bend compliances,
-    uniform in `randomise`'s ranges; ones where they are off."""
+def sample_material_scales(cfg: Config, seeds: np.ndarray) -> np.ndarray:
+    """Each trial's factors [B, 3] on its material: on the stretch (and shear)
+    compliances, on the bend compliance and on the friction, uniform in
+    `randomise`'s ranges; ones where they are off.
+
+    Drawn in that order, so adding a later factor left the earlier draws as
+    they were."""
     r = cfg.randomise
-    scales = np.ones((len(seeds), 2))
+    scales = np.ones((len(seeds), len(MATERIAL_SCALES)))
     if not r.varies_material:
         return scales
     for k, seed in enumerate(seeds):
         rng = np.random.default_rng([int(seed), MATERIAL_STREAM])
-        scales[k] = rng.uniform(*r.stretch_compliance_scale), rng.uniform(*r.bend_compliance_scale)
+        scales[k] = [rng.uniform(*getattr(r, name)) for name in MATERIAL_SCALES]
     return scales
 
 

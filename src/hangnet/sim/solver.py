@@ -35,12 +35,29 @@ from hangnet.sim.world import World
 
 
 @dataclass
+class TrialMaterial:
+    """Each trial's own material, where the trials of a batch differ (`randomise`)."""
+
+    # XPBD compliance per constraint [C, B], m/N, in the order of `garment_compliances`.
+    compliance: torch.Tensor
+    friction: torch.Tensor  # [B] Coulomb coefficient against the scene
+
+    def select(self, rows: torch.Tensor) -> TrialMaterial:
+        return TrialMaterial(self.compliance.index_select(1, rows), self.friction[rows])
+
+    def concat(self, other: TrialMaterial) -> TrialMaterial:
+        return TrialMaterial(
+            torch.cat([self.compliance, other.compliance], 1),
+            torch.cat([self.friction, other.friction]),
+        )
+
+
+@dataclass
 class ClothState:
     x: torch.Tensor  # [3, V, B] positions, m
     v: torch.Tensor  # [3, V, B] velocities, m/s
-    # Each trial's own XPBD compliance per constraint [C, B] (m/N, in the order
-    # of `garment_compliances`), or None: the garment's, shared.
-    compliance: torch.Tensor | None = None
+    # Each trial's own material, or None: the config's, shared.
+    material: TrialMaterial | None = None
 
     @property
     def batch(self) -> int:
@@ -60,16 +77,16 @@ class ClothState:
 
     def select(self, rows: torch.Tensor) -> ClothState:
         """The trials `rows` [K] of the batch, as a new state."""
-        own = None if self.compliance is None else self.compliance.index_select(1, rows)
+        own = None if self.material is None else self.material.select(rows)
         return ClothState(self.x.index_select(2, rows), self.v.index_select(2, rows), own)
 
     def concat(self, other: ClothState) -> ClothState:
         """This batch's trials, then `other`'s."""
         own = None
-        if (self.compliance is None) != (other.compliance is None):
-            raise ValueError("cannot join trials with their own compliances to trials without")
-        if self.compliance is not None:
-            own = torch.cat([self.compliance, other.compliance], 1)
+        if (self.material is None) != (other.material is None):
+            raise ValueError("cannot join trials with their own material to trials without")
+        if self.material is not None:
+            own = self.material.concat(other.material)
         return ClothState(torch.cat([self.x, other.x], 2), torch.cat([self.v, other.v], 2), own)
 
     @staticmethod
@@ -189,15 +206,20 @@ class Solver:
         damping = 1.0 - math.exp(-self.damping_per_s * self.frame_dt)
         if self.backend == "fused":  # moves x in place, and damps in the kernel
             x_start = state.x.clone()
-            # The same division as self.colors' alphas, so a trial's own equal the
-            # alphas of a garment built with its material, bit for bit.
-            alpha = None if state.compliance is None else (state.compliance / self.dt**2).numpy()
-            self.fused.step_frame(state, w, pin, keep, self.substeps, self.refresh, damping, alpha)
+            alpha = friction = None
+            if state.material is not None:
+                # The same division as self.colors' alphas, so a trial's own equal the
+                # alphas of a garment built with its material, bit for bit.
+                alpha = (state.material.compliance / self.dt**2).numpy()
+                friction = state.material.friction.numpy()
+            self.fused.step_frame(
+                state, w, pin, keep, self.substeps, self.refresh, damping, alpha, friction
+            )
         else:  # makes new tensors
-            if state.compliance is not None:
+            if state.material is not None:
                 raise HangnetError(
                     "trials with their own material run in the fused CPU solver only: "
-                    "use --device cpu, or leave randomise's compliance scales at (1, 1)"
+                    "use --device cpu, or leave randomise's material scales at (1, 1)"
                 )
             x_start = state.x
             self._step_frame_torch(state, w, pin, keep)

@@ -44,8 +44,8 @@ from hangnet.sim.rest import (
     lowering_frames,
     uses_rest_shapes,
 )
-from hangnet.sim.sampling import sample_camera_offsets, sample_compliance_scales, sample_pins
-from hangnet.sim.solver import ClothState, make_solver
+from hangnet.sim.sampling import sample_camera_offsets, sample_material_scales, sample_pins
+from hangnet.sim.solver import ClothState, TrialMaterial, make_solver
 from hangnet.sim.world import World
 
 
@@ -77,8 +77,8 @@ class Simulator:
         self.backend = resolve_backend(backend, self.device.type)
         if cfg.randomise.varies_material and self.backend != "fused":
             raise HangnetError(
-                "randomise's compliance scales run in the fused CPU solver only: "
-                "use --device cpu, or set both to [1, 1]"
+                "randomise's material scales run in the fused CPU solver only: "
+                "use --device cpu, or set them to [1, 1]"
             )
         self.garment: Garment = build_garment(cfg.garment, cfg.material).to(self.device)
         self.world = World.from_config(cfg.scene)
@@ -181,9 +181,9 @@ class Simulator:
         vertex, xyz, yaw = drawn or sample_pins(self.cfg, seeds, self.garment.n_vertices)
         if p.start == "flat":
             # The planner's garments (`drawn`) are of the config's own material.
-            scales = np.ones((len(seeds), 2))
+            scales = np.ones((len(seeds), 3))
             if drawn is None:
-                scales = sample_compliance_scales(self.cfg, seeds)
+                scales = sample_material_scales(self.cfg, seeds)
             return self._start_flat(batch_id, key, seeds, vertex, xyz, yaw, scales, settling)
         shape, pins = self.rest.placed(vertex, xyz, yaw)
         pending = _Pending(
@@ -203,22 +203,30 @@ class Simulator:
 
     def _start_flat(self, batch_id, key, seeds, vertex, xyz, yaw, scales, settling: _Settling):
         """Every garment of the batch joins `settling` flat, at rest, held at its pin.
-        `scales` [B, 2] are the trials' factors on the compliances."""
+        `scales` [B, 3] are the trials' factors on their material (`materials`)."""
         shape, pins = flat_placed(self.garment.rest_positions, vertex, xyz, yaw)
         n = len(seeds)
         pending = _Pending(batch_id, key, seeds, vertex, xyz, yaw, shape,
                            np.full(n, math.inf), np.zeros(n, bool), unsettled=n,
-                           compliance_scale=scales)  # fmt: skip
+                           material_scale=scales)  # fmt: skip
         settling.add(batch_id, np.arange(n), shape, vertex, pins, np.zeros(n, np.int64),
-                     moving=False, compliance=self.compliances(scales))  # fmt: skip
+                     moving=False, material=self.materials(scales))  # fmt: skip
         return pending
 
-    def compliances(self, scales: np.ndarray) -> torch.Tensor | None:
-        """Each trial's compliances [C, B] for its factors `scales` [B, 2]; None when
+    def materials(self, scales: np.ndarray) -> TrialMaterial | None:
+        """Each trial's material for its factors `scales` [B, 3] on the stretch and
+        bend compliances and the friction (`sample_material_scales`); None when
         the config's material is every trial's."""
         if not self.cfg.randomise.varies_material:
             return None
-        return garment_compliances(self.garment, self.cfg.material, scales).to(self.device)
+        compliance = garment_compliances(self.garment, self.cfg.material, scales)
+        return TrialMaterial(compliance.to(self.device), self.frictions(scales))
+
+    def frictions(self, scales: np.ndarray) -> torch.Tensor:
+        """Each trial's friction coefficient [B] (float32) for its factors [B, 3]:
+        the float32 value a config with that friction would give the kernels."""
+        friction = self.cfg.material.friction * np.asarray(scales, np.float64)[:, 2]
+        return torch.tensor(friction, dtype=torch.float32)
 
     def _finish(self, pending: _Pending, record_frames: bool, clock) -> TrialBatch:
         """Photograph the settled garments, release them, label."""
@@ -228,7 +236,7 @@ class Simulator:
         with clock("depth"):
             depth, poses = self.photograph(released, pending.seeds)
         with clock("drop"):
-            own = self.compliances(pending.compliance_scale)
+            own = self.materials(pending.material_scale)
             com, final, exploded, frames = self.drop(released, record_frames, own)
         status[exploded] = STATUS_FAILED
         floor = label_floor(com, status, self.cfg.protocol.floor_threshold_m)
@@ -245,7 +253,8 @@ class Simulator:
             verts_release=_half(released),
             verts_final=_half(final),
             camera_pose=poses,
-            compliance_scale=pending.compliance_scale.astype(np.float32),
+            compliance_scale=pending.material_scale[:, :2].astype(np.float32),
+            friction=self.frictions(pending.material_scale).numpy(),
         )
         batch.released = released  # float32 [B, V, 3], not stored: for re-drops
         if record_frames:
@@ -289,12 +298,12 @@ class Simulator:
                 pending.arrive(row, positions, secs)
         return pending.shape, pending.settle_s, pending.settled
 
-    def drop(self, released: torch.Tensor, record_frames: bool = False, compliance=None):
+    def drop(self, released: torch.Tensor, record_frames: bool = False, material=None):
         """Release and track the centre of mass; frame 0 is the release instant.
-        `compliance` [C, B]: each garment's own (`compliances`), or None."""
+        `material`: each garment's own (`materials`), or None."""
         p = self.cfg.protocol
         state = ClothState.from_positions(released)
-        state.compliance = compliance
+        state.material = material
         com = [state.com()]
         frames = [state.positions().clone()] if record_frames else None
         exploded = torch.zeros(state.batch, dtype=torch.bool, device=self.device)
@@ -324,11 +333,11 @@ class _Pending:
     settle_s: np.ndarray  # [B] seconds until static (inf: never)
     settled: np.ndarray  # [B] bool
     unsettled: int = 0  # garments still in the pool
-    compliance_scale: np.ndarray | None = None  # [B, 2] factors on stretch and bend compliances
+    material_scale: np.ndarray | None = None  # [B, 3] factors: `Simulator.materials`
 
     def __post_init__(self):
-        if self.compliance_scale is None:
-            self.compliance_scale = np.ones((len(self.seeds), 2))
+        if self.material_scale is None:
+            self.material_scale = np.ones((len(self.seeds), 3))
 
     def arrive(self, row: int, positions: torch.Tensor, secs: float) -> None:
         self.shape[row] = positions
@@ -364,16 +373,16 @@ class _Settling:
         return len(self.age)
 
     def add(self, batch_id, rows, rest_at_pin, vertex, targets, n_lower, moving=True,
-            compliance=None) -> None:  # fmt: skip
+            material=None) -> None:  # fmt: skip
         """Garments [K] start `n_lower` frames of lowering above their pins `targets` [K, 3],
-        moving down at the lowering speed (`moving`) or at rest; `compliance` [C, K] is
+        moving down at the lowering speed (`moving`) or at rest; `material` is
         their own, if they have one."""
         p, dev = self.sim.cfg.protocol, self.sim.device
         offset = torch.zeros_like(targets)
         offset[:, 2] = torch.tensor(n_lower * p.lower_speed_m_s * p.frame_dt_s, device=dev)
         down = self.down.expand_as(rest_at_pin) if moving else None
         state = ClothState.from_positions(rest_at_pin + offset[:, None], down)
-        state.compliance = compliance
+        state.material = material
         vertex = torch.as_tensor(vertex, device=dev)
         pin = self.sim.held_solver.pin(vertex, targets + offset, self.down.expand_as(targets))
         if self.state is None:
