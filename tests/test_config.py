@@ -94,7 +94,7 @@ def nondefault_config() -> Config:
         randomise=RandomiseConfig(camera_shift_m=(-0.02, 0.03), camera_turn_deg=(-1.0, 2.0),
                                   stretch_compliance_scale=(0.5, 2.0),
                                   bend_compliance_scale=(0.25, 1.5),
-                                  friction_scale=(0.5, 1.5)),
+                                  friction_scale=(0.5, 1.5), thickness_scale=(0.75, 1.25)),
         seed=12345,
     )  # fmt: skip
 
@@ -199,6 +199,7 @@ camera_turn_deg = [-1.0, 2.0]
 stretch_compliance_scale = [0.5, 2.0]
 bend_compliance_scale = [0.25, 1.5]
 friction_scale = [0.5, 1.5]
+thickness_scale = [0.75, 1.25]
 """
 
 

@@ -253,8 +253,8 @@ def test_damping_matches_torch():
     xs, vs = state.x.numpy().copy(), state.v.numpy().copy()
     held = kernels.Held.none(garment.n_vertices)
     lanes = np.arange(LANES)
-    friction = np.full(LANES, fused.friction, np.float32)
-    kernels._load_block(xs, vs, w, friction, held, lanes, block)
+    contact = np.array([[fused.friction], [fused.thickness]], np.float32).repeat(LANES, 1)
+    kernels._load_block(xs, vs, w, contact, held, lanes, block)
     kernels.damp_deformation(block, mass, np.float32(0.5))
     kernels._store_block(xs, vs, held, lanes, block)
     damp_deformation(state, garment.mass[:, None], 0.5)
@@ -320,8 +320,8 @@ def test_a_block_searches_again_once_a_vertex_may_have_outrun_the_search():
     w = np.ascontiguousarray(fused._inverse_masses(LANES, None).numpy(), dtype=np.float32)
     state = ClothState.from_positions(x.clone(), torch.zeros_like(v))  # at rest: a small bound
     block = fs.block
-    friction = np.full(LANES, fs.friction, np.float32)
-    K._load_block(state.x.numpy(), state.v.numpy(), w, friction,
+    contact = np.array([[fs.friction], [fs.thickness]], np.float32).repeat(LANES, 1)
+    K._load_block(state.x.numpy(), state.v.numpy(), w, contact,
                   K.Held.none(garment.n_vertices), K._lanes(0, LANES), block)  # fmt: skip
     K.find_contacts(block, fs.edges, fs.scene, F32(8) * fs.dt)
     allowed = block.travel[0].copy()

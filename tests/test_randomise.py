@@ -19,8 +19,9 @@ from hangnet.sim.world import World
 
 MOVED = RandomiseConfig(camera_shift_m=(-0.05, 0.05), camera_turn_deg=(-3.0, 3.0))
 SOFT = RandomiseConfig(
-    stretch_compliance_scale=(0.3, 3.0), bend_compliance_scale=(0.3, 3.0), friction_scale=(0.25, 2.5)
-)
+    stretch_compliance_scale=(0.3, 3.0), bend_compliance_scale=(0.3, 3.0),
+    friction_scale=(0.25, 2.5), thickness_scale=(0.5, 1.5),
+)  # fmt: skip
 
 
 @pytest.mark.parametrize("name", ["paper", "paper-text"])
@@ -138,19 +139,21 @@ def test_blender_refuses_a_moving_camera():
 
 def with_material_scaled(cfg, scales):
     """cfg with its stretch and shear compliances times scales[0], bending times
-    scales[1] and friction times scales[2]."""
+    scales[1], friction times scales[2] and thickness times scales[3]."""
     m = cfg.material
     material = m.model_copy(update={
         "stretch_compliance": m.stretch_compliance * scales[0],
         "shear_compliance": m.shear_compliance * scales[0],
         "bend_compliance": m.bend_compliance * scales[1],
         "friction": m.friction * scales[2],
+        "thickness_m": m.thickness_m * scales[3],
     })  # fmt: skip
     return cfg.model_copy(update={"material": material})
 
 
 def test_a_trial_of_its_own_material_is_the_trial_of_a_garment_built_with_it():
-    """Each lane of the kernels takes its trial's compliances and friction: bit for bit what a
+    """Each lane of the kernels takes its trial's compliances, friction and thickness:
+    bit for bit what a
     config with that material gives, in a batch of other materials. The pins are
     those of the unrandomised config, and re-drops use the trial's material."""
     from hangnet.sim.replicas import replicate_outcomes
@@ -163,6 +166,7 @@ def test_a_trial_of_its_own_material_is_the_trial_of_a_garment_built_with_it():
     scales = sample_material_scales(soft, seeds)
     np.testing.assert_array_equal(varied.compliance_scale, scales[:, :2].astype(np.float32))
     np.testing.assert_array_equal(varied.friction, np.float32(0.4 * scales[:, 2]))
+    np.testing.assert_array_equal(varied.thickness_m, np.float32(0.004 * scales[:, 3]))
     assert 0.25 <= scales.min() and scales.max() <= 3.0 and len(set(scales[:, 2])) == 6
     for k in (1, 4):
         alone = Simulator(with_material_scaled(cfg, scales[k])).run(seeds[k : k + 1])
@@ -173,6 +177,7 @@ def test_a_trial_of_its_own_material_is_the_trial_of_a_garment_built_with_it():
     assert (np.abs(plain.com - varied.com).max((1, 2)) > 1e-3).all()
     np.testing.assert_array_equal(plain.compliance_scale, np.ones((6, 2), np.float32))
     np.testing.assert_array_equal(plain.friction, np.full(6, 0.4, np.float32))
+    np.testing.assert_array_equal(plain.thickness_m, np.full(6, 0.004, np.float32))
     # A copy without noise, of the trial's own material, is the trial again.
     again = replicate_outcomes(sim, varied.released, seeds, 1, 0.0,
                                material=sim.materials(scales))  # fmt: skip
@@ -190,12 +195,13 @@ def test_the_dataset_stores_each_trials_material(tmp_path, capsys):
     expected = sample_material_scales(soft, ds["seed"][:])
     np.testing.assert_array_equal(ds.compliance_scales(), expected[:, :2].astype(np.float32))
     np.testing.assert_array_equal(ds.frictions(), np.float32(0.4 * expected[:, 2]))
+    np.testing.assert_array_equal(ds.thicknesses(), np.float32(0.004 * expected[:, 3]))
     assert ("material per trial x stretch [0.3, 3.0], x bend [0.3, 3.0], "
-            "x friction [0.25, 2.5]") in ds.info()  # fmt: skip
+            "x friction [0.25, 2.5], x thickness [0.5, 1.5]") in ds.info()  # fmt: skip
     from hangnet.eval.robustness import condition_label
 
     label = condition_label(ds, "ideal")
-    assert label == "soft: towel, compliance x0.3-3, friction x0.25-2.5, ideal"
+    assert label == "soft: towel, compliance x0.3-3, friction x0.25-2.5, thickness x0.5-1.5, ideal"
 
 
 def test_the_other_engines_refuse_per_trial_materials():

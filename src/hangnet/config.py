@@ -400,7 +400,9 @@ class EngineConfig(_Strict):
 
 
 # randomise's factors on the material, in the order of a trial's draws (`sampling`).
-MATERIAL_SCALES = ("stretch_compliance_scale", "bend_compliance_scale", "friction_scale")
+MATERIAL_SCALES = (
+    "stretch_compliance_scale", "bend_compliance_scale", "friction_scale", "thickness_scale"
+)
 
 
 class RandomiseConfig(_Strict):
@@ -423,6 +425,10 @@ class RandomiseConfig(_Strict):
     # A factor on the material's friction against the scene (the hanger and
     # the floor). (1, 1) is off. Flat starts on the CPU only.
     friction_scale: tuple[PositiveFloat, PositiveFloat] = (1.0, 1.0)
+    # A factor on the material's contact thickness against the scene (how far
+    # the cloth keeps from the hanger and the floor). (1, 1) is off. Flat
+    # starts on the CPU only.
+    thickness_scale: tuple[PositiveFloat, PositiveFloat] = (1.0, 1.0)
 
     @model_validator(mode="after")
     def _ordered(self) -> RandomiseConfig:
@@ -671,7 +677,7 @@ def randomised() -> Config:
     compliances and its friction each times a factor from 0.5 to 2 (friction
     0.2 to 0.8)."""
     cfg = camera_randomised()
-    scales = {name: (0.5, 2.0) for name in MATERIAL_SCALES}
+    scales = {name: (0.5, 2.0) for name in MATERIAL_SCALES[:3]}
     return cfg.model_copy(update={"randomise": cfg.randomise.model_copy(update=scales)})
 
 

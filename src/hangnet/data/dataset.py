@@ -60,7 +60,12 @@ def array_specs(n: int, height: int, width: int, n_vertices: int, n_frames: int)
         "camera_pose": ("float32", (n, 4, 4)),
         "compliance_scale": ("float32", (n, 2)),
         "friction": ("float32", (n,)),
+        "thickness_m": ("float32", (n,)),
     }
+
+
+# The per-sample columns of each trial's material, written past the older columns.
+MATERIAL_COLUMNS = ("compliance_scale", "friction", "thickness_m")
 
 
 def config_difference(a: dict, b: dict, prefix: str = "") -> str | None:
@@ -95,7 +100,7 @@ def describe_material_scales(randomise: dict) -> str:
     """The config's material randomisation in words ('' where every trial has the
     config's material)."""
     words = {"stretch_compliance_scale": "stretch", "bend_compliance_scale": "bend",
-             "friction_scale": "friction"}  # fmt: skip
+             "friction_scale": "friction", "thickness_scale": "thickness"}  # fmt: skip
     ranges = {name: tuple(randomise.get(name, (1.0, 1.0))) for name in words}
     varied = [f"x {words[name]} {list(r)}" for name, r in ranges.items() if r != (1.0, 1.0)]
     return f"; material per trial {', '.join(varied)}" if varied else ""
@@ -148,7 +153,7 @@ class DatasetWriter:
         """
         stop = start + len(batch.status)
         for f in fields(batch):
-            if f.name not in ("status", "camera_pose", "compliance_scale", "friction"):
+            if f.name not in ("status", "camera_pose", *MATERIAL_COLUMNS):
                 self.group[f.name][start:stop] = getattr(batch, f.name)
         if "camera_pose" in self.group:  # datasets written before the column lack it
             pose = batch.camera_pose
@@ -160,11 +165,13 @@ class DatasetWriter:
             if scale is None:  # the config's material, every trial
                 scale = np.ones((stop - start, 2), np.float32)
             self.group["compliance_scale"][start:stop] = scale
-        if "friction" in self.group:  # datasets written before the column lack it
-            friction = batch.friction
-            if friction is None:  # the config's material, every trial
-                friction = np.full(stop - start, self.cfg.material.friction, np.float32)
-            self.group["friction"][start:stop] = friction
+        for name, value in (("friction", self.cfg.material.friction),
+                            ("thickness_m", self.cfg.material.thickness_m)):  # fmt: skip
+            if name in self.group:  # datasets written before the column lack it
+                column = getattr(batch, name)
+                if column is None:  # the config's material, every trial
+                    column = np.full(stop - start, value, np.float32)
+                self.group[name][start:stop] = column
         if "garment" in self.group:  # datasets written before the column lack it
             code = GARMENTS.index(self.cfg.garment.kind)
             self.group["garment"][start:stop] = np.full(stop - start, code, np.uint8)
@@ -313,6 +320,13 @@ class Dataset:
         if "friction" in self:
             return self["friction"]
         return np.full(len(self), self.attrs["config"]["material"]["friction"], np.float32)
+
+    def thicknesses(self) -> np.ndarray:
+        """Each sample's contact thickness [N] against the scene, m: the `thickness_m`
+        column, or the config's material's for a dataset written before it."""
+        if "thickness_m" in self:
+            return self["thickness_m"]
+        return np.full(len(self), self.attrs["config"]["material"]["thickness_m"], np.float32)
 
     def garments(self) -> np.ndarray:
         """Each sample's garment kind [N] (str): the `garment` column, or the config's

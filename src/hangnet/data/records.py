@@ -38,6 +38,9 @@ class TrialBatch:
     # float32 [B]: each trial's friction coefficient against the scene;
     # None: the config's material's.
     friction: np.ndarray | None = None
+    # float32 [B]: each trial's contact thickness against the scene, m;
+    # None: the config's material's.
+    thickness_m: np.ndarray | None = None
 
     def head(self, n: int) -> TrialBatch:
         """The first n trials, stored fields only (extras such as `frames` are not kept)."""

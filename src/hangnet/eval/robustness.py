@@ -101,8 +101,10 @@ def condition_label(ds: Dataset, sensor: str) -> str:
     if compliance != ((1.0, 1.0),) * 2:
         low, high = min(c[0] for c in compliance), max(c[1] for c in compliance)
         parts.append(f"compliance x{low:g}-{high:g}")
-    if r.friction_scale != (1.0, 1.0):
-        parts.append(f"friction x{r.friction_scale[0]:g}-{r.friction_scale[1]:g}")
+    for name in ("friction", "thickness"):
+        low, high = getattr(r, f"{name}_scale")
+        if (low, high) != (1.0, 1.0):
+            parts.append(f"{name} x{low:g}-{high:g}")
     parts.append(sensor)
     return ", ".join(parts)
 

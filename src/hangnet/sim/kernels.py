@@ -231,8 +231,10 @@ class FusedSolver:
             np.ascontiguousarray(edges[:, 1], dtype=np.int64),
             F32(HALF * garment.max_edge_length),
         )
-        self.scene = Scene.pack(world, material.thickness_m)
-        self.friction = F32(material.friction)  # every trial's, unless it has its own
+        self.scene = Scene.pack(world)
+        # Every trial's friction and contact thickness, unless it has its own.
+        self.friction = F32(material.friction)
+        self.thickness = F32(material.thickness_m)
         self.mass = garment.mass.cpu().numpy().astype(F32)
         self.dt = F32(dt)
         self.block = Block.allocate(
@@ -243,14 +245,14 @@ class FusedSolver:
 
     def step_frame(
         self, state, w, pin, keep: float, substeps: int, refresh: int, damping: float,
-        alpha=None, friction=None,
+        alpha=None, friction=None, thickness=None,
     ) -> None:  # fmt: skip
         """Advance state (float32 CPU tensors [3, V, B]) by one frame, in place.
 
         `damping` is the fraction of deformation velocity removed at the frame's end.
         `alpha` [C, B], if given, is each trial's own XPBD alpha / dt^2 per
-        constraint, in the order of `constraints`, and `friction` [B] its own
-        coefficient against the scene.
+        constraint, in the order of `constraints`; `friction` and `thickness`
+        [B] its own coefficient and contact distance against the scene.
         """
         constraints = self.constraints
         if alpha is not None:
@@ -271,16 +273,16 @@ class FusedSolver:
             )
         w = np.ascontiguousarray(w.numpy(), dtype=F32)
         xs, vs = x.numpy(), v.numpy()
-        if friction is None:
-            friction = np.full(xs.shape[2], self.friction, F32)
-        friction = np.ascontiguousarray(friction, dtype=F32)
+        contact = np.empty((2, xs.shape[2]), F32)  # each trial's friction and thickness
+        contact[0] = self.friction if friction is None else friction
+        contact[1] = self.thickness if thickness is None else thickness
         # Self-contact candidates go in a list of fixed size. If a frame finds
         # more, it runs again from its start with a list twice as long: the
         # same candidates, so the same result.
         start = (xs.copy(), vs.copy(), held.target.copy()) if self.self_contact.on else None
         while True:
             self.self_contact.count[1] = 0
-            step_frame(xs, vs, w, friction, self.mass, constraints, self.edges, self.scene,
+            step_frame(xs, vs, w, contact, self.mass, constraints, self.edges, self.scene,
                        held, substeps, self.dt, refresh, F32(damping), self.block,
                        self.self_contact)  # fmt: skip
             if not self.self_contact.count[1]:
@@ -295,10 +297,9 @@ class Scene(NamedTuple):
     capsules: np.ndarray  # [C, 7]: start, end, radius
     planes: np.ndarray  # [P, 6]: point, unit normal
     boxes: np.ndarray  # [Q, 8]: centre, half extents, cos and sin of the yaw
-    thickness: np.float32
 
     @staticmethod
-    def pack(world, thickness: float) -> Scene:
+    def pack(world) -> Scene:
         yaws = [math.radians(b.yaw_deg) for b in world.boxes]
         boxes = [
             (*b.center, *b.half_extents, math.cos(y), math.sin(y))
@@ -309,7 +310,6 @@ class Scene(NamedTuple):
             np.array([(*c.start, *c.end, c.radius) for c in world.capsules], F32).reshape(-1, 7),
             np.array([(*p.point, *p.normal) for p in world.planes], F32).reshape(-1, 6),
             np.array(boxes, F32).reshape(-1, 8),
-            F32(thickness),
         )
 
 
@@ -350,7 +350,9 @@ class Block(NamedTuple):
     moves: np.ndarray  # [3, C * V * L] each near vertex's correction by its capsule
     edge_pairs: np.ndarray  # [E * C * L, 2] ends of an edge near a capsule, as _slot offsets
     capsule_start: np.ndarray  # [C + 1] where each capsule's pairs start in edge_pairs
-    pack: np.ndarray  # [8 * PACK] a chunk of pairs' ends: x, y, z and w of a, then of b
+    # [9 * PACK] a chunk of pairs' ends (x, y, z and w of a, then of b) and their
+    # lane's thickness; or of vertices (x, y, z, w, start x, y, z, friction, thickness)
+    pack: np.ndarray
     terms: np.ndarray  # [14 * PACK] their contact terms, 7 per end (see _add_terms)
     touched: np.ndarray  # [V] vertices on an edge in contact in some lane, this substep
     mark: np.ndarray  # [V] 1 where a vertex is in touched
@@ -366,6 +368,7 @@ class Block(NamedTuple):
     no_boxes: np.ndarray  # [L] zeros: box_lanes' row for a vertex near no box
     alpha: np.ndarray  # [C, L] each lane's own XPBD alpha / dt^2, where trials have their own
     friction: np.ndarray  # [L] each lane's friction coefficient against the scene
+    thickness: np.ndarray  # [L] each lane's contact distance from the scene, m
 
     @staticmethod
     def allocate(
@@ -385,7 +388,7 @@ class Block(NamedTuple):
             np.zeros(n_capsules + 1, np.int64),
             np.zeros((3, max(n_capsules, 1) * n_vertices * LANES), F32),
             np.zeros((max(n_edges * n_capsules, 1) * LANES, 2), np.int64),
-            np.zeros(n_capsules + 1, np.int64), np.zeros(8 * PACK, F32),
+            np.zeros(n_capsules + 1, np.int64), np.zeros(9 * PACK, F32),
             np.zeros(14 * PACK, F32),
             np.zeros(n_vertices, np.int64), np.zeros(n_vertices, np.int64),
             np.zeros(n_vertices, np.int64), np.zeros(4, np.int64),
@@ -393,6 +396,7 @@ class Block(NamedTuple):
             np.zeros(n_vertices, np.int64), np.zeros(LANES, np.int64), rows(LANES),
             np.zeros((n_vertices * LANES, 3), np.int64), np.zeros(1, np.int64),
             np.zeros(LANES, F32), np.zeros((n_constraints, LANES), F32), np.zeros(LANES, F32),
+            np.zeros(LANES, F32),
         )  # fmt: skip
 
 
@@ -401,13 +405,13 @@ class Block(NamedTuple):
 
 @jit
 def step_frame(
-    x, v, w, friction, mass, constraints, edges, scene, held, substeps, dt, refresh, damping,
+    x, v, w, contact, mass, constraints, edges, scene, held, substeps, dt, refresh, damping,
     block, self_contact,
 ):  # fmt: skip
     """Advance x, v [3, V, B] (float32, in place) by `substeps` substeps of dt.
 
-    w [V, B] are the inverse masses (0 where held) and friction [B] each
-    trial's coefficient against the scene.
+    w [V, B] are the inverse masses (0 where held), contact [2, B] each trial's
+    friction coefficient and contact thickness (m) against the scene.
 
     Contact candidates are found every `refresh` substeps; at the end, the
     fraction `damping` of each trial's deformation velocity is removed.
@@ -422,7 +426,7 @@ def step_frame(
     self_horizon = F32(self_refresh) * dt
     for b0 in range(0, batch, LANES):
         lanes = _lanes(b0, batch)
-        _load_block(x, v, w, friction, held, lanes, block)
+        _load_block(x, v, w, contact, held, lanes, block)
         block_constraints = _constraints_of_block(constraints, lanes, block)
         for k in range(substeps):
             if k % refresh == 0 or _outran(block):
@@ -472,10 +476,11 @@ def _constraints_of_block_impl(constraints, lanes, block):
 
 
 @jit
-def _load_block(x, v, w, friction, held, lanes, block):
+def _load_block(x, v, w, contact, held, lanes, block):
     for lane in range(LANES):
         b = lanes[lane] if lanes[lane] >= 0 else lanes[0]
-        block.friction[lane] = friction[b]
+        block.friction[lane] = contact[0, b]
+        block.thickness[lane] = contact[1, b]
         for i in range(x.shape[1]):
             block.x[i, W + lane] = w[i, b]
             for c in range(3):
@@ -794,7 +799,7 @@ def find_contacts(block, edges, scene, horizon):
             reach[lane] = max(reach[lane], vx * vx + vy * vy + vz * vz)
     for lane in range(LANES):
         travel = (math.sqrt(reach[lane]) + g * horizon) * horizon
-        reach[lane] = scene.thickness + travel * MARGIN + SLACK
+        reach[lane] = block.thickness[lane] + travel * MARGIN + SLACK
         block.travel[0, lane] = travel * MARGIN + SLACK
         block.travel[1, lane] = ZERO
     # A vertex is a candidate in a lane where its distance is below reach; an
@@ -1057,7 +1062,7 @@ def _collide_capsule_vertices(block, scene):
         for start in range(first, last, PACK):
             n = min(PACK, last - start)
             _pack_vertices(block, start, n)
-            _vertex_moves(block.pack, block.moves[:, start:], n, scene.capsules[c], scene.thickness)
+            _vertex_moves(block.pack, block.moves[:, start:], n, scene.capsules[c])
     x, moves = block.x, block.moves
     for k in range(block.counts[0]):
         i, lane = block.near_vertices[k, 0], block.near_vertices[k, 1]
@@ -1069,7 +1074,7 @@ def _collide_capsule_vertices(block, scene):
 @jit
 def _pack_vertices(block, start, n):
     """Copy candidates start .. start + n into block.pack: x, y, z, w, the substep's
-    start, then the lane's friction."""
+    start, then the lane's friction and thickness."""
     x, x_prev, pack = block.x, block.x_prev, block.pack
     for k in range(n):
         i, lane = block.near_vertices[start + k, 0], block.near_vertices[start + k, 1]
@@ -1078,16 +1083,17 @@ def _pack_vertices(block, start, n):
         for r in range(3):
             pack[(4 + r) * PACK + k] = x_prev[i, r * LANES + lane]
         pack[7 * PACK + k] = block.friction[lane]
+        pack[8 * PACK + k] = block.thickness[lane]
 
 
 @jit
-def _vertex_moves(pack, moves, n, cap, thickness):
+def _vertex_moves(pack, moves, n, cap):
     """Corrections [3, n] of n packed vertices by capsule cap, across them in SIMD."""
     for k in range(n):
         p0, p1, p2 = pack[k], pack[PACK + k], pack[2 * PACK + k]
         free = ONE if pack[3 * PACK + k] > ZERO else ZERO  # a held vertex is kinematic
         sd, n0, n1, n2 = _capsule_sd(p0, p1, p2, cap)
-        depth = max(thickness - sd, ZERO) * free
+        depth = max(pack[8 * PACK + k] - sd, ZERO) * free
         q0, q1, q2 = pack[4 * PACK + k], pack[5 * PACK + k], pack[6 * PACK + k]
         r0, r1, r2 = _respond(p0, p1, p2, q0, q1, q2, n0, n1, n2, depth, pack[7 * PACK + k])
         moves[0, k], moves[1, k], moves[2, k] = r0 - p0, r1 - p1, r2 - p2
@@ -1127,7 +1133,7 @@ def _collide_planes_and_boxes(block, scene):
             for lane in range(LANES):
                 sd, n0, n1, n2 = _box_sd(xi[X + lane], xi[Y + lane], xi[Z + lane], box)
                 _keep_nearest(best, lane, sd, n0, n1, n2)
-        _respond_nearest(xi, block.x_prev[i], best, scene.thickness, block.friction)
+        _respond_nearest(xi, block.x_prev[i], best, block.thickness, block.friction)
 
 
 @jit
@@ -1146,7 +1152,7 @@ def _collide_box_pairs(block, scene):
                 if sd < best:
                     best, n0, n1, n2 = sd, m0, m1, m2
         free = ONE if xi[W + lane] > ZERO else ZERO
-        depth = max(scene.thickness - best, ZERO) * free
+        depth = max(block.thickness[lane] - best, ZERO) * free
         r0, r1, r2 = _respond(p0, p1, p2, qi[X + lane], qi[Y + lane], qi[Z + lane],
                               n0, n1, n2, depth, block.friction[lane])  # fmt: skip
         xi[X + lane], xi[Y + lane], xi[Z + lane] = r0, r1, r2
@@ -1164,7 +1170,7 @@ def _keep_nearest(best, lane, sd, n0, n1, n2):
 @jit
 def _collide_floor(block, scene):
     """As _collide_planes_and_boxes for one plane, on the vertices near no box."""
-    q, thickness, friction = scene.planes[0], scene.thickness, block.friction
+    q, thickness, friction = scene.planes[0], block.thickness, block.friction
     n0, n1, n2 = q[3], q[4], q[5]
     if n0 == ZERO and n1 == ZERO and n2 == ONE:
         _collide_level_floor(block, q[2], thickness, friction)
@@ -1177,7 +1183,7 @@ def _collide_floor(block, scene):
             p0, p1, p2 = xi[X + lane], xi[Y + lane], xi[Z + lane]
             sd = (p0 - q[0]) * n0 + (p1 - q[1]) * n1 + (p2 - q[2]) * n2
             free = ONE - boxed[lane] if xi[W + lane] > ZERO else ZERO
-            depth = max(thickness - sd, ZERO) * free
+            depth = max(thickness[lane] - sd, ZERO) * free
             r0, r1, r2 = _respond(p0, p1, p2, qi[X + lane], qi[Y + lane], qi[Z + lane],
                                   n0, n1, n2, depth, friction[lane])  # fmt: skip
             xi[X + lane], xi[Y + lane], xi[Z + lane] = r0, r1, r2
@@ -1197,7 +1203,7 @@ def _collide_level_floor(block, height, thickness, friction):
         boxed = block.box_lanes[i] if block.ground_boxes[k] else block.no_boxes
         for lane in range(LANES):
             free = ONE - boxed[lane] if xi[W + lane] > ZERO else ZERO
-            depth = max(thickness - (xi[Z + lane] - height), ZERO) * free
+            depth = max(thickness[lane] - (xi[Z + lane] - height), ZERO) * free
             t0, t1 = xi[X + lane] - qi[X + lane], xi[Y + lane] - qi[Y + lane]
             f = _cancel(friction[lane], t0, t1, ZERO, depth)
             xi[X + lane] -= f * t0
@@ -1209,7 +1215,7 @@ def _collide_level_floor(block, height, thickness, friction):
 def _respond_nearest(xi, qi, best, thickness, friction):
     for lane in range(LANES):
         free = ONE if xi[W + lane] > ZERO else ZERO
-        depth = max(thickness - best[lane], ZERO) * free
+        depth = max(thickness[lane] - best[lane], ZERO) * free
         r0, r1, r2 = _respond(xi[X + lane], xi[Y + lane], xi[Z + lane],
                               qi[X + lane], qi[Y + lane], qi[Z + lane],
                               best[LANES + lane], best[2 * LANES + lane], best[3 * LANES + lane],
@@ -1278,7 +1284,7 @@ def _collide_edges(block, edges, scene):
         for start in range(first, last, PACK):
             n = min(PACK, last - start)
             _pack_ends(block, start, n)
-            _edge_terms(block.pack, block.terms, n, scene.capsules[c], scene.thickness)
+            _edge_terms(block.pack, block.terms, n, scene.capsules[c])
             _add_terms(block, start, n)
     for k in range(counts[2]):
         i = block.touched[k]
@@ -1301,17 +1307,19 @@ def _acc_slot(slot):
 
 @jit
 def _pack_ends(block, start, n):
-    """Copy the ends of pairs start .. start + n into block.pack, a row per coordinate."""
+    """Copy the ends of pairs start .. start + n into block.pack, a row per coordinate,
+    then the pair's lane's thickness."""
     x, pack, pairs = block.x.reshape(block.x.size), block.pack, block.edge_pairs
     for k in range(n):
         a, b = pairs[start + k, 0], pairs[start + k, 1]
         for r in range(4):  # x, y, z, w at offsets X, Y, Z, W
             pack[r * PACK + k] = x[a + r * LANES]
             pack[(4 + r) * PACK + k] = x[b + r * LANES]
+        pack[8 * PACK + k] = block.thickness[a % (4 * LANES)]  # a's lane (`_slot`)
 
 
 @jit
-def _edge_terms(pack, terms, n, cap, thickness):
+def _edge_terms(pack, terms, n, cap):
     """Contact terms of n packed edges with capsule cap, across the pairs in SIMD.
 
     Per end: push (3), radial direction (3) and weight, all zero without contact.
@@ -1322,7 +1330,7 @@ def _edge_terms(pack, terms, n, cap, thickness):
         wb = pack[7 * PACK + k]
         s, g0, g1, g2 = _segment_segment(a0, a1, a2, b0 - a0, b1 - a1, b2 - a2, cap)
         dist = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
-        depth = max(cap[6] + thickness - dist, ZERO)
+        depth = max(cap[6] + pack[8 * PACK + k] - dist, ZERO)
         hit = ONE if depth > ZERO else ZERO
         # Smallest vertex motion that moves the contact point out by `depth`.
         u = ONE - s

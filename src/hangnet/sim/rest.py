@@ -213,7 +213,7 @@ def first_contact_lift(
     if uses_kernels(shape.device.type):  # the same sweep as a kernel: 4.5 ms, not 0.75 s, for 256
         best = kernels.first_contact_lifts(
             np.ascontiguousarray(shape.numpy(), dtype=np.float32),
-            kernels.Scene.pack(world, thickness),
+            kernels.Scene.pack(world),
             np.float32(reach),
             np.float32(step),
             max_lift.numpy().astype(np.float32),

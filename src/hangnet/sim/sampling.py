@@ -73,9 +73,9 @@ MATERIAL_STREAM = 0x3A7E61
 
 
 def sample_material_scales(cfg: Config, seeds: np.ndarray) -> np.ndarray:
-    """Each trial's factors [B, 3] on its material: on the stretch (and shear)
-    compliances, on the bend compliance and on the friction, uniform in
-    `randomise`'s ranges; ones where they are off.
+    """Each trial's factors [B, 4] on its material: on the stretch (and shear)
+    compliances, on the bend compliance, on the friction and on the contact
+    thickness, uniform in `randomise`'s ranges; ones where they are off.
 
     Drawn in that order, so adding a later factor left the earlier draws as
     they were."""

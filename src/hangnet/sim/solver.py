@@ -41,14 +41,18 @@ class TrialMaterial:
     # XPBD compliance per constraint [C, B], m/N, in the order of `garment_compliances`.
     compliance: torch.Tensor
     friction: torch.Tensor  # [B] Coulomb coefficient against the scene
+    thickness: torch.Tensor  # [B] contact distance from the scene, m
 
     def select(self, rows: torch.Tensor) -> TrialMaterial:
-        return TrialMaterial(self.compliance.index_select(1, rows), self.friction[rows])
+        return TrialMaterial(
+            self.compliance.index_select(1, rows), self.friction[rows], self.thickness[rows]
+        )
 
     def concat(self, other: TrialMaterial) -> TrialMaterial:
         return TrialMaterial(
             torch.cat([self.compliance, other.compliance], 1),
             torch.cat([self.friction, other.friction]),
+            torch.cat([self.thickness, other.thickness]),
         )
 
 
@@ -206,15 +210,15 @@ class Solver:
         damping = 1.0 - math.exp(-self.damping_per_s * self.frame_dt)
         if self.backend == "fused":  # moves x in place, and damps in the kernel
             x_start = state.x.clone()
-            alpha = friction = None
+            alpha = friction = thickness = None
             if state.material is not None:
                 # The same division as self.colors' alphas, so a trial's own equal the
                 # alphas of a garment built with its material, bit for bit.
                 alpha = (state.material.compliance / self.dt**2).numpy()
                 friction = state.material.friction.numpy()
-            self.fused.step_frame(
-                state, w, pin, keep, self.substeps, self.refresh, damping, alpha, friction
-            )
+                thickness = state.material.thickness.numpy()
+            self.fused.step_frame(state, w, pin, keep, self.substeps, self.refresh, damping,
+                                  alpha, friction, thickness)  # fmt: skip
         else:  # makes new tensors
             if state.material is not None:
                 raise HangnetError(

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from hangnet.config import Config
+from hangnet.config import MATERIAL_SCALES, Config
 from hangnet.data.records import STATUS_FAILED, STATUS_OK, TrialBatch, label_floor
 from hangnet.errors import HangnetError
 from hangnet.sim import kernels, raycast
@@ -181,7 +181,7 @@ class Simulator:
         vertex, xyz, yaw = drawn or sample_pins(self.cfg, seeds, self.garment.n_vertices)
         if p.start == "flat":
             # The planner's garments (`drawn`) are of the config's own material.
-            scales = np.ones((len(seeds), 3))
+            scales = np.ones((len(seeds), len(MATERIAL_SCALES)))
             if drawn is None:
                 scales = sample_material_scales(self.cfg, seeds)
             return self._start_flat(batch_id, key, seeds, vertex, xyz, yaw, scales, settling)
@@ -203,41 +203,43 @@ class Simulator:
 
     def _start_flat(self, batch_id, key, seeds, vertex, xyz, yaw, scales, settling: _Settling):
         """Every garment of the batch joins `settling` flat, at rest, held at its pin.
-        `scales` [B, 3] are the trials' factors on their material (`materials`)."""
+        `scales` [B, 4] are the trials' factors on their material (`materials`)."""
         shape, pins = flat_placed(self.garment.rest_positions, vertex, xyz, yaw)
         n = len(seeds)
         pending = _Pending(batch_id, key, seeds, vertex, xyz, yaw, shape,
                            np.full(n, math.inf), np.zeros(n, bool), unsettled=n,
-                           material_scale=scales)  # fmt: skip
+                           material_scale=scales, material=self.materials(scales))  # fmt: skip
         settling.add(batch_id, np.arange(n), shape, vertex, pins, np.zeros(n, np.int64),
-                     moving=False, material=self.materials(scales))  # fmt: skip
+                     moving=False, material=pending.material)  # fmt: skip
         return pending
 
     def materials(self, scales: np.ndarray) -> TrialMaterial | None:
-        """Each trial's material for its factors `scales` [B, 3] on the stretch and
-        bend compliances and the friction (`sample_material_scales`); None when
-        the config's material is every trial's."""
+        """Each trial's material for its factors `scales` [B, 4] on the stretch and
+        bend compliances, the friction and the thickness (`sample_material_scales`);
+        None when the config's material is every trial's."""
         if not self.cfg.randomise.varies_material:
             return None
         compliance = garment_compliances(self.garment, self.cfg.material, scales)
-        return TrialMaterial(compliance.to(self.device), self.frictions(scales))
+        friction, thickness = self.contact_params(scales)
+        return TrialMaterial(compliance.to(self.device), friction, thickness)
 
-    def frictions(self, scales: np.ndarray) -> torch.Tensor:
-        """Each trial's friction coefficient [B] (float32) for its factors [B, 3]:
-        the float32 value a config with that friction would give the kernels."""
-        friction = self.cfg.material.friction * np.asarray(scales, np.float64)[:, 2]
-        return torch.tensor(friction, dtype=torch.float32)
+    def contact_params(self, scales: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each trial's friction coefficient and contact thickness (m) [B], float32, for
+        its factors [B, 4]: the float32 values a config with them would give the kernels."""
+        m, scales = self.cfg.material, np.asarray(scales, np.float64)
+        friction = torch.tensor(m.friction * scales[:, 2], dtype=torch.float32)
+        return friction, torch.tensor(m.thickness_m * scales[:, 3], dtype=torch.float32)
 
     def _finish(self, pending: _Pending, record_frames: bool, clock) -> TrialBatch:
         """Photograph the settled garments, release them, label."""
         status = np.full(len(pending.seeds), STATUS_OK, dtype=np.uint8)
+        friction, thickness = self.contact_params(pending.material_scale)
         status[~pending.settled] = STATUS_FAILED
         released = pending.shape
         with clock("depth"):
             depth, poses = self.photograph(released, pending.seeds)
         with clock("drop"):
-            own = self.materials(pending.material_scale)
-            com, final, exploded, frames = self.drop(released, record_frames, own)
+            com, final, exploded, frames = self.drop(released, record_frames, pending.material)
         status[exploded] = STATUS_FAILED
         floor = label_floor(com, status, self.cfg.protocol.floor_threshold_m)
         batch = TrialBatch(
@@ -254,7 +256,8 @@ class Simulator:
             verts_final=_half(final),
             camera_pose=poses,
             compliance_scale=pending.material_scale[:, :2].astype(np.float32),
-            friction=self.frictions(pending.material_scale).numpy(),
+            friction=friction.numpy(),
+            thickness_m=thickness.numpy(),
         )
         batch.released = released  # float32 [B, V, 3], not stored: for re-drops
         if record_frames:
@@ -333,11 +336,12 @@ class _Pending:
     settle_s: np.ndarray  # [B] seconds until static (inf: never)
     settled: np.ndarray  # [B] bool
     unsettled: int = 0  # garments still in the pool
-    material_scale: np.ndarray | None = None  # [B, 3] factors: `Simulator.materials`
+    material_scale: np.ndarray | None = None  # [B, 4] factors: `Simulator.materials`
+    material: TrialMaterial | None = None  # the trials' own, from those factors
 
     def __post_init__(self):
         if self.material_scale is None:
-            self.material_scale = np.ones((len(self.seeds), 3))
+            self.material_scale = np.ones((len(self.seeds), len(MATERIAL_SCALES)))
 
     def arrive(self, row: int, positions: torch.Tensor, secs: float) -> None:
         self.shape[row] = positions
