@@ -254,8 +254,8 @@ def test_damping_matches_torch():
     held = kernels.Held.none(garment.n_vertices)
     lanes = np.arange(LANES)
     contact = np.array([[fused.friction], [fused.thickness]], np.float32).repeat(LANES, 1)
-    kernels._load_block(xs, vs, w, contact, held, lanes, block)
-    kernels.damp_deformation(block, mass, np.float32(0.5))
+    kernels._load_block(xs, vs, w, mass, contact, held, lanes, block)
+    kernels.damp_deformation(block, np.float32(0.5))
     kernels._store_block(xs, vs, held, lanes, block)
     damp_deformation(state, garment.mass[:, None], 0.5)
     taken = (v.permute(2, 1, 0) - state.v).abs().max().item()
@@ -317,11 +317,12 @@ def test_a_block_searches_again_once_a_vertex_may_have_outrun_the_search():
     garment, x, v = garments_on_the_scene(LANES, seed=9)
     _, fused = both_solvers(garment, substeps=8)
     fs = fused.fused
-    w = np.ascontiguousarray(fused._inverse_masses(LANES, None).numpy(), dtype=np.float32)
+    w = fused._inverse_masses(ClothState.from_positions(x), None)
+    w = np.ascontiguousarray(w.numpy(), dtype=np.float32)
     state = ClothState.from_positions(x.clone(), torch.zeros_like(v))  # at rest: a small bound
     block = fs.block
     contact = np.array([[fs.friction], [fs.thickness]], np.float32).repeat(LANES, 1)
-    K._load_block(state.x.numpy(), state.v.numpy(), w, contact,
+    K._load_block(state.x.numpy(), state.v.numpy(), w, fs.mass, contact,
                   K.Held.none(garment.n_vertices), K._lanes(0, LANES), block)  # fmt: skip
     K.find_contacts(block, fs.edges, fs.scene, F32(8) * fs.dt)
     allowed = block.travel[0].copy()

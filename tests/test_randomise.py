@@ -13,7 +13,8 @@ from hangnet.config import RandomiseConfig
 from hangnet.data.dataset import Dataset
 from hangnet.sim import raycast
 from hangnet.sim.camera import Camera
-from hangnet.sim.sampling import sample_material_scales, sample_seeds
+from hangnet.sim.garment import towel_sizes
+from hangnet.sim.sampling import sample_garment_scales, sample_material_scales, sample_seeds
 from hangnet.sim.trial import Simulator
 from hangnet.sim.world import World
 
@@ -21,6 +22,7 @@ MOVED = RandomiseConfig(camera_shift_m=(-0.05, 0.05), camera_turn_deg=(-3.0, 3.0
 SOFT = RandomiseConfig(
     stretch_compliance_scale=(0.3, 3.0), bend_compliance_scale=(0.3, 3.0),
     friction_scale=(0.25, 2.5), thickness_scale=(0.5, 1.5),
+    garment_size_scale=(0.6, 1.5), garment_aspect_scale=(0.5, 2.0),
 )  # fmt: skip
 
 
@@ -116,6 +118,16 @@ def test_the_dataset_stores_each_trials_camera_pose(tmp_path, capsys):
          "material scales need protocol.start: flat"),
         ("randomise:\n  friction_scale: [0.5, 2]\n",
          "material scales need protocol.start: flat"),
+        ("protocol:\n  start: flat\nrandomise:\n  garment_aspect_scale: [2, 0.5]\n",
+         "randomise: garment_aspect_scale: its min 2.0 is above its max 0.5"),
+        ("randomise:\n  garment_size_scale: [0.6, 1.5]\n",
+         "garment scales need protocol.start: flat"),
+        ("garment:\n  kind: tshirt\nprotocol:\n  start: flat\n"
+         "randomise:\n  garment_size_scale: [0.6, 1.5]\n",
+         "garment scales resize towels only, not 'tshirt'"),
+        ("material:\n  self_collision_m: 0.004\nprotocol:\n  start: flat\n"
+         "randomise:\n  garment_size_scale: [0.6, 1.5]\n",
+         "garment scales need material.self_collision_m: 0"),
     ],
 )  # fmt: skip
 def test_a_range_with_min_above_max_is_a_one_line_error(tmp_path, capsys, yaml, message):
@@ -137,10 +149,15 @@ def test_blender_refuses_a_moving_camera():
         make_engine(cfg)
 
 
-def with_material_scaled(cfg, scales):
+def with_physics(cfg, scales, size):
     """cfg with its stretch and shear compliances times scales[0], bending times
-    scales[1], friction times scales[2] and thickness times scales[3]."""
-    m = cfg.material
+    scales[1], friction times scales[2] and thickness times scales[3], and its
+    towel `size` (width, height) with the mass of that area."""
+    from hangnet.sim.garment import towel_mass_kg
+
+    g, m = cfg.garment, cfg.material
+    garment = g.model_copy(update={"width_m": size[0], "height_m": size[1],
+                                   "mass_kg": towel_mass_kg(g, *size)})  # fmt: skip
     material = m.model_copy(update={
         "stretch_compliance": m.stretch_compliance * scales[0],
         "shear_compliance": m.shear_compliance * scales[0],
@@ -148,14 +165,14 @@ def with_material_scaled(cfg, scales):
         "friction": m.friction * scales[2],
         "thickness_m": m.thickness_m * scales[3],
     })  # fmt: skip
-    return cfg.model_copy(update={"material": material})
+    return cfg.model_copy(update={"material": material, "garment": garment})
 
 
-def test_a_trial_of_its_own_material_is_the_trial_of_a_garment_built_with_it():
-    """Each lane of the kernels takes its trial's compliances, friction and thickness:
-    bit for bit what a
-    config with that material gives, in a batch of other materials. The pins are
-    those of the unrandomised config, and re-drops use the trial's material."""
+def test_a_trial_of_its_own_size_and_material_is_the_trial_of_a_config_with_them():
+    """Each lane of the kernels takes its trial's rest lengths, masses, compliances,
+    friction and thickness: bit for bit what a config with that towel and
+    material gives, in a batch of other sizes and materials. The pins are
+    those of the unrandomised config, and re-drops use the trial's own."""
     from hangnet.sim.replicas import replicate_outcomes
 
     cfg = hangnet.preset("paper")
@@ -164,12 +181,16 @@ def test_a_trial_of_its_own_material_is_the_trial_of_a_garment_built_with_it():
     sim = Simulator(soft)
     varied = sim.run(seeds)
     scales = sample_material_scales(soft, seeds)
+    sizes = towel_sizes(cfg.garment, sample_garment_scales(soft, seeds))
+    np.testing.assert_array_equal(varied.garment_size_m, sizes.astype(np.float32))
+    areas = sizes.prod(1) / 0.4787**2
+    assert 0.6**2 <= areas.min() and areas.max() <= 1.5**2 and len(set(areas)) == 6
     np.testing.assert_array_equal(varied.compliance_scale, scales[:, :2].astype(np.float32))
     np.testing.assert_array_equal(varied.friction, np.float32(0.4 * scales[:, 2]))
     np.testing.assert_array_equal(varied.thickness_m, np.float32(0.004 * scales[:, 3]))
     assert 0.25 <= scales.min() and scales.max() <= 3.0 and len(set(scales[:, 2])) == 6
     for k in (1, 4):
-        alone = Simulator(with_material_scaled(cfg, scales[k])).run(seeds[k : k + 1])
+        alone = Simulator(with_physics(cfg, scales[k], sizes[k])).run(seeds[k : k + 1])
         for name in ("com", "depth_mm", "verts_release", "pin_xyz", "floor"):
             assert np.array_equal(getattr(alone, name)[0], getattr(varied, name)[k]), name
     plain = Simulator(cfg).run(seeds)
@@ -178,9 +199,10 @@ def test_a_trial_of_its_own_material_is_the_trial_of_a_garment_built_with_it():
     np.testing.assert_array_equal(plain.compliance_scale, np.ones((6, 2), np.float32))
     np.testing.assert_array_equal(plain.friction, np.full(6, 0.4, np.float32))
     np.testing.assert_array_equal(plain.thickness_m, np.full(6, 0.004, np.float32))
+    np.testing.assert_array_equal(plain.garment_size_m, np.full((6, 2), 0.4787, np.float32))
     # A copy without noise, of the trial's own material, is the trial again.
     again = replicate_outcomes(sim, varied.released, seeds, 1, 0.0,
-                               material=sim.materials(scales))  # fmt: skip
+                               physics=sim.physics(scales, sizes))  # fmt: skip
     ok = varied.status == 1
     np.testing.assert_array_equal(again.floor[ok], varied.floor[ok])
 
@@ -196,12 +218,16 @@ def test_the_dataset_stores_each_trials_material(tmp_path, capsys):
     np.testing.assert_array_equal(ds.compliance_scales(), expected[:, :2].astype(np.float32))
     np.testing.assert_array_equal(ds.frictions(), np.float32(0.4 * expected[:, 2]))
     np.testing.assert_array_equal(ds.thicknesses(), np.float32(0.004 * expected[:, 3]))
+    sizes = towel_sizes(soft.garment, sample_garment_scales(soft, ds["seed"][:]))
+    np.testing.assert_array_equal(ds.garment_sizes(), sizes.astype(np.float32))
     assert ("material per trial x stretch [0.3, 3.0], x bend [0.3, 3.0], "
-            "x friction [0.25, 2.5], x thickness [0.5, 1.5]") in ds.info()  # fmt: skip
+            "x friction [0.25, 2.5], x thickness [0.5, 1.5]; "
+            "resized per trial x size [0.6, 1.5], x aspect [0.5, 2.0]") in ds.info()  # fmt: skip
     from hangnet.eval.robustness import condition_label
 
     label = condition_label(ds, "ideal")
-    assert label == "soft: towel, compliance x0.3-3, friction x0.25-2.5, thickness x0.5-1.5, ideal"
+    assert label == ("soft: towel, compliance x0.3-3, friction x0.25-2.5, thickness x0.5-1.5, "
+                     "size x0.6-1.5, aspect x0.5-2, ideal")  # fmt: skip
 
 
 def test_the_other_engines_refuse_per_trial_materials():
@@ -209,7 +235,7 @@ def test_the_other_engines_refuse_per_trial_materials():
     from hangnet.sim.engine import make_engine
 
     soft = hangnet.preset("paper").model_copy(update={"randomise": SOFT})
-    with pytest.raises(HangnetError, match="vary the material in hangnet's own engine only"):
+    with pytest.raises(HangnetError, match="vary the trials in hangnet's own engine only"):
         make_engine(soft.with_engine("blender"))
     with pytest.raises(HangnetError, match="run in the fused CPU solver only"):
         Simulator(soft, backend="torch")

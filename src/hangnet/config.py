@@ -403,6 +403,8 @@ class EngineConfig(_Strict):
 MATERIAL_SCALES = (
     "stretch_compliance_scale", "bend_compliance_scale", "friction_scale", "thickness_scale"
 )
+# And on the towel's size, drawn in a stream of their own.
+GARMENT_SCALES = ("garment_size_scale", "garment_aspect_scale")
 
 
 class RandomiseConfig(_Strict):
@@ -429,11 +431,17 @@ class RandomiseConfig(_Strict):
     # the cloth keeps from the hanger and the floor). (1, 1) is off. Flat
     # starts on the CPU only.
     thickness_scale: tuple[PositiveFloat, PositiveFloat] = (1.0, 1.0)
+    # Factors on a towel's size: `garment_size_scale` on both its sides,
+    # `garment_aspect_scale` on its width over its height (the width times its
+    # square root, the height over it). The mass follows the area. (1, 1) is
+    # off. Towels without self-collision, flat starts, on the CPU only.
+    garment_size_scale: tuple[PositiveFloat, PositiveFloat] = (1.0, 1.0)
+    garment_aspect_scale: tuple[PositiveFloat, PositiveFloat] = (1.0, 1.0)
 
     @model_validator(mode="after")
     def _ordered(self) -> RandomiseConfig:
         ranges = ("camera_shift_m", "camera_turn_deg")
-        for name in (*ranges, *MATERIAL_SCALES):
+        for name in (*ranges, *MATERIAL_SCALES, *GARMENT_SCALES):
             lo, hi = getattr(self, name)
             if not lo <= hi:
                 raise ValueError(f"{name}: its min {lo} is above its max {hi}")
@@ -446,6 +454,15 @@ class RandomiseConfig(_Strict):
     @property
     def varies_material(self) -> bool:
         return any(getattr(self, name) != (1.0, 1.0) for name in MATERIAL_SCALES)
+
+    @property
+    def varies_garment(self) -> bool:
+        return any(getattr(self, name) != (1.0, 1.0) for name in GARMENT_SCALES)
+
+    @property
+    def varies_physics(self) -> bool:
+        """Whether trials have their own physics: their own material or garment size."""
+        return self.varies_material or self.varies_garment
 
 
 class Config(_Strict):
@@ -505,6 +522,27 @@ class Config(_Strict):
             raise ValueError(
                 "randomise's material scales need protocol.start: flat "
                 "(a lowered start reuses rest shapes of the config's one material)"
+            )
+        return self
+
+    @model_validator(mode="after")
+    def _sizes_of_plain_towels(self) -> Config:
+        if not self.randomise.varies_garment:
+            return self
+        if self.garment.kind != "towel":
+            raise ValueError(
+                f"randomise's garment scales resize towels only, not {self.garment.kind!r}: "
+                "set garment.kind: towel, or the scales to [1, 1]"
+            )
+        if self.protocol.start != "flat":
+            raise ValueError(
+                "randomise's garment scales need protocol.start: flat "
+                "(a lowered start reuses rest shapes of the config's one towel)"
+            )
+        if self.material.self_collision_m > 0:
+            raise ValueError(
+                "randomise's garment scales need material.self_collision_m: 0 "
+                "(self-contacts are set up for the config's one towel)"
             )
         return self
 

@@ -61,11 +61,12 @@ def array_specs(n: int, height: int, width: int, n_vertices: int, n_frames: int)
         "compliance_scale": ("float32", (n, 2)),
         "friction": ("float32", (n,)),
         "thickness_m": ("float32", (n,)),
+        "garment_size_m": ("float32", (n, 2)),
     }
 
 
 # The per-sample columns of each trial's material, written past the older columns.
-MATERIAL_COLUMNS = ("compliance_scale", "friction", "thickness_m")
+MATERIAL_COLUMNS = ("compliance_scale", "friction", "thickness_m", "garment_size_m")
 
 
 def config_difference(a: dict, b: dict, prefix: str = "") -> str | None:
@@ -94,6 +95,14 @@ def describe_camera_moves(randomise: dict) -> str:
     if shift == (0.0, 0.0) and turn == (0.0, 0.0):
         return ""
     return f"; moved per trial: shift {list(shift)} m, turn {list(turn)} deg per axis"
+
+
+def describe_garment_scales(randomise: dict) -> str:
+    """The config's garment size randomisation in words ('' where it is off)."""
+    words = {"garment_size_scale": "size", "garment_aspect_scale": "aspect"}
+    ranges = {name: tuple(randomise.get(name, (1.0, 1.0))) for name in words}
+    varied = [f"x {words[name]} {list(r)}" for name, r in ranges.items() if r != (1.0, 1.0)]
+    return f"; resized per trial {', '.join(varied)}" if varied else ""
 
 
 def describe_material_scales(randomise: dict) -> str:
@@ -135,6 +144,9 @@ class DatasetWriter:
         group.attrs.update({**attrs, "hangnet_format": FORMAT, "n": n, "garments": GARMENTS})
         return DatasetWriter(group, cfg)
 
+    def _config_size(self) -> np.ndarray:
+        return np.array([self.cfg.garment.width_m, self.cfg.garment.height_m], np.float32)
+
     def missing(self) -> np.ndarray:
         """Indices of samples not yet written (status 0)."""
         return np.flatnonzero(self.group["status"][:] == STATUS_EMPTY)
@@ -172,6 +184,11 @@ class DatasetWriter:
                 if column is None:  # the config's material, every trial
                     column = np.full(stop - start, value, np.float32)
                 self.group[name][start:stop] = column
+        if "garment_size_m" in self.group:  # datasets written before the column lack it
+            size = batch.garment_size_m
+            if size is None:  # the config's garment, every trial
+                size = np.tile(self._config_size(), (stop - start, 1))
+            self.group["garment_size_m"][start:stop] = size
         if "garment" in self.group:  # datasets written before the column lack it
             code = GARMENTS.index(self.cfg.garment.kind)
             self.group["garment"][start:stop] = np.full(stop - start, code, np.uint8)
@@ -321,6 +338,15 @@ class Dataset:
             return self["friction"]
         return np.full(len(self), self.attrs["config"]["material"]["friction"], np.float32)
 
+    def garment_sizes(self) -> np.ndarray:
+        """Each sample's garment width and height [N, 2], m: the `garment_size_m` column,
+        or the config's garment's for a dataset written before it."""
+        if "garment_size_m" in self:
+            return self["garment_size_m"]
+        garment = self.attrs["config"]["garment"]
+        size = np.array([garment["width_m"], garment["height_m"]], np.float32)
+        return np.tile(size, (len(self), 1))
+
     def thicknesses(self) -> np.ndarray:
         """Each sample's contact thickness [N] against the scene, m: the `thickness_m`
         column, or the config's material's for a dataset written before it."""
@@ -376,7 +402,8 @@ class Dataset:
             f"hang rate {s['hang_rate']:.1%} of ok samples "
             f"(floor threshold {self.attrs['floor_threshold_m']} m)",
             f"garment   {self._describe_garment(g)}"
-            + describe_material_scales(c.get("randomise", {})),
+            + describe_material_scales(c.get("randomise", {}))
+            + describe_garment_scales(c.get("randomise", {})),
             f"pins      {pin_distribution(c['sampling'])}",
             f"camera    {cam['width']}x{cam['height']} px, range {cam['max_range_m']} m"
             + describe_camera_moves(c.get("randomise", {})),

@@ -139,12 +139,10 @@ class ShardWorker:
 
     def _replicate(self, released, seeds, ok, spec):
         from hangnet.sim.replicas import replicate_outcomes
-        from hangnet.sim.sampling import sample_material_scales
-
-        # Each copy is of its trial's own material, drawn again from its seed.
-        own = self.sim.materials(sample_material_scales(self.sim.cfg, seeds))
+        # Each copy is of its trial's own size and material, drawn again from its seed.
+        own = self.sim.physics(*self.sim.draw_physics(seeds, len(seeds)))
         return replicate_outcomes(self.sim, released, seeds, spec.k, spec.sigma_mm / 1000, ok,
-                                  trajectories=spec.trajectories, material=own)  # fmt: skip
+                                  trajectories=spec.trajectories, physics=own)  # fmt: skip
 
     def _resim_shards(self, writer: DatasetWriter, shards, rest, spec):
         """Re-run each shard's trials up to the release, check them, and drop copies."""

@@ -41,6 +41,8 @@ class TrialBatch:
     # float32 [B]: each trial's contact thickness against the scene, m;
     # None: the config's material's.
     thickness_m: np.ndarray | None = None
+    # float32 [B, 2]: each trial's garment width and height, m; None: the config's.
+    garment_size_m: np.ndarray | None = None
 
     def head(self, n: int) -> TrialBatch:
         """The first n trials, stored fields only (extras such as `frames` are not kept)."""

@@ -101,10 +101,10 @@ def condition_label(ds: Dataset, sensor: str) -> str:
     if compliance != ((1.0, 1.0),) * 2:
         low, high = min(c[0] for c in compliance), max(c[1] for c in compliance)
         parts.append(f"compliance x{low:g}-{high:g}")
-    for name in ("friction", "thickness"):
+    for name in ("friction", "thickness", "garment_size", "garment_aspect"):
         low, high = getattr(r, f"{name}_scale")
         if (low, high) != (1.0, 1.0):
-            parts.append(f"{name} x{low:g}-{high:g}")
+            parts.append(f"{name.removeprefix('garment_')} x{low:g}-{high:g}")
     parts.append(sensor)
     return ", ".join(parts)
 

@@ -99,10 +99,10 @@ def make_engine(
                 "randomise.camera_* moves the camera in hangnet's own engine only: "
                 "use --engine hangnet, or set both ranges to [0, 0]"
             )
-        if cfg.randomise.varies_material:
+        if cfg.randomise.varies_physics:
             raise HangnetError(
-                "randomise's material scales vary the material in hangnet's own engine "
-                "only: use --engine hangnet, or set them to [1, 1]"
+                "randomise's garment and material scales vary the trials in hangnet's own "
+                "engine only: use --engine hangnet, or set them to [1, 1]"
             )
         return BlenderSimulator(cfg, workers=workers)
     raise HangnetError(f"unknown engine {name!r}: use {' or '.join(ENGINES)}")

@@ -9,6 +9,7 @@ vertex, so a colour can be projected in one vectorised Gauss-Seidel pass.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -136,6 +137,64 @@ def garment_compliances(garment: Garment, material: MaterialConfig, scales) -> t
     scales = np.asarray(scales, np.float64)
     factor = np.where(kind[:, None] == CONSTRAINT_KINDS.index("bend"), scales[:, 1], scales[:, 0])
     return torch.tensor(base[kind][:, None] * factor, dtype=torch.float32)
+
+
+def towel_sizes(cfg: GarmentConfig, scales) -> np.ndarray:
+    """Each trial's towel width and height [B, 2], m, for its factors [B, 2] on the
+    size (both sides) and the aspect (width over height)."""
+    scales = np.asarray(scales, np.float64)
+    root = np.sqrt(scales[:, 1])
+    return np.stack([cfg.width_m * scales[:, 0] * root, cfg.height_m * scales[:, 0] / root], 1)
+
+
+def towel_mass_kg(cfg: GarmentConfig, width: float, height: float) -> float:
+    """The mass of a towel of the config's cloth resized to width x height."""
+    return cfg.mass_kg * (width * height) / (cfg.width_m * cfg.height_m)
+
+
+def largest_towel_edge(cfg: GarmentConfig, size_scale, aspect_scale) -> float:
+    """The longest grid edge, m, of any towel the factor ranges can draw."""
+    nx, ny = cfg.resolution
+    size, wide, tall = size_scale[1], math.sqrt(aspect_scale[1]), math.sqrt(aspect_scale[0])
+    return max(cfg.width_m * size * wide / (nx - 1), cfg.height_m * size / tall / (ny - 1))
+
+
+@dataclass(frozen=True)
+class SizedTowels:
+    """Each trial's towel, resized: the config's grid and constraints with their
+    lengths and masses rescaled, as `build_garment` builds them at that size."""
+
+    flat: torch.Tensor  # [B, V, 3] rest positions, float32
+    rest: torch.Tensor  # [C, B] rest lengths in the garment's colour order, float32
+    mass: torch.Tensor  # [V, B] vertex masses, float32
+    verts: tuple[np.ndarray, ...]  # B of [V, 3] float64, the rest positions as built
+    edges: np.ndarray  # [E, 2] the mesh's edges, for the geodesics
+
+    def tethers(self, vertex) -> torch.Tensor:
+        """Each trial's geodesic distances [V, B] (float32) to its pin vertex `vertex` [B]:
+        the column of its garment's `geodesic`."""
+        columns = [_geodesic(verts, self.edges)[:, v] for verts, v in zip(self.verts, vertex)]
+        return torch.tensor(np.stack(columns, 1), dtype=torch.float32)
+
+
+def sized_towels(garment: Garment, cfg: GarmentConfig, sizes: np.ndarray) -> SizedTowels:
+    """The config's towel at each trial's width and height `sizes` [B, 2]: bit for
+    bit the garment that `build_garment` makes with those sides and the mass
+    that keeps the cloth's areal density (`towel_mass_kg`)."""
+    nx, ny = cfg.resolution
+    i = torch.cat([c.i for c in garment.colors]).cpu().numpy()
+    j = torch.cat([c.j for c in garment.colors]).cpu().numpy()
+    flat, rest, mass, all_verts = [], [], [], []
+    for width, height in sizes:
+        verts, _, _ = _towel(width, height, nx, ny)
+        all_verts.append(verts)
+        flat.append(torch.tensor(verts, dtype=torch.float32))
+        rest.append(torch.tensor(np.linalg.norm(verts[i] - verts[j], axis=1), dtype=torch.float32))
+        mass.append(torch.tensor(_grid_mass(nx, ny, towel_mass_kg(cfg, width, height)),
+                                 dtype=torch.float32))  # fmt: skip
+    edges = _unique_edges(garment.triangles.cpu().numpy())
+    return SizedTowels(torch.stack(flat), torch.stack(rest, 1), torch.stack(mass, 1),
+                       tuple(all_verts), edges)  # fmt: skip
 
 
 def _grid_mass(nx: int, ny: int, total: float) -> np.ndarray:

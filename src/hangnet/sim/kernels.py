@@ -215,7 +215,7 @@ _SPLAT = ir.Constant(ir.VectorType(ir.IntType(32), LANES), [0] * LANES)
 class FusedSolver:
     """One solver's constant arrays, packed for the kernels, and its scratch space."""
 
-    def __init__(self, garment, world, material, colors, dt: float):
+    def __init__(self, garment, world, material, colors, dt: float, max_edge_length=None):
         def flat(k):
             return np.concatenate([c[k].reshape(-1).cpu().numpy() for c in colors])
 
@@ -229,7 +229,8 @@ class FusedSolver:
         self.edges = (
             np.ascontiguousarray(edges[:, 0], dtype=np.int64),
             np.ascontiguousarray(edges[:, 1], dtype=np.int64),
-            F32(HALF * garment.max_edge_length),
+            # Half the longest edge of any trial's garment: the search's margin.
+            F32(HALF * (max_edge_length or garment.max_edge_length)),
         )
         self.scene = Scene.pack(world)
         # Every trial's friction and contact thickness, unless it has its own.
@@ -245,18 +246,20 @@ class FusedSolver:
 
     def step_frame(
         self, state, w, pin, keep: float, substeps: int, refresh: int, damping: float,
-        alpha=None, friction=None, thickness=None,
+        own=None,
     ) -> None:  # fmt: skip
         """Advance state (float32 CPU tensors [3, V, B]) by one frame, in place.
 
         `damping` is the fraction of deformation velocity removed at the frame's end.
-        `alpha` [C, B], if given, is each trial's own XPBD alpha / dt^2 per
-        constraint, in the order of `constraints`; `friction` and `thickness`
-        [B] its own coefficient and contact distance against the scene.
+        `own`, if given, holds each trial's own physics, float32 arrays keyed
+        `rest` and `alpha` [C, B] (rest length and XPBD alpha / dt^2 per
+        constraint, in the order of `constraints`), `mass` [V, B], and
+        `friction` and `thickness` [B] (against the scene).
         """
-        constraints = self.constraints
-        if alpha is not None:
-            constraints = (*constraints[:3], np.ascontiguousarray(alpha, dtype=F32))
+        constraints, mass = self.constraints, self.mass
+        if own is not None:
+            constraints = (*constraints[:2], _f32(own["rest"]), _f32(own["alpha"]))
+            mass = _f32(own["mass"])
         n_vertices = len(self.mass)
         x, v = state.x.contiguous(), state.v.contiguous()
         if pin is None:
@@ -274,15 +277,15 @@ class FusedSolver:
         w = np.ascontiguousarray(w.numpy(), dtype=F32)
         xs, vs = x.numpy(), v.numpy()
         contact = np.empty((2, xs.shape[2]), F32)  # each trial's friction and thickness
-        contact[0] = self.friction if friction is None else friction
-        contact[1] = self.thickness if thickness is None else thickness
+        contact[0] = self.friction if own is None else own["friction"]
+        contact[1] = self.thickness if own is None else own["thickness"]
         # Self-contact candidates go in a list of fixed size. If a frame finds
         # more, it runs again from its start with a list twice as long: the
         # same candidates, so the same result.
         start = (xs.copy(), vs.copy(), held.target.copy()) if self.self_contact.on else None
         while True:
             self.self_contact.count[1] = 0
-            step_frame(xs, vs, w, contact, self.mass, constraints, self.edges, self.scene,
+            step_frame(xs, vs, w, contact, mass, constraints, self.edges, self.scene,
                        held, substeps, self.dt, refresh, F32(damping), self.block,
                        self.self_contact)  # fmt: skip
             if not self.self_contact.count[1]:
@@ -290,6 +293,10 @@ class FusedSolver:
             xs[:], vs[:], held.target[:] = start
             self.self_contact = self.self_contact.grown()
         state.x, state.v = x, v
+
+
+def _f32(array) -> np.ndarray:
+    return np.ascontiguousarray(array, dtype=F32)
 
 
 class Scene(NamedTuple):
@@ -369,6 +376,8 @@ class Block(NamedTuple):
     alpha: np.ndarray  # [C, L] each lane's own XPBD alpha / dt^2, where trials have their own
     friction: np.ndarray  # [L] each lane's friction coefficient against the scene
     thickness: np.ndarray  # [L] each lane's contact distance from the scene, m
+    rest: np.ndarray  # [C, L] each lane's rest lengths, where trials have their own
+    mass: np.ndarray  # [V, L] each lane's vertex masses, kg
 
     @staticmethod
     def allocate(
@@ -396,7 +405,7 @@ class Block(NamedTuple):
             np.zeros(n_vertices, np.int64), np.zeros(LANES, np.int64), rows(LANES),
             np.zeros((n_vertices * LANES, 3), np.int64), np.zeros(1, np.int64),
             np.zeros(LANES, F32), np.zeros((n_constraints, LANES), F32), np.zeros(LANES, F32),
-            np.zeros(LANES, F32),
+            np.zeros(LANES, F32), np.zeros((n_constraints, LANES), F32), rows(LANES),
         )  # fmt: skip
 
 
@@ -410,8 +419,10 @@ def step_frame(
 ):  # fmt: skip
     """Advance x, v [3, V, B] (float32, in place) by `substeps` substeps of dt.
 
-    w [V, B] are the inverse masses (0 where held), contact [2, B] each trial's
-    friction coefficient and contact thickness (m) against the scene.
+    w [V, B] are the inverse masses (0 where held), mass the masses, shared [V]
+    or each trial's own [V, B], and contact [2, B] each trial's friction
+    coefficient and contact thickness (m) against the scene. The constraints'
+    rest lengths and alphas are shared [C] or each trial's own [C, B].
 
     Contact candidates are found every `refresh` substeps; at the end, the
     fraction `damping` of each trial's deformation velocity is removed.
@@ -426,19 +437,19 @@ def step_frame(
     self_horizon = F32(self_refresh) * dt
     for b0 in range(0, batch, LANES):
         lanes = _lanes(b0, batch)
-        _load_block(x, v, w, contact, held, lanes, block)
+        _load_block(x, v, w, mass, contact, held, lanes, block)
         block_constraints = _constraints_of_block(constraints, lanes, block)
         for k in range(substeps):
             if k % refresh == 0 or _outran(block):
                 find_contacts(block, edges, scene, horizon)
             if self_contact.on and k % self_refresh == 0:
                 find_self_contacts(block, self_contact, self_horizon)
-            substep(block, mass, block_constraints, edges, scene, held.on, held.keep, dt,
+            substep(block, block_constraints, edges, scene, held.on, held.keep, dt,
                     self_contact, self_horizon)  # fmt: skip
             if self_contact.on:
                 track_self_travel(block, self_contact, dt)
         if damping > ZERO:
-            damp_deformation(block, mass, damping)
+            damp_deformation(block, damping)
         _store_block(x, v, held, lanes, block)
 
 
@@ -455,34 +466,49 @@ def _lanes(b0, batch):
 
 
 def _constraints_of_block(constraints, lanes, block):
-    """The constraints as a block's lanes see them: shared alphas [C] as they are,
-    or each trial's own [C, B] gathered into block.alpha [C, L]."""
+    """The constraints as a block's lanes see them: shared rest lengths and alphas
+    [C] as they are, or each trial's own [C, B] gathered into block.rest and
+    block.alpha [C, L]."""
 
 
 @overload(_constraints_of_block)
 def _constraints_of_block_impl(constraints, lanes, block):
-    if constraints.types[3].ndim == 1:
+    if constraints.types[3].ndim == 1:  # then the rest lengths are shared too
         return lambda constraints, lanes, block: constraints
 
     def gather(constraints, lanes, block):
-        alpha = constraints[3]
+        rest, alpha = constraints[2], constraints[3]
         for lane in range(LANES):
             b = lanes[lane] if lanes[lane] >= 0 else lanes[0]
             for k in range(alpha.shape[0]):
+                block.rest[k, lane] = rest[k, b]
                 block.alpha[k, lane] = alpha[k, b]
-        return (constraints[0], constraints[1], constraints[2], block.alpha)
+        return (constraints[0], constraints[1], block.rest, block.alpha)
 
     return gather
 
 
+def _vertex_mass(mass, i, b):
+    """Vertex i's mass in trial b: mass[i] of a shared [V], or mass[i, b] of each
+    trial's own [V, B]."""
+
+
+@overload(_vertex_mass)
+def _vertex_mass_impl(mass, i, b):
+    if mass.ndim == 1:
+        return lambda mass, i, b: mass[i]
+    return lambda mass, i, b: mass[i, b]
+
+
 @jit
-def _load_block(x, v, w, contact, held, lanes, block):
+def _load_block(x, v, w, mass, contact, held, lanes, block):
     for lane in range(LANES):
         b = lanes[lane] if lanes[lane] >= 0 else lanes[0]
         block.friction[lane] = contact[0, b]
         block.thickness[lane] = contact[1, b]
         for i in range(x.shape[1]):
             block.x[i, W + lane] = w[i, b]
+            block.mass[i, lane] = _vertex_mass(mass, i, b)
             for c in range(3):
                 block.x[i, c * LANES + lane] = x[c, i, b]
                 block.v[i, c * LANES + lane] = v[c, i, b]
@@ -514,7 +540,7 @@ def _store_block(x, v, held, lanes, block):
 
 
 @jit
-def substep(block, mass, constraints, edges, scene, held, keep, dt, self_contact, self_horizon):
+def substep(block, constraints, edges, scene, held, keep, dt, self_contact, self_horizon):
     """Gravity, the pin, one constraint pass, the tethers, self-contacts, contacts, velocities.
 
     Self-contacts go before the scene's, so that the floor and hanger have the
@@ -525,7 +551,7 @@ def substep(block, mass, constraints, edges, scene, held, keep, dt, self_contact
     for c in range(3):
         gravity_dt[c * LANES : (c + 1) * LANES] = scene.gravity[c] * dt
     if held:
-        _hold_and_move(block, mass, keep, dt, gravity_dt)
+        _hold_and_move(block, keep, dt, gravity_dt)
     else:
         _integrate(x, x_prev, v, gravity_dt, dt)
     if held:
@@ -595,7 +621,7 @@ def _outran(block):
 
 
 @jit
-def _hold_and_move(block, mass, keep, dt, gravity_dt):
+def _hold_and_move(block, keep, dt, gravity_dt):
     """A held substep's start: gravity, then motion relative to the pin decayed and the
     spin about the pin's vertical removed; then the move, and the pin's.
 
@@ -607,13 +633,13 @@ def _hold_and_move(block, mass, keep, dt, gravity_dt):
     num[:] = ZERO
     den[:] = ZERO
     for i in range(x.shape[0]):
-        xi, vi, m = x[i], v[i], mass[i]
+        xi, vi, m = x[i], v[i], block.mass[i]
         for k in range(3 * LANES):
             vi[k] = velocity[k] + ((vi[k] + gravity_dt[k]) - velocity[k]) * keep
         for lane in range(LANES):
             rx, ry = xi[X + lane] - target[X + lane], xi[Y + lane] - target[Y + lane]
-            num[lane] += m * (rx * vi[Y + lane] - ry * vi[X + lane])
-            den[lane] += m * (rx * rx + ry * ry)
+            num[lane] += m[lane] * (rx * vi[Y + lane] - ry * vi[X + lane])
+            den[lane] += m[lane] * (rx * rx + ry * ry)
     for lane in range(LANES):
         num[lane] = num[lane] / max(den[lane], TINY)
     for i in range(x.shape[0]):
@@ -638,7 +664,7 @@ def project_distances(x, ci, cj, rest, alpha):
     """
     flat = x.reshape(x.size)
     for k in range(ci.shape[0]):
-        _project_distance(flat, ci[k], cj[k], rest[k], alpha, k)
+        _project_distance(flat, ci[k], cj[k], rest, alpha, k)
 
 
 @intrinsic
@@ -656,17 +682,18 @@ def _project_distance(typingctx, flat, i, j, rest, alpha, k):
         dlam = (rest - length) / max(w_i + w_j + alpha, TINY)   # one pass: lambda starts at 0
         x_i += w_i dlam / max(length, SMALL) d;  x_j -= w_j dlam / max(length, SMALL) d
 
-    `alpha` is the constraints' shared alphas [C] or a row per lane [C, LANES]
-    (`_Lanes.per_constraint`); k is the constraint's index in it.
+    `rest` and `alpha` are the constraints' shared values [C] or a row per lane
+    [C, LANES] each (`_Lanes.per_constraint`); k is the constraint's index in them.
     """
 
     def codegen(context, builder, sig, args):
-        rows, row_i, row_j, r, _, k = _Lanes.rows(context, builder, sig, args)
+        rows, row_i, row_j, _, _, k = _Lanes.rows(context, builder, sig, args)
+        r = rows.per_constraint(sig.args[3], args[3], k)
         a = rows.per_constraint(sig.args[4], args[4], k)
         xi, xj = row_i.load(), row_j.load()  # [x, y, z, w], each across the lanes
         d = [xi[c] - xj[c] for c in range(3)]
         length = rows.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-        dlam = (rows.splat(r) - length) / rows.max(xi[W_ROW] + xj[W_ROW] + a, TINY)
+        dlam = (r - length) / rows.max(xi[W_ROW] + xj[W_ROW] + a, TINY)
         scale = dlam / rows.max(length, SMALL)
         si, sj = xi[W_ROW] * scale, xj[W_ROW] * scale
         row_i.store([xi[c] + si * d[c] for c in range(3)])
@@ -693,7 +720,7 @@ def _tethers(x, target, tether):
 
 
 @jit
-def damp_deformation(block, mass, fraction):
+def damp_deformation(block, fraction):
     """Remove `fraction` of each vertex's velocity relative to its trial's rigid motion.
 
     As solver.damp_deformation: the rigid motion (translation and rotation,
@@ -702,23 +729,26 @@ def damp_deformation(block, mass, fraction):
     does not depend on the other trials of its batch (in torch it does, by
     rounding, which a drop's chaos then amplifies).
     """
-    x, v = block.x, block.v
+    x, v, mass = block.x, block.v, block.mass
     s = np.zeros((16, LANES), np.float64)  # the per-lane sums, named below
     for i in range(x.shape[0]):
-        xi, vi, m = x[i], v[i], np.float64(mass[i])
+        xi, vi = x[i], v[i]
         for lane in range(LANES):
+            m = np.float64(mass[i, lane])
             for c in range(3):
                 s[c, lane] += m * xi[c * LANES + lane]
                 s[3 + c, lane] += m * vi[c * LANES + lane]
-    total = np.float64(0.0)
+    total = np.zeros(LANES, np.float64)
     for i in range(x.shape[0]):
-        total += mass[i]
+        for lane in range(LANES):
+            total[lane] += mass[i, lane]
     for k in range(6):
         for lane in range(LANES):
-            s[k, lane] /= total  # centre of mass (0-2) and its velocity (3-5)
+            s[k, lane] /= total[lane]  # centre of mass (0-2) and its velocity (3-5)
     for i in range(x.shape[0]):
-        xi, vi, m = x[i], v[i], np.float64(mass[i])
+        xi, vi = x[i], v[i]
         for lane in range(LANES):
+            m = np.float64(mass[i, lane])
             r0, r1, r2 = (
                 xi[X + lane] - s[0, lane],
                 xi[Y + lane] - s[1, lane],

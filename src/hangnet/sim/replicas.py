@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from hangnet.sim.solver import ClothState, TrialMaterial
+from hangnet.sim.solver import ClothState, TrialPhysics
 
 # Independent of the streams a trial draws its pin from (sim/trial.py).
 NOISE_STREAM = 0x7265_7369
@@ -81,7 +81,7 @@ def replicate_outcomes(
     which: np.ndarray | None = None,
     capacity: int = 256,
     trajectories: bool = False,
-    material: TrialMaterial | None = None,
+    physics: TrialPhysics | None = None,
 ) -> Outcomes:
     """Drop K perturbed copies of each released garment [B, V, 3]; count the outcomes.
 
@@ -89,7 +89,7 @@ def replicate_outcomes(
     failed trials). Copy r of garment b starts at rest from released[b] plus
     `replica_noise(seeds[b], r, V, sigma_m)`. With `trajectories`, every copy
     runs all frames and the mean and spread of the copies' CoM are kept.
-    `material` gives each garment its own (`Simulator.materials`).
+    `physics` gives each garment its own size and material (`Simulator.physics`).
     """
     n, n_vertices = len(seeds), released.shape[1]
     which = np.ones(n, bool) if which is None else np.asarray(which, bool)
@@ -104,7 +104,7 @@ def replicate_outcomes(
         if taken:
             rows = np.array([b for b, _ in taken])
             noise = np.stack([replica_noise(seeds[b], r, n_vertices, sigma_m) for b, r in taken])
-            own = None if material is None else material.select(torch.as_tensor(rows))
+            own = None if physics is None else physics.select(torch.as_tensor(rows))
             pool.add(rows, released[rows] + torch.from_numpy(noise).to(released.device), own)
         if pool.size == 0:
             return _outcomes(floor, ok, lane_frames, sums)
@@ -151,9 +151,9 @@ class _Dropping:
     def size(self) -> int:
         return len(self.owner)
 
-    def add(self, owners: np.ndarray, positions: torch.Tensor, material=None) -> None:
+    def add(self, owners: np.ndarray, positions: torch.Tensor, physics=None) -> None:
         state = ClothState.from_positions(positions)
-        state.material = material
+        state.physics = physics
         self.state = state if self.state is None else self.state.concat(state)
         self.owner = np.concatenate([self.owner, owners])
         self.age = np.concatenate([self.age, np.zeros(len(owners), np.int64)])

@@ -172,12 +172,16 @@ def uses_rest_shapes(cfg: Config) -> bool:
 
 
 def flat_placed(flat: torch.Tensor, vertex: np.ndarray, xyz: np.ndarray, yaw_deg: np.ndarray):
-    """The flat garment `flat` [V, 3] turned by `yaw_deg` [B] about the vertical and
-    moved so that vertex `vertex` [B] lies at `xyz` [B, 3]: (shapes [B, V, 3], pins [B, 3])."""
+    """The flat garment `flat` [V, 3] (or each trial's own [B, V, 3]) turned by
+    `yaw_deg` [B] about the vertical and moved so that vertex `vertex` [B] lies
+    at `xyz` [B, 3]: (shapes [B, V, 3], pins [B, 3])."""
     device = flat.device
     pins = torch.tensor(xyz, dtype=torch.float32, device=device)
     vertex = torch.as_tensor(vertex, device=device)
-    shape = flat[None] - flat[vertex][:, None]  # pin vertex at the origin
+    if flat.dim() == 2:
+        shape = flat[None] - flat[vertex][:, None]  # pin vertex at the origin
+    else:
+        shape = flat - flat[torch.arange(len(flat), device=device), vertex][:, None]
     shape = turn_about_z(shape, torch.tensor(np.radians(yaw_deg), device=device))
     return shape + pins[:, None], pins
 

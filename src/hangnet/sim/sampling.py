@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from hangnet.config import MATERIAL_SCALES, Config
+from hangnet.config import GARMENT_SCALES, MATERIAL_SCALES, Config
 from hangnet.errors import HangnetError
 from hangnet.sim.world import World
 
@@ -86,6 +86,23 @@ def sample_material_scales(cfg: Config, seeds: np.ndarray) -> np.ndarray:
     for k, seed in enumerate(seeds):
         rng = np.random.default_rng([int(seed), MATERIAL_STREAM])
         scales[k] = [rng.uniform(*getattr(r, name)) for name in MATERIAL_SCALES]
+    return scales
+
+
+# And the garment's size, so that a config that varies it keeps every other draw.
+GARMENT_STREAM = 0x51E7A5
+
+
+def sample_garment_scales(cfg: Config, seeds: np.ndarray) -> np.ndarray:
+    """Each trial's factors [B, 2] on its towel's size and aspect, uniform in
+    `randomise`'s ranges; ones where they are off."""
+    r = cfg.randomise
+    scales = np.ones((len(seeds), len(GARMENT_SCALES)))
+    if not r.varies_garment:
+        return scales
+    for k, seed in enumerate(seeds):
+        rng = np.random.default_rng([int(seed), GARMENT_STREAM])
+        scales[k] = [rng.uniform(*getattr(r, name)) for name in GARMENT_SCALES]
     return scales
 
 

@@ -29,39 +29,39 @@ from hangnet.errors import HangnetError
 from hangnet.sim.compiling import compile_dynamic
 from hangnet.sim.contact import Contacts
 from hangnet.sim.engine import resolve_backend
-from hangnet.sim.garment import Garment
+from hangnet.sim.garment import Garment, largest_towel_edge
 from hangnet.sim.kernels import FusedSolver
 from hangnet.sim.world import World
 
 
 @dataclass
-class TrialMaterial:
-    """Each trial's own material, where the trials of a batch differ (`randomise`)."""
+class TrialPhysics:
+    """Each trial's own garment size and material, where the trials of a batch
+    differ (`randomise`). Every array has the batch last."""
 
-    # XPBD compliance per constraint [C, B], m/N, in the order of `garment_compliances`.
-    compliance: torch.Tensor
+    # Per constraint [C, B], in the garment's colour order (`garment_compliances`):
+    rest: torch.Tensor  # rest length, m
+    compliance: torch.Tensor  # XPBD compliance, m/N
+    mass: torch.Tensor  # [V, B] vertex masses, kg
     friction: torch.Tensor  # [B] Coulomb coefficient against the scene
     thickness: torch.Tensor  # [B] contact distance from the scene, m
 
-    def select(self, rows: torch.Tensor) -> TrialMaterial:
-        return TrialMaterial(
-            self.compliance.index_select(1, rows), self.friction[rows], self.thickness[rows]
-        )
+    def select(self, rows: torch.Tensor) -> TrialPhysics:
+        return TrialPhysics(*(t.index_select(-1, rows) for t in self._arrays()))
 
-    def concat(self, other: TrialMaterial) -> TrialMaterial:
-        return TrialMaterial(
-            torch.cat([self.compliance, other.compliance], 1),
-            torch.cat([self.friction, other.friction]),
-            torch.cat([self.thickness, other.thickness]),
-        )
+    def concat(self, other: TrialPhysics) -> TrialPhysics:
+        return TrialPhysics(*(torch.cat(ts, -1) for ts in zip(self._arrays(), other._arrays())))
+
+    def _arrays(self) -> tuple[torch.Tensor, ...]:
+        return self.rest, self.compliance, self.mass, self.friction, self.thickness
 
 
 @dataclass
 class ClothState:
     x: torch.Tensor  # [3, V, B] positions, m
     v: torch.Tensor  # [3, V, B] velocities, m/s
-    # Each trial's own material, or None: the config's, shared.
-    material: TrialMaterial | None = None
+    # Each trial's own size and material, or None: the config's, shared.
+    physics: TrialPhysics | None = None
 
     @property
     def batch(self) -> int:
@@ -81,16 +81,16 @@ class ClothState:
 
     def select(self, rows: torch.Tensor) -> ClothState:
         """The trials `rows` [K] of the batch, as a new state."""
-        own = None if self.material is None else self.material.select(rows)
+        own = None if self.physics is None else self.physics.select(rows)
         return ClothState(self.x.index_select(2, rows), self.v.index_select(2, rows), own)
 
     def concat(self, other: ClothState) -> ClothState:
         """This batch's trials, then `other`'s."""
         own = None
-        if (self.material is None) != (other.material is None):
-            raise ValueError("cannot join trials with their own material to trials without")
-        if self.material is not None:
-            own = self.material.concat(other.material)
+        if (self.physics is None) != (other.physics is None):
+            raise ValueError("cannot join trials with their own physics to trials without")
+        if self.physics is not None:
+            own = self.physics.concat(other.physics)
         return ClothState(torch.cat([self.x, other.x], 2), torch.cat([self.v, other.v], 2), own)
 
     @staticmethod
@@ -141,7 +141,10 @@ class Solver:
         substeps: int,
         compile: bool = False,
         backend: str = "auto",
+        max_edge_length: float | None = None,
     ):
+        """`max_edge_length`: the longest edge of any trial's garment, where trials
+        have their own size (`TrialPhysics`); the garment's by default."""
         self.garment = garment
         self.world = world
         self.frame_dt = frame_dt
@@ -170,7 +173,7 @@ class Solver:
                 "use --device cpu (backend auto or fused), or set it to 0"
             )
         self.fused = (
-            FusedSolver(garment, world, material, self.colors, self.dt)
+            FusedSolver(garment, world, material, self.colors, self.dt, max_edge_length)
             if self.backend == "fused"
             else None
         )
@@ -190,12 +193,12 @@ class Solver:
         x = self.garment.rest_positions.T[:, :, None].expand(3, -1, batch).contiguous()
         return ClothState(x, torch.zeros_like(x))
 
-    def pin(self, vertex: torch.Tensor, target: torch.Tensor, velocity=None) -> Pin:
-        """Hold `vertex` [B] at `target` [B, 3], moving at `velocity` [B, 3]."""
+    def pin(self, vertex: torch.Tensor, target: torch.Tensor, velocity=None, tether=None) -> Pin:
+        """Hold `vertex` [B] at `target` [B, 3], moving at `velocity` [B, 3]; `tether`
+        [V, B] is each trial's geodesic distances to its pin (default: the garment's)."""
         velocity = torch.zeros_like(target) if velocity is None else velocity
-        return Pin(
-            vertex, target.T.contiguous(), velocity.T.contiguous(), self.garment.geodesic[:, vertex]
-        )
+        tether = self.garment.geodesic[:, vertex] if tether is None else tether
+        return Pin(vertex, target.T.contiguous(), velocity.T.contiguous(), tether)
 
     def step_frame(self, state: ClothState, pin: Pin | None = None, pinned_damping: float = 0.0):
         """Advance one frame of substeps in place.
@@ -205,25 +208,19 @@ class Solver:
         it. (The last substep's velocity also carries the solver's sub-frame
         jitter, about 1e-5 m per substep.)
         """
-        w = self._inverse_masses(state.batch, pin)
+        w = self._inverse_masses(state, pin)
         keep = math.exp(-pinned_damping * self.dt)
         damping = 1.0 - math.exp(-self.damping_per_s * self.frame_dt)
         if self.backend == "fused":  # moves x in place, and damps in the kernel
             x_start = state.x.clone()
-            alpha = friction = thickness = None
-            if state.material is not None:
-                # The same division as self.colors' alphas, so a trial's own equal the
-                # alphas of a garment built with its material, bit for bit.
-                alpha = (state.material.compliance / self.dt**2).numpy()
-                friction = state.material.friction.numpy()
-                thickness = state.material.thickness.numpy()
-            self.fused.step_frame(state, w, pin, keep, self.substeps, self.refresh, damping,
-                                  alpha, friction, thickness)  # fmt: skip
+            own = None if state.physics is None else self._own_physics(state.physics)
+            self.fused.step_frame(state, w, pin, keep, self.substeps, self.refresh, damping, own)
         else:  # makes new tensors
-            if state.material is not None:
+            if state.physics is not None:
                 raise HangnetError(
-                    "trials with their own material run in the fused CPU solver only: "
-                    "use --device cpu, or leave randomise's material scales at (1, 1)"
+                    "trials with their own size or material run in the fused CPU solver "
+                    "only: use --device cpu, or leave randomise's garment and material "
+                    "scales at (1, 1)"
                 )
             x_start = state.x
             self._step_frame_torch(state, w, pin, keep)
@@ -261,8 +258,24 @@ class Solver:
 
     # --- one substep ---------------------------------------------------------
 
-    def _inverse_masses(self, batch: int, pin: Pin | None) -> torch.Tensor:
-        w = self.inv_mass.expand(-1, batch).clone()
+    def _own_physics(self, physics: TrialPhysics) -> dict:
+        """A trial's own physics as the fused kernels take it (`FusedSolver.step_frame`)."""
+        return {
+            "rest": physics.rest.numpy(),
+            # The same division as self.colors' alphas, so a trial's own equal the
+            # alphas of a garment built with its material, bit for bit.
+            "alpha": (physics.compliance / self.dt**2).numpy(),
+            "mass": physics.mass.numpy(),
+            "friction": physics.friction.numpy(),
+            "thickness": physics.thickness.numpy(),
+        }
+
+    def _inverse_masses(self, state: ClothState, pin: Pin | None) -> torch.Tensor:
+        batch = state.batch
+        if state.physics is None:
+            w = self.inv_mass.expand(-1, batch).clone()
+        else:  # the same division as self.inv_mass's
+            w = 1.0 / state.physics.mass
         if pin is not None:
             w[pin.vertex, torch.arange(batch, device=w.device)] = 0.0  # kinematic: infinite mass
         return w
@@ -332,7 +345,13 @@ def make_solver(
     """The solver for the free drop, or the one for a held garment."""
     substeps = cfg.solver.held_substeps_per_frame if held else cfg.solver.substeps_per_frame
     frame_dt = cfg.protocol.frame_dt_s
-    return Solver(garment, world, cfg.material, frame_dt, substeps, compile, backend=backend)
+    edge = None
+    if cfg.randomise.varies_garment:
+        r = cfg.randomise
+        edge = largest_towel_edge(cfg.garment, r.garment_size_scale, r.garment_aspect_scale)
+        edge = max(edge, garment.max_edge_length)
+    return Solver(garment, world, cfg.material, frame_dt, substeps, compile, backend=backend,
+                  max_edge_length=edge)  # fmt: skip
 
 
 def _hold_yaw(x, v, pivot, mass):

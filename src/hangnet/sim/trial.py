@@ -36,7 +36,13 @@ from hangnet.errors import HangnetError
 from hangnet.sim import kernels, raycast
 from hangnet.sim.camera import Camera
 from hangnet.sim.engine import resolve_backend
-from hangnet.sim.garment import Garment, build_garment, garment_compliances
+from hangnet.sim.garment import (
+    Garment,
+    build_garment,
+    garment_compliances,
+    sized_towels,
+    towel_sizes,
+)
 from hangnet.sim.rest import (
     RestShapes,
     first_contact_lift,
@@ -44,8 +50,13 @@ from hangnet.sim.rest import (
     lowering_frames,
     uses_rest_shapes,
 )
-from hangnet.sim.sampling import sample_camera_offsets, sample_material_scales, sample_pins
-from hangnet.sim.solver import ClothState, TrialMaterial, make_solver
+from hangnet.sim.sampling import (
+    sample_camera_offsets,
+    sample_garment_scales,
+    sample_material_scales,
+    sample_pins,
+)
+from hangnet.sim.solver import ClothState, TrialPhysics, make_solver
 from hangnet.sim.world import World
 
 
@@ -75,10 +86,10 @@ class Simulator:
         self.cfg = cfg
         self.device = torch.device(device)
         self.backend = resolve_backend(backend, self.device.type)
-        if cfg.randomise.varies_material and self.backend != "fused":
+        if cfg.randomise.varies_physics and self.backend != "fused":
             raise HangnetError(
-                "randomise's material scales run in the fused CPU solver only: "
-                "use --device cpu, or set them to [1, 1]"
+                "randomise's garment and material scales run in the fused CPU solver "
+                "only: use --device cpu, or set them to [1, 1]"
             )
         self.garment: Garment = build_garment(cfg.garment, cfg.material).to(self.device)
         self.world = World.from_config(cfg.scene)
@@ -180,11 +191,10 @@ class Simulator:
         p = self.cfg.protocol
         vertex, xyz, yaw = drawn or sample_pins(self.cfg, seeds, self.garment.n_vertices)
         if p.start == "flat":
-            # The planner's garments (`drawn`) are of the config's own material.
-            scales = np.ones((len(seeds), len(MATERIAL_SCALES)))
-            if drawn is None:
-                scales = sample_material_scales(self.cfg, seeds)
-            return self._start_flat(batch_id, key, seeds, vertex, xyz, yaw, scales, settling)
+            # The planner's garments (`drawn`) are of the config's own size and material.
+            scales, sizes = self.draw_physics(seeds if drawn is None else None, len(seeds))
+            return self._start_flat(batch_id, key, seeds, vertex, xyz, yaw, scales, sizes,
+                                    settling)  # fmt: skip
         shape, pins = self.rest.placed(vertex, xyz, yaw)
         pending = _Pending(
             batch_id, key, seeds, vertex, xyz, yaw, shape,
@@ -201,27 +211,54 @@ class Simulator:
             pending.unsettled = len(touching)
         return pending
 
-    def _start_flat(self, batch_id, key, seeds, vertex, xyz, yaw, scales, settling: _Settling):
+    def _start_flat(self, batch_id, key, seeds, vertex, xyz, yaw, scales, sizes, settling):
         """Every garment of the batch joins `settling` flat, at rest, held at its pin.
-        `scales` [B, 4] are the trials' factors on their material (`materials`)."""
-        shape, pins = flat_placed(self.garment.rest_positions, vertex, xyz, yaw)
+        `scales` [B, 4] and `sizes` [B, 2] are the trials' factors on their
+        material and their towels' sides (`draw_physics`)."""
+        towels, flat, tethers = None, self.garment.rest_positions, None
+        if self.cfg.randomise.varies_garment:
+            towels = sized_towels(self.garment, self.cfg.garment, sizes)
+            flat, tethers = towels.flat, towels.tethers(vertex)
+        shape, pins = flat_placed(flat, vertex, xyz, yaw)
         n = len(seeds)
         pending = _Pending(batch_id, key, seeds, vertex, xyz, yaw, shape,
                            np.full(n, math.inf), np.zeros(n, bool), unsettled=n,
-                           material_scale=scales, material=self.materials(scales))  # fmt: skip
+                           material_scale=scales, garment_size=sizes,
+                           physics=self.physics(scales, sizes, towels))  # fmt: skip
         settling.add(batch_id, np.arange(n), shape, vertex, pins, np.zeros(n, np.int64),
-                     moving=False, material=pending.material)  # fmt: skip
+                     moving=False, physics=pending.physics, tethers=tethers)  # fmt: skip
         return pending
 
-    def materials(self, scales: np.ndarray) -> TrialMaterial | None:
-        """Each trial's material for its factors `scales` [B, 4] on the stretch and
-        bend compliances, the friction and the thickness (`sample_material_scales`);
-        None when the config's material is every trial's."""
-        if not self.cfg.randomise.varies_material:
+    def draw_physics(self, seeds: np.ndarray | None, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Trials' factors [n, 4] on their material (`sample_material_scales`) and their
+        towels' width and height [n, 2], m, as drawn from their `seeds`; None
+        gives the config's material and size."""
+        sizes = np.tile([self.cfg.garment.width_m, self.cfg.garment.height_m], (n, 1))
+        if seeds is None:
+            return np.ones((n, len(MATERIAL_SCALES))), sizes
+        scales = sample_material_scales(self.cfg, seeds)
+        if self.cfg.randomise.varies_garment:
+            sizes = towel_sizes(self.cfg.garment, sample_garment_scales(self.cfg, seeds))
+        return scales, sizes
+
+    def physics(self, scales: np.ndarray, sizes: np.ndarray, towels=None) -> TrialPhysics | None:
+        """Each trial's own physics for its material factors `scales` [B, 4] and its
+        towel's sides `sizes` [B, 2] (`draw_physics`); `towels` are those towels
+        (`sized_towels`) if already made. None when every trial's is the config's."""
+        r = self.cfg.randomise
+        if not r.varies_physics:
             return None
+        n = len(scales)
         compliance = garment_compliances(self.garment, self.cfg.material, scales)
         friction, thickness = self.contact_params(scales)
-        return TrialMaterial(compliance.to(self.device), friction, thickness)
+        if r.varies_garment:
+            towels = towels or sized_towels(self.garment, self.cfg.garment, sizes)
+            rest, mass = towels.rest, towels.mass
+        else:
+            rest = torch.cat([c.rest for c in self.garment.colors])[:, None].repeat(1, n)
+            mass = self.garment.mass[:, None].repeat(1, n)
+        dev = self.device
+        return TrialPhysics(rest.to(dev), compliance.to(dev), mass.to(dev), friction, thickness)
 
     def contact_params(self, scales: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """Each trial's friction coefficient and contact thickness (m) [B], float32, for
@@ -239,7 +276,7 @@ class Simulator:
         with clock("depth"):
             depth, poses = self.photograph(released, pending.seeds)
         with clock("drop"):
-            com, final, exploded, frames = self.drop(released, record_frames, pending.material)
+            com, final, exploded, frames = self.drop(released, record_frames, pending.physics)
         status[exploded] = STATUS_FAILED
         floor = label_floor(com, status, self.cfg.protocol.floor_threshold_m)
         batch = TrialBatch(
@@ -258,11 +295,18 @@ class Simulator:
             compliance_scale=pending.material_scale[:, :2].astype(np.float32),
             friction=friction.numpy(),
             thickness_m=thickness.numpy(),
+            garment_size_m=self._sizes(pending).astype(np.float32),
         )
         batch.released = released  # float32 [B, V, 3], not stored: for re-drops
         if record_frames:
             batch.frames = frames  # [T, B, V, 3] float32, for tests and debugging
         return batch
+
+    def _sizes(self, pending: _Pending) -> np.ndarray:
+        """The batch's towel width and height [B, 2]: its own, or the config's."""
+        if pending.garment_size is not None:
+            return pending.garment_size
+        return self.draw_physics(None, len(pending.seeds))[1]
 
     def photograph(self, released: torch.Tensor, seeds: np.ndarray):
         """Depth images [B, H, W] uint16 mm of the released garments, and the pose
@@ -301,12 +345,12 @@ class Simulator:
                 pending.arrive(row, positions, secs)
         return pending.shape, pending.settle_s, pending.settled
 
-    def drop(self, released: torch.Tensor, record_frames: bool = False, material=None):
+    def drop(self, released: torch.Tensor, record_frames: bool = False, physics=None):
         """Release and track the centre of mass; frame 0 is the release instant.
-        `material`: each garment's own (`materials`), or None."""
+        `physics`: each garment's own (`physics`), or None."""
         p = self.cfg.protocol
         state = ClothState.from_positions(released)
-        state.material = material
+        state.physics = physics
         com = [state.com()]
         frames = [state.positions().clone()] if record_frames else None
         exploded = torch.zeros(state.batch, dtype=torch.bool, device=self.device)
@@ -336,8 +380,9 @@ class _Pending:
     settle_s: np.ndarray  # [B] seconds until static (inf: never)
     settled: np.ndarray  # [B] bool
     unsettled: int = 0  # garments still in the pool
-    material_scale: np.ndarray | None = None  # [B, 4] factors: `Simulator.materials`
-    material: TrialMaterial | None = None  # the trials' own, from those factors
+    material_scale: np.ndarray | None = None  # [B, 4] factors (`Simulator.draw_physics`)
+    garment_size: np.ndarray | None = None  # [B, 2] towel width and height, m
+    physics: TrialPhysics | None = None  # the trials' own, from those
 
     def __post_init__(self):
         if self.material_scale is None:
@@ -377,18 +422,20 @@ class _Settling:
         return len(self.age)
 
     def add(self, batch_id, rows, rest_at_pin, vertex, targets, n_lower, moving=True,
-            material=None) -> None:  # fmt: skip
+            physics=None, tethers=None) -> None:  # fmt: skip
         """Garments [K] start `n_lower` frames of lowering above their pins `targets` [K, 3],
-        moving down at the lowering speed (`moving`) or at rest; `material` is
-        their own, if they have one."""
+        moving down at the lowering speed (`moving`) or at rest; `physics` is
+        their own, if they have one, and `tethers` [V, K] their geodesic
+        distances to their pins (default: the config's garment's)."""
         p, dev = self.sim.cfg.protocol, self.sim.device
         offset = torch.zeros_like(targets)
         offset[:, 2] = torch.tensor(n_lower * p.lower_speed_m_s * p.frame_dt_s, device=dev)
         down = self.down.expand_as(rest_at_pin) if moving else None
         state = ClothState.from_positions(rest_at_pin + offset[:, None], down)
-        state.material = material
+        state.physics = physics
         vertex = torch.as_tensor(vertex, device=dev)
-        pin = self.sim.held_solver.pin(vertex, targets + offset, self.down.expand_as(targets))
+        pin = self.sim.held_solver.pin(vertex, targets + offset, self.down.expand_as(targets),
+                                       tethers)  # fmt: skip
         if self.state is None:
             self.state, self.pin = state, pin
         else:
