@@ -711,11 +711,15 @@ def camera_randomised() -> Config:
 
 
 def randomised() -> Config:
-    """`paper-camera` with each trial's material too: its stretch, shear and bending
-    compliances and its friction each times a factor from 0.5 to 2 (friction
-    0.2 to 0.8)."""
+    """`paper-camera` with each trial's material and towel too: its stretch, shear
+    and bending compliances and its friction each times a factor from 0.5 to 2
+    (friction 0.2 to 0.8), its towel's side from 0.3 to 0.7 m and its width
+    over its height from 2/3 to 3/2."""
     cfg = camera_randomised()
     scales = {name: (0.5, 2.0) for name in MATERIAL_SCALES[:3]}
+    side = cfg.garment.width_m  # the published towel is square
+    scales["garment_size_scale"] = (0.3 / side, 0.7 / side)
+    scales["garment_aspect_scale"] = (2.0 / 3.0, 1.5)
     return cfg.model_copy(update={"randomise": cfg.randomise.model_copy(update=scales)})
 
 
