@@ -170,6 +170,10 @@ class SizedTowels:
     verts: tuple[np.ndarray, ...]  # B of [V, 3] float64, the rest positions as built
     edges: np.ndarray  # [E, 2] the mesh's edges, for the geodesics
 
+    def longest_edges(self, edges: torch.Tensor) -> torch.Tensor:
+        """Each trial's longest of the colliding `edges` [E, 2], m [B]."""
+        return (self.flat[:, edges[:, 0]] - self.flat[:, edges[:, 1]]).norm(dim=-1).amax(1)
+
     def tethers(self, vertex) -> torch.Tensor:
         """Each trial's geodesic distances [V, B] (float32) to its pin vertex `vertex` [B]:
         the column of its garment's `geodesic`."""

@@ -229,7 +229,8 @@ class FusedSolver:
         self.edges = (
             np.ascontiguousarray(edges[:, 0], dtype=np.int64),
             np.ascontiguousarray(edges[:, 1], dtype=np.int64),
-            # Half the longest edge of any trial's garment: the search's margin.
+            # Half the longest edge of any trial's garment: the edge search's
+            # margin for a whole block (each lane's own is in `contact`).
             F32(HALF * (max_edge_length or garment.max_edge_length)),
         )
         self.scene = Scene.pack(world)
@@ -254,7 +255,8 @@ class FusedSolver:
         `own`, if given, holds each trial's own physics, float32 arrays keyed
         `rest` and `alpha` [C, B] (rest length and XPBD alpha / dt^2 per
         constraint, in the order of `constraints`), `mass` [V, B], and
-        `friction` and `thickness` [B] (against the scene).
+        `friction`, `thickness` (against the scene) and `edge` (its garment's
+        longest edge) [B].
         """
         constraints, mass = self.constraints, self.mass
         if own is not None:
@@ -276,9 +278,11 @@ class FusedSolver:
             )
         w = np.ascontiguousarray(w.numpy(), dtype=F32)
         xs, vs = x.numpy(), v.numpy()
-        contact = np.empty((2, xs.shape[2]), F32)  # each trial's friction and thickness
+        # Each trial's friction, thickness and half its longest edge.
+        contact = np.empty((3, xs.shape[2]), F32)
         contact[0] = self.friction if own is None else own["friction"]
         contact[1] = self.thickness if own is None else own["thickness"]
+        contact[2] = self.edges[2] if own is None else HALF * _f32(own["edge"])
         # Self-contact candidates go in a list of fixed size. If a frame finds
         # more, it runs again from its start with a list twice as long: the
         # same candidates, so the same result.
@@ -376,6 +380,7 @@ class Block(NamedTuple):
     alpha: np.ndarray  # [C, L] each lane's own XPBD alpha / dt^2, where trials have their own
     friction: np.ndarray  # [L] each lane's friction coefficient against the scene
     thickness: np.ndarray  # [L] each lane's contact distance from the scene, m
+    half_edge: np.ndarray  # [L] half each lane's longest edge: its edge search margin
     rest: np.ndarray  # [C, L] each lane's rest lengths, where trials have their own
     mass: np.ndarray  # [V, L] each lane's vertex masses, kg
 
@@ -405,7 +410,8 @@ class Block(NamedTuple):
             np.zeros(n_vertices, np.int64), np.zeros(LANES, np.int64), rows(LANES),
             np.zeros((n_vertices * LANES, 3), np.int64), np.zeros(1, np.int64),
             np.zeros(LANES, F32), np.zeros((n_constraints, LANES), F32), np.zeros(LANES, F32),
-            np.zeros(LANES, F32), np.zeros((n_constraints, LANES), F32), rows(LANES),
+            np.zeros(LANES, F32), np.zeros(LANES, F32), np.zeros((n_constraints, LANES), F32),
+            rows(LANES),
         )  # fmt: skip
 
 
@@ -420,8 +426,9 @@ def step_frame(
     """Advance x, v [3, V, B] (float32, in place) by `substeps` substeps of dt.
 
     w [V, B] are the inverse masses (0 where held), mass the masses, shared [V]
-    or each trial's own [V, B], and contact [2, B] each trial's friction
-    coefficient and contact thickness (m) against the scene. The constraints'
+    or each trial's own [V, B], and contact [3, B] each trial's friction
+    coefficient and contact thickness (m) against the scene and half its
+    garment's longest edge (m). The constraints'
     rest lengths and alphas are shared [C] or each trial's own [C, B].
 
     Contact candidates are found every `refresh` substeps; at the end, the
@@ -506,6 +513,7 @@ def _load_block(x, v, w, mass, contact, held, lanes, block):
         b = lanes[lane] if lanes[lane] >= 0 else lanes[0]
         block.friction[lane] = contact[0, b]
         block.thickness[lane] = contact[1, b]
+        block.half_edge[lane] = contact[2, b]
         for i in range(x.shape[1]):
             block.x[i, W + lane] = w[i, b]
             block.mass[i, lane] = _vertex_mass(mass, i, b)
@@ -1021,8 +1029,8 @@ def _find_edges(edges, capsules, block):
             if min(gap[c, a], gap[c, b]) >= half_edge:
                 continue
             sa, sb = block.sd[c, a], block.sd[c, b]
-            for lane in range(LANES):
-                if min(sa[lane], sb[lane]) - block.reach[lane] >= half_edge:
+            for lane in range(LANES):  # a lane's own margin: its garment may be smaller
+                if min(sa[lane], sb[lane]) - block.reach[lane] >= block.half_edge[lane]:
                     continue
                 a0, a1, a2 = x[a, X + lane], x[a, Y + lane], x[a, Z + lane]
                 d0, d1, d2 = x[b, X + lane] - a0, x[b, Y + lane] - a1, x[b, Z + lane] - a2

@@ -45,6 +45,7 @@ class TrialPhysics:
     mass: torch.Tensor  # [V, B] vertex masses, kg
     friction: torch.Tensor  # [B] Coulomb coefficient against the scene
     thickness: torch.Tensor  # [B] contact distance from the scene, m
+    edge: torch.Tensor  # [B] the garment's longest colliding edge, m
 
     def select(self, rows: torch.Tensor) -> TrialPhysics:
         return TrialPhysics(*(t.index_select(-1, rows) for t in self._arrays()))
@@ -53,7 +54,7 @@ class TrialPhysics:
         return TrialPhysics(*(torch.cat(ts, -1) for ts in zip(self._arrays(), other._arrays())))
 
     def _arrays(self) -> tuple[torch.Tensor, ...]:
-        return self.rest, self.compliance, self.mass, self.friction, self.thickness
+        return self.rest, self.compliance, self.mass, self.friction, self.thickness, self.edge
 
 
 @dataclass
@@ -268,6 +269,7 @@ class Solver:
             "mass": physics.mass.numpy(),
             "friction": physics.friction.numpy(),
             "thickness": physics.thickness.numpy(),
+            "edge": physics.edge.numpy(),
         }
 
     def _inverse_masses(self, state: ClothState, pin: Pin | None) -> torch.Tensor:

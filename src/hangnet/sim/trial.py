@@ -253,12 +253,14 @@ class Simulator:
         friction, thickness = self.contact_params(scales)
         if r.varies_garment:
             towels = towels or sized_towels(self.garment, self.cfg.garment, sizes)
-            rest, mass = towels.rest, towels.mass
+            rest, mass, edge = towels.rest, towels.mass, towels.longest_edges(self.garment.edges)
         else:
             rest = torch.cat([c.rest for c in self.garment.colors])[:, None].repeat(1, n)
             mass = self.garment.mass[:, None].repeat(1, n)
+            edge = torch.full((n,), self.garment.max_edge_length)
         dev = self.device
-        return TrialPhysics(rest.to(dev), compliance.to(dev), mass.to(dev), friction, thickness)
+        return TrialPhysics(rest.to(dev), compliance.to(dev), mass.to(dev), friction, thickness,
+                            edge)  # fmt: skip
 
     def contact_params(self, scales: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """Each trial's friction coefficient and contact thickness (m) [B], float32, for
@@ -270,7 +272,6 @@ class Simulator:
     def _finish(self, pending: _Pending, record_frames: bool, clock) -> TrialBatch:
         """Photograph the settled garments, release them, label."""
         status = np.full(len(pending.seeds), STATUS_OK, dtype=np.uint8)
-        friction, thickness = self.contact_params(pending.material_scale)
         status[~pending.settled] = STATUS_FAILED
         released = pending.shape
         with clock("depth"):
@@ -279,6 +280,7 @@ class Simulator:
             com, final, exploded, frames = self.drop(released, record_frames, pending.physics)
         status[exploded] = STATUS_FAILED
         floor = label_floor(com, status, self.cfg.protocol.floor_threshold_m)
+        friction, thickness = self.contact_params(pending.material_scale)
         batch = TrialBatch(
             depth_mm=depth,
             com=com.astype(np.float32),
