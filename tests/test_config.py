@@ -209,8 +209,11 @@ def test_every_section_of_the_nondefault_config_differs_from_the_default():
     for section in Config.model_fields:
         assert getattr(cfg, section) != getattr(default, section), section
         if isinstance(getattr(default, section), BaseModel):
+            # The camera's up stays +Z. The towel's size factors refuse the
+            # nondefault mesh garment: tests/test_randomise.py saves and reloads them.
+            kept = ("up", "garment_size_scale", "garment_aspect_scale")
             for key in type(getattr(default, section)).model_fields:
-                if key != "up":  # the camera's up stays +Z
+                if key not in kept:
                     assert getattr(getattr(cfg, section), key) != getattr(
                         getattr(default, section), key), f"{section}.{key}"  # fmt: skip
 

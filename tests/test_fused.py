@@ -253,10 +253,8 @@ def test_damping_matches_torch():
     xs, vs = state.x.numpy().copy(), state.v.numpy().copy()
     held = kernels.Held.none(garment.n_vertices)
     lanes = np.arange(LANES)
-    contact = np.array([[fused.friction], [fused.thickness], [fused.edges[2]]], np.float32)
-    contact = contact.repeat(LANES, 1)
-    kernels._load_block(xs, vs, w, mass, contact, held, lanes, block)
-    kernels.damp_deformation(block, np.float32(0.5))
+    kernels._load_block(xs, vs, w, held, lanes, block)
+    kernels.damp_deformation(block, mass, np.float32(0.5))
     kernels._store_block(xs, vs, held, lanes, block)
     damp_deformation(state, garment.mass[:, None], 0.5)
     taken = (v.permute(2, 1, 0) - state.v).abs().max().item()
@@ -322,11 +320,10 @@ def test_a_block_searches_again_once_a_vertex_may_have_outrun_the_search():
     w = np.ascontiguousarray(w.numpy(), dtype=np.float32)
     state = ClothState.from_positions(x.clone(), torch.zeros_like(v))  # at rest: a small bound
     block = fs.block
-    contact = np.array([[fs.friction], [fs.thickness], [fs.edges[2]]], np.float32)
-    contact = contact.repeat(LANES, 1)
-    K._load_block(state.x.numpy(), state.v.numpy(), w, fs.mass, contact,
-                  K.Held.none(garment.n_vertices), K._lanes(0, LANES), block)  # fmt: skip
-    K.find_contacts(block, fs.edges, fs.scene, F32(8) * fs.dt)
+    K._load_block(state.x.numpy(), state.v.numpy(), w, K.Held.none(garment.n_vertices),
+                  K._lanes(0, LANES), block)  # fmt: skip
+    surface = (fs.friction, fs.thickness, fs.edges[2])
+    K.find_contacts(block, fs.edges, fs.scene, F32(8) * fs.dt, surface)
     allowed = block.travel[0].copy()
     assert (allowed > 0).all() and (block.travel[1] == 0).all() and not K._outran(block)
     block.x_prev[:] = block.x[:, : 3 * LANES]
@@ -337,7 +334,7 @@ def test_a_block_searches_again_once_a_vertex_may_have_outrun_the_search():
     block.x[:, K.Z] -= 0.6 * allowed[0]  # and on past it
     K._velocities(block, F32(1) / fs.dt, fs.dt)
     assert K._outran(block)
-    K.find_contacts(block, fs.edges, fs.scene, F32(8) * fs.dt)
+    K.find_contacts(block, fs.edges, fs.scene, F32(8) * fs.dt, surface)
     assert not K._outran(block)
 
 

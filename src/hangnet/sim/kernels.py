@@ -278,11 +278,12 @@ class FusedSolver:
             )
         w = np.ascontiguousarray(w.numpy(), dtype=F32)
         xs, vs = x.numpy(), v.numpy()
-        # Each trial's friction, thickness and half its longest edge.
-        contact = np.empty((3, xs.shape[2]), F32)
-        contact[0] = self.friction if own is None else own["friction"]
-        contact[1] = self.thickness if own is None else own["thickness"]
-        contact[2] = self.edges[2] if own is None else HALF * _f32(own["edge"])
+        # The friction, thickness and half the longest edge: every trial's, or
+        # each trial's own [3, B].
+        contact = (self.friction, self.thickness, self.edges[2])
+        if own is not None:
+            contact = np.stack([_f32(own["friction"]), _f32(own["thickness"]),
+                                HALF * _f32(own["edge"])])  # fmt: skip
         # Self-contact candidates go in a list of fixed size. If a frame finds
         # more, it runs again from its start with a list twice as long: the
         # same candidates, so the same result.
@@ -426,9 +427,9 @@ def step_frame(
     """Advance x, v [3, V, B] (float32, in place) by `substeps` substeps of dt.
 
     w [V, B] are the inverse masses (0 where held), mass the masses, shared [V]
-    or each trial's own [V, B], and contact [3, B] each trial's friction
-    coefficient and contact thickness (m) against the scene and half its
-    garment's longest edge (m). The constraints'
+    or each trial's own [V, B], and contact the friction coefficient and
+    contact thickness (m) against the scene and half the garment's longest
+    edge (m): three shared scalars, or each trial's own [3, B]. The constraints'
     rest lengths and alphas are shared [C] or each trial's own [C, B].
 
     Contact candidates are found every `refresh` substeps; at the end, the
@@ -444,19 +445,21 @@ def step_frame(
     self_horizon = F32(self_refresh) * dt
     for b0 in range(0, batch, LANES):
         lanes = _lanes(b0, batch)
-        _load_block(x, v, w, mass, contact, held, lanes, block)
+        _load_block(x, v, w, held, lanes, block)
         block_constraints = _constraints_of_block(constraints, lanes, block)
+        masses = _masses_of_block(mass, lanes, block)
+        surface = _surface_of_block(contact, lanes, block)
         for k in range(substeps):
             if k % refresh == 0 or _outran(block):
-                find_contacts(block, edges, scene, horizon)
+                find_contacts(block, edges, scene, horizon, surface)
             if self_contact.on and k % self_refresh == 0:
                 find_self_contacts(block, self_contact, self_horizon)
-            substep(block, block_constraints, edges, scene, held.on, held.keep, dt,
-                    self_contact, self_horizon)  # fmt: skip
+            substep(block, masses, block_constraints, edges, scene, surface, held.on,
+                    held.keep, dt, self_contact, self_horizon)  # fmt: skip
             if self_contact.on:
                 track_self_travel(block, self_contact, dt)
         if damping > ZERO:
-            damp_deformation(block, damping)
+            damp_deformation(block, masses, damping)
         _store_block(x, v, held, lanes, block)
 
 
@@ -495,28 +498,79 @@ def _constraints_of_block_impl(constraints, lanes, block):
     return gather
 
 
-def _vertex_mass(mass, i, b):
-    """Vertex i's mass in trial b: mass[i] of a shared [V], or mass[i, b] of each
-    trial's own [V, B]."""
+# Shared values stay scalars, so that a setup without per-trial physics
+# compiles as before: a value read per lane from an array that the loop's
+# stores might alias is neither hoisted nor vectorised as freely.
 
 
-@overload(_vertex_mass)
-def _vertex_mass_impl(mass, i, b):
+def _masses_of_block(mass, lanes, block):
+    """The vertex masses as a block's lanes see them: shared [V] as they are, or
+    each trial's own [V, B] gathered into block.mass [V, L] (`_mass_row`)."""
+
+
+@overload(_masses_of_block)
+def _masses_of_block_impl(mass, lanes, block):
     if mass.ndim == 1:
-        return lambda mass, i, b: mass[i]
-    return lambda mass, i, b: mass[i, b]
+        return lambda mass, lanes, block: mass
+
+    def gather(mass, lanes, block):
+        for lane in range(LANES):
+            b = lanes[lane] if lanes[lane] >= 0 else lanes[0]
+            for i in range(mass.shape[0]):
+                block.mass[i, lane] = mass[i, b]
+        return block.mass
+
+    return gather
+
+
+def _surface_of_block(contact, lanes, block):
+    """(friction, thickness, half edge) as a block's lanes see them: three shared
+    scalars as they are, or each trial's own [3, B] gathered into block.friction,
+    block.thickness and block.half_edge [L] (`_lane_value`)."""
+
+
+@overload(_surface_of_block)
+def _surface_of_block_impl(contact, lanes, block):
+    if isinstance(contact, types.BaseTuple):
+        return lambda contact, lanes, block: contact
+
+    def gather(contact, lanes, block):
+        for lane in range(LANES):
+            b = lanes[lane] if lanes[lane] >= 0 else lanes[0]
+            block.friction[lane] = contact[0, b]
+            block.thickness[lane] = contact[1, b]
+            block.half_edge[lane] = contact[2, b]
+        return (block.friction, block.thickness, block.half_edge)
+
+    return gather
+
+
+def _mass_row(masses, i):
+    """Vertex i's mass: a scalar for shared masses [V], its row [L] of block.mass."""
+
+
+@overload(_mass_row)
+def _mass_row_impl(masses, i):
+    return lambda masses, i: masses[i]
+
+
+def _lane_value(values, lane):
+    """A lane's value: a shared scalar itself, or element `lane` of a per-lane [L]."""
+
+
+@overload(_lane_value)
+def _lane_value_impl(values, lane):
+    if isinstance(values, types.Array):
+        return lambda values, lane: values[lane]
+    return lambda values, lane: values
 
 
 @jit
-def _load_block(x, v, w, mass, contact, held, lanes, block):
+def _load_block(x, v, w, held, lanes, block):
     for lane in range(LANES):
         b = lanes[lane] if lanes[lane] >= 0 else lanes[0]
-        block.friction[lane] = contact[0, b]
-        block.thickness[lane] = contact[1, b]
-        block.half_edge[lane] = contact[2, b]
         for i in range(x.shape[1]):
             block.x[i, W + lane] = w[i, b]
-            block.mass[i, lane] = _vertex_mass(mass, i, b)
             for c in range(3):
                 block.x[i, c * LANES + lane] = x[c, i, b]
                 block.v[i, c * LANES + lane] = v[c, i, b]
@@ -548,7 +602,8 @@ def _store_block(x, v, held, lanes, block):
 
 
 @jit
-def substep(block, constraints, edges, scene, held, keep, dt, self_contact, self_horizon):
+def substep(block, masses, constraints, edges, scene, surface, held, keep, dt, self_contact,
+            self_horizon):  # fmt: skip
     """Gravity, the pin, one constraint pass, the tethers, self-contacts, contacts, velocities.
 
     Self-contacts go before the scene's, so that the floor and hanger have the
@@ -559,7 +614,7 @@ def substep(block, constraints, edges, scene, held, keep, dt, self_contact, self
     for c in range(3):
         gravity_dt[c * LANES : (c + 1) * LANES] = scene.gravity[c] * dt
     if held:
-        _hold_and_move(block, keep, dt, gravity_dt)
+        _hold_and_move(block, masses, keep, dt, gravity_dt)
     else:
         _integrate(x, x_prev, v, gravity_dt, dt)
     if held:
@@ -578,7 +633,7 @@ def substep(block, constraints, edges, scene, held, keep, dt, self_contact, self
             find_self_contacts(block, self_contact, self_horizon)
         if self_contact.count[0]:
             collide_self(block, self_contact)
-    collide(block, edges, scene)
+    collide(block, edges, scene, surface)
     _velocities(block, ONE / dt, dt)
 
 
@@ -629,7 +684,7 @@ def _outran(block):
 
 
 @jit
-def _hold_and_move(block, keep, dt, gravity_dt):
+def _hold_and_move(block, masses, keep, dt, gravity_dt):
     """A held substep's start: gravity, then motion relative to the pin decayed and the
     spin about the pin's vertical removed; then the move, and the pin's.
 
@@ -641,13 +696,13 @@ def _hold_and_move(block, keep, dt, gravity_dt):
     num[:] = ZERO
     den[:] = ZERO
     for i in range(x.shape[0]):
-        xi, vi, m = x[i], v[i], block.mass[i]
+        xi, vi, m = x[i], v[i], _mass_row(masses, i)
         for k in range(3 * LANES):
             vi[k] = velocity[k] + ((vi[k] + gravity_dt[k]) - velocity[k]) * keep
         for lane in range(LANES):
             rx, ry = xi[X + lane] - target[X + lane], xi[Y + lane] - target[Y + lane]
-            num[lane] += m[lane] * (rx * vi[Y + lane] - ry * vi[X + lane])
-            den[lane] += m[lane] * (rx * rx + ry * ry)
+            num[lane] += _lane_value(m, lane) * (rx * vi[Y + lane] - ry * vi[X + lane])
+            den[lane] += _lane_value(m, lane) * (rx * rx + ry * ry)
     for lane in range(LANES):
         num[lane] = num[lane] / max(den[lane], TINY)
     for i in range(x.shape[0]):
@@ -672,7 +727,20 @@ def project_distances(x, ci, cj, rest, alpha):
     """
     flat = x.reshape(x.size)
     for k in range(ci.shape[0]):
-        _project_distance(flat, ci[k], cj[k], rest, alpha, k)
+        _project_distance(flat, ci[k], cj[k], _rest_of(rest, k), alpha, k)
+
+
+def _rest_of(rest, k):
+    """Constraint k's rest length as a scalar when shared [C] (so that the pass
+    compiles as it did before trials had their own), or the per-lane rows
+    [C, LANES] for `_Lanes.per_constraint`."""
+
+
+@overload(_rest_of)
+def _rest_of_impl(rest, k):
+    if rest.ndim == 1:
+        return lambda rest, k: rest[k]
+    return lambda rest, k: rest
 
 
 @intrinsic
@@ -690,13 +758,17 @@ def _project_distance(typingctx, flat, i, j, rest, alpha, k):
         dlam = (rest - length) / max(w_i + w_j + alpha, TINY)   # one pass: lambda starts at 0
         x_i += w_i dlam / max(length, SMALL) d;  x_j -= w_j dlam / max(length, SMALL) d
 
-    `rest` and `alpha` are the constraints' shared values [C] or a row per lane
-    [C, LANES] each (`_Lanes.per_constraint`); k is the constraint's index in them.
+    `rest` is the constraint's shared rest length or the rows per lane
+    [C, LANES]; `alpha` the constraints' shared alphas [C] or a row per lane
+    [C, LANES] (`_Lanes.per_constraint`); k is the constraint's index in them.
     """
 
     def codegen(context, builder, sig, args):
-        rows, row_i, row_j, _, _, k = _Lanes.rows(context, builder, sig, args)
-        r = rows.per_constraint(sig.args[3], args[3], k)
+        rows, row_i, row_j, r, _, k = _Lanes.rows(context, builder, sig, args)
+        if isinstance(sig.args[3], types.Float):
+            r = rows.splat(r)
+        else:
+            r = rows.per_constraint(sig.args[3], r, k)
         a = rows.per_constraint(sig.args[4], args[4], k)
         xi, xj = row_i.load(), row_j.load()  # [x, y, z, w], each across the lanes
         d = [xi[c] - xj[c] for c in range(3)]
@@ -728,7 +800,7 @@ def _tethers(x, target, tether):
 
 
 @jit
-def damp_deformation(block, fraction):
+def damp_deformation(block, masses, fraction):
     """Remove `fraction` of each vertex's velocity relative to its trial's rigid motion.
 
     As solver.damp_deformation: the rigid motion (translation and rotation,
@@ -737,26 +809,27 @@ def damp_deformation(block, fraction):
     does not depend on the other trials of its batch (in torch it does, by
     rounding, which a drop's chaos then amplifies).
     """
-    x, v, mass = block.x, block.v, block.mass
+    x, v = block.x, block.v
     s = np.zeros((16, LANES), np.float64)  # the per-lane sums, named below
     for i in range(x.shape[0]):
-        xi, vi = x[i], v[i]
+        xi, vi, row = x[i], v[i], _mass_row(masses, i)
         for lane in range(LANES):
-            m = np.float64(mass[i, lane])
+            m = np.float64(_lane_value(row, lane))
             for c in range(3):
                 s[c, lane] += m * xi[c * LANES + lane]
                 s[3 + c, lane] += m * vi[c * LANES + lane]
     total = np.zeros(LANES, np.float64)
     for i in range(x.shape[0]):
+        row = _mass_row(masses, i)
         for lane in range(LANES):
-            total[lane] += mass[i, lane]
+            total[lane] += _lane_value(row, lane)
     for k in range(6):
         for lane in range(LANES):
             s[k, lane] /= total[lane]  # centre of mass (0-2) and its velocity (3-5)
     for i in range(x.shape[0]):
-        xi, vi = x[i], v[i]
+        xi, vi, row = x[i], v[i], _mass_row(masses, i)
         for lane in range(LANES):
-            m = np.float64(mass[i, lane])
+            m = np.float64(_lane_value(row, lane))
             r0, r1, r2 = (
                 xi[X + lane] - s[0, lane],
                 xi[Y + lane] - s[1, lane],
@@ -820,7 +893,7 @@ def _spin(s):
 
 
 @jit
-def find_contacts(block, edges, scene, horizon):
+def find_contacts(block, edges, scene, horizon, surface):
     """The block's vertices and edges that may touch a capsule within `horizon` s.
 
     As `Contacts.find`: a vertex moves at most (|v| + g t) t in time t, and an
@@ -837,7 +910,7 @@ def find_contacts(block, edges, scene, horizon):
             reach[lane] = max(reach[lane], vx * vx + vy * vy + vz * vz)
     for lane in range(LANES):
         travel = (math.sqrt(reach[lane]) + g * horizon) * horizon
-        reach[lane] = block.thickness[lane] + travel * MARGIN + SLACK
+        reach[lane] = _lane_value(surface[1], lane) + travel * MARGIN + SLACK
         block.travel[0, lane] = travel * MARGIN + SLACK
         block.travel[1, lane] = ZERO
     # A vertex is a candidate in a lane where its distance is below reach; an
@@ -868,7 +941,7 @@ def find_contacts(block, edges, scene, horizon):
                 margin[lane] = sdi[lane] - reach[lane]
             block.gap[c, i] = _least(margin)
     _find_vertices(block, scene.capsules.shape[0])
-    _find_edges(edges, scene.capsules, block)
+    _find_edges(edges, scene.capsules, block, surface[2])
     _mark_boxes(block, scene, low, high, farthest)
     _find_ground(block, scene)
 
@@ -1010,7 +1083,7 @@ def _least(values):
 
 
 @jit
-def _find_edges(edges, capsules, block):
+def _find_edges(edges, capsules, block, lane_half_edge):
     """(edge, capsule, lane) triples whose edge is within reach of the capsule.
 
     An edge's points move no further than its ends, so the vertices' bound
@@ -1030,7 +1103,7 @@ def _find_edges(edges, capsules, block):
                 continue
             sa, sb = block.sd[c, a], block.sd[c, b]
             for lane in range(LANES):  # a lane's own margin: its garment may be smaller
-                if min(sa[lane], sb[lane]) - block.reach[lane] >= block.half_edge[lane]:
+                if min(sa[lane], sb[lane]) - block.reach[lane] >= _lane_value(lane_half_edge, lane):
                     continue
                 a0, a1, a2 = x[a, X + lane], x[a, Y + lane], x[a, Z + lane]
                 d0, d1, d2 = x[b, X + lane] - a0, x[b, Y + lane] - a1, x[b, Z + lane] - a2
@@ -1046,14 +1119,17 @@ def _find_edges(edges, capsules, block):
 
 
 @jit
-def collide(block, edges, scene):
-    """Edges against capsules, vertices against capsules, then planes and boxes."""
+def collide(block, edges, scene, surface):
+    """Edges against capsules, vertices against capsules, then planes and boxes.
+
+    surface: (friction, thickness, half edge), shared scalars or per lane [L].
+    """
     if block.counts[1]:
-        _collide_edges(block, edges, scene)
+        _collide_edges(block, edges, scene, surface)
     if block.counts[0]:
-        _collide_capsule_vertices(block, scene)
+        _collide_capsule_vertices(block, scene, surface)
     if block.counts[3]:
-        _collide_planes_and_boxes(block, scene)
+        _collide_planes_and_boxes(block, scene, surface)
 
 
 @jit
@@ -1089,7 +1165,7 @@ def _respond(p0, p1, p2, q0, q1, q2, n0, n1, n2, depth, friction):
 
 
 @jit
-def _collide_capsule_vertices(block, scene):
+def _collide_capsule_vertices(block, scene, surface):
     """Each candidate (vertex, lane) against its capsule, as `Contacts._capsule_vertices`.
 
     All corrections are computed from the same positions, in packed chunks
@@ -1099,7 +1175,7 @@ def _collide_capsule_vertices(block, scene):
         first, last = block.vertex_start[c], block.vertex_start[c + 1]
         for start in range(first, last, PACK):
             n = min(PACK, last - start)
-            _pack_vertices(block, start, n)
+            _pack_vertices(block, start, n, surface)
             _vertex_moves(block.pack, block.moves[:, start:], n, scene.capsules[c])
     x, moves = block.x, block.moves
     for k in range(block.counts[0]):
@@ -1110,7 +1186,7 @@ def _collide_capsule_vertices(block, scene):
 
 
 @jit
-def _pack_vertices(block, start, n):
+def _pack_vertices(block, start, n, surface):
     """Copy candidates start .. start + n into block.pack: x, y, z, w, the substep's
     start, then the lane's friction and thickness."""
     x, x_prev, pack = block.x, block.x_prev, block.pack
@@ -1120,8 +1196,8 @@ def _pack_vertices(block, start, n):
             pack[r * PACK + k] = x[i, r * LANES + lane]
         for r in range(3):
             pack[(4 + r) * PACK + k] = x_prev[i, r * LANES + lane]
-        pack[7 * PACK + k] = block.friction[lane]
-        pack[8 * PACK + k] = block.thickness[lane]
+        pack[7 * PACK + k] = _lane_value(surface[0], lane)
+        pack[8 * PACK + k] = _lane_value(surface[1], lane)
 
 
 @jit
@@ -1138,7 +1214,7 @@ def _vertex_moves(pack, moves, n, cap):
 
 
 @jit
-def _collide_planes_and_boxes(block, scene):
+def _collide_planes_and_boxes(block, scene, surface):
     """Each vertex near one against its nearest plane or box (World.signed_distance).
 
     A box that the last search found far from a vertex (`ground_boxes`) stays
@@ -1149,8 +1225,8 @@ def _collide_planes_and_boxes(block, scene):
     by one.
     """
     if scene.planes.shape[0] == 1:
-        _collide_floor(block, scene)
-        _collide_box_pairs(block, scene)
+        _collide_floor(block, scene, surface)
+        _collide_box_pairs(block, scene, surface)
         return
     best = block.scratch[: 4 * LANES]  # distance and normal of the nearest so far
     for k in range(block.counts[3]):
@@ -1171,11 +1247,11 @@ def _collide_planes_and_boxes(block, scene):
             for lane in range(LANES):
                 sd, n0, n1, n2 = _box_sd(xi[X + lane], xi[Y + lane], xi[Z + lane], box)
                 _keep_nearest(best, lane, sd, n0, n1, n2)
-        _respond_nearest(xi, block.x_prev[i], best, block.thickness, block.friction)
+        _respond_nearest(xi, block.x_prev[i], best, surface[1], surface[0])
 
 
 @jit
-def _collide_box_pairs(block, scene):
+def _collide_box_pairs(block, scene, surface):
     """Each (vertex, lane) near a box against the nearest of the plane and its boxes."""
     q = scene.planes[0]
     for k in range(block.box_count[0]):
@@ -1190,9 +1266,9 @@ def _collide_box_pairs(block, scene):
                 if sd < best:
                     best, n0, n1, n2 = sd, m0, m1, m2
         free = ONE if xi[W + lane] > ZERO else ZERO
-        depth = max(block.thickness[lane] - best, ZERO) * free
+        depth = max(_lane_value(surface[1], lane) - best, ZERO) * free
         r0, r1, r2 = _respond(p0, p1, p2, qi[X + lane], qi[Y + lane], qi[Z + lane],
-                              n0, n1, n2, depth, block.friction[lane])  # fmt: skip
+                              n0, n1, n2, depth, _lane_value(surface[0], lane))  # fmt: skip
         xi[X + lane], xi[Y + lane], xi[Z + lane] = r0, r1, r2
 
 
@@ -1206,9 +1282,9 @@ def _keep_nearest(best, lane, sd, n0, n1, n2):
 
 
 @jit
-def _collide_floor(block, scene):
+def _collide_floor(block, scene, surface):
     """As _collide_planes_and_boxes for one plane, on the vertices near no box."""
-    q, thickness, friction = scene.planes[0], block.thickness, block.friction
+    q, friction, thickness = scene.planes[0], surface[0], surface[1]
     n0, n1, n2 = q[3], q[4], q[5]
     if n0 == ZERO and n1 == ZERO and n2 == ONE:
         _collide_level_floor(block, q[2], thickness, friction)
@@ -1221,9 +1297,9 @@ def _collide_floor(block, scene):
             p0, p1, p2 = xi[X + lane], xi[Y + lane], xi[Z + lane]
             sd = (p0 - q[0]) * n0 + (p1 - q[1]) * n1 + (p2 - q[2]) * n2
             free = ONE - boxed[lane] if xi[W + lane] > ZERO else ZERO
-            depth = max(thickness[lane] - sd, ZERO) * free
+            depth = max(_lane_value(thickness, lane) - sd, ZERO) * free
             r0, r1, r2 = _respond(p0, p1, p2, qi[X + lane], qi[Y + lane], qi[Z + lane],
-                                  n0, n1, n2, depth, friction[lane])  # fmt: skip
+                                  n0, n1, n2, depth, _lane_value(friction, lane))  # fmt: skip
             xi[X + lane], xi[Y + lane], xi[Z + lane] = r0, r1, r2
 
 
@@ -1241,9 +1317,9 @@ def _collide_level_floor(block, height, thickness, friction):
         boxed = block.box_lanes[i] if block.ground_boxes[k] else block.no_boxes
         for lane in range(LANES):
             free = ONE - boxed[lane] if xi[W + lane] > ZERO else ZERO
-            depth = max(thickness[lane] - (xi[Z + lane] - height), ZERO) * free
+            depth = max(_lane_value(thickness, lane) - (xi[Z + lane] - height), ZERO) * free
             t0, t1 = xi[X + lane] - qi[X + lane], xi[Y + lane] - qi[Y + lane]
-            f = _cancel(friction[lane], t0, t1, ZERO, depth)
+            f = _cancel(_lane_value(friction, lane), t0, t1, ZERO, depth)
             xi[X + lane] -= f * t0
             xi[Y + lane] -= f * t1
             xi[Z + lane] += depth
@@ -1253,11 +1329,11 @@ def _collide_level_floor(block, height, thickness, friction):
 def _respond_nearest(xi, qi, best, thickness, friction):
     for lane in range(LANES):
         free = ONE if xi[W + lane] > ZERO else ZERO
-        depth = max(thickness[lane] - best[lane], ZERO) * free
+        depth = max(_lane_value(thickness, lane) - best[lane], ZERO) * free
         r0, r1, r2 = _respond(xi[X + lane], xi[Y + lane], xi[Z + lane],
                               qi[X + lane], qi[Y + lane], qi[Z + lane],
                               best[LANES + lane], best[2 * LANES + lane], best[3 * LANES + lane],
-                              depth, friction[lane])  # fmt: skip
+                              depth, _lane_value(friction, lane))  # fmt: skip
         xi[X + lane], xi[Y + lane], xi[Z + lane] = r0, r1, r2
 
 
@@ -1304,7 +1380,7 @@ def _box_sd(p0, p1, p2, box):
 
 
 @jit
-def _collide_edges(block, edges, scene):
+def _collide_edges(block, edges, scene, surface):
     """Edges against capsules, as `Contacts._edges`: every edge from the same positions.
 
     Each contact moves the edge's closest point out along its normal with the
@@ -1321,12 +1397,12 @@ def _collide_edges(block, edges, scene):
         first, last = block.capsule_start[c], block.capsule_start[c + 1]
         for start in range(first, last, PACK):
             n = min(PACK, last - start)
-            _pack_ends(block, start, n)
+            _pack_ends(block, start, n, surface[1])
             _edge_terms(block.pack, block.terms, n, scene.capsules[c])
             _add_terms(block, start, n)
     for k in range(counts[2]):
         i = block.touched[k]
-        _edge_vertex_response(block.x[i], block.x_prev[i], acc[i], block.friction)
+        _edge_vertex_response(block.x[i], block.x_prev[i], acc[i], surface[0])
         acc[i] = ZERO
         block.mark[i] = 0
 
@@ -1344,7 +1420,7 @@ def _acc_slot(slot):
 
 
 @jit
-def _pack_ends(block, start, n):
+def _pack_ends(block, start, n, thickness):
     """Copy the ends of pairs start .. start + n into block.pack, a row per coordinate,
     then the pair's lane's thickness."""
     x, pack, pairs = block.x.reshape(block.x.size), block.pack, block.edge_pairs
@@ -1353,7 +1429,7 @@ def _pack_ends(block, start, n):
         for r in range(4):  # x, y, z, w at offsets X, Y, Z, W
             pack[r * PACK + k] = x[a + r * LANES]
             pack[(4 + r) * PACK + k] = x[b + r * LANES]
-        pack[8 * PACK + k] = block.thickness[a % (4 * LANES)]  # a's lane (`_slot`)
+        pack[8 * PACK + k] = _lane_value(thickness, a % (4 * LANES))  # a's lane (`_slot`)
 
 
 @jit
@@ -1424,7 +1500,7 @@ def _edge_vertex_response(xi, qi, acc, friction):
         dx0, dx1, dx2 = p0 - qi[X + lane], p1 - qi[Y + lane], p2 - qi[Z + lane]
         along = dx0 * r0 + dx1 * r1 + dx2 * r2
         t0, t1, t2 = dx0 - along * r0, dx1 - along * r1, dx2 - along * r2
-        f = _cancel(friction[lane], t0, t1, t2, math.sqrt(m0 * m0 + m1 * m1 + m2 * m2))
+        f = _cancel(_lane_value(friction, lane), t0, t1, t2, math.sqrt(m0 * m0 + m1 * m1 + m2 * m2))
         xi[X + lane], xi[Y + lane], xi[Z + lane] = p0 - f * t0, p1 - f * t1, p2 - f * t2
 
 
