@@ -100,11 +100,11 @@ def condition_label(ds: Dataset, sensor: str) -> str:
     compliance = (r.stretch_compliance_scale, r.bend_compliance_scale)
     if compliance != ((1.0, 1.0),) * 2:
         low, high = min(c[0] for c in compliance), max(c[1] for c in compliance)
-        parts.append(f"compliance x{low:g}-{high:g}")
+        parts.append(f"compliance x{low:.3g}-{high:.3g}")
     for name in ("friction", "thickness", "garment_size", "garment_aspect"):
         low, high = getattr(r, f"{name}_scale")
         if (low, high) != (1.0, 1.0):
-            parts.append(f"{name.removeprefix('garment_')} x{low:g}-{high:g}")
+            parts.append(f"{name.removeprefix('garment_')} x{low:.3g}-{high:.3g}")
     parts.append(sensor)
     return ", ".join(parts)
 
