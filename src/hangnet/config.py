@@ -401,7 +401,10 @@ class EngineConfig(_Strict):
 
 # randomise's factors on the material, in the order of a trial's draws (`sampling`).
 MATERIAL_SCALES = (
-    "stretch_compliance_scale", "bend_compliance_scale", "friction_scale", "thickness_scale"
+    "stretch_compliance_scale",
+    "bend_compliance_scale",
+    "friction_scale",
+    "thickness_scale",
 )
 # And on the towel's size, drawn in a stream of their own.
 GARMENT_SCALES = ("garment_size_scale", "garment_aspect_scale")

@@ -139,6 +139,7 @@ class ShardWorker:
 
     def _replicate(self, released, seeds, ok, spec):
         from hangnet.sim.replicas import replicate_outcomes
+
         # Each copy is of its trial's own size and material, drawn again from its seed.
         own = self.sim.physics(*self.sim.draw_physics(seeds, len(seeds)))
         return replicate_outcomes(self.sim, released, seeds, spec.k, spec.sigma_mm / 1000, ok,
