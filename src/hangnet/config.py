@@ -744,7 +744,7 @@ def preset(name: str) -> Config:
     published code), "paper-text" (the paper's text, `Config()`), "tiny" (a
     quick try), "tshirt" and "shorts" (the paper's setup with a sewn garment),
     "paper-camera" (the paper's setup, its camera moved a little in every trial)
-    or "paper-random" (its camera and material drawn in every trial).
+    or "paper-random" (its camera, material and towel size drawn in every trial).
 
     >>> preset("paper").garment.resolution, preset("paper").protocol.start
     ((12, 12), 'flat')
