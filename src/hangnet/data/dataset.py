@@ -100,9 +100,7 @@ def describe_camera_moves(randomise: dict) -> str:
 def describe_garment_scales(randomise: dict) -> str:
     """The config's garment size randomisation in words ('' where it is off)."""
     words = {"garment_size_scale": "size", "garment_aspect_scale": "aspect"}
-    ranges = {name: tuple(randomise.get(name, (1.0, 1.0))) for name in words}
-    varied = [f"x {words[name]} {list(r)}" for name, r in ranges.items() if r != (1.0, 1.0)]
-    return f"; resized per trial {', '.join(varied)}" if varied else ""
+    return _describe_factors(randomise, words, "resized per trial")
 
 
 def describe_material_scales(randomise: dict) -> str:
@@ -110,9 +108,33 @@ def describe_material_scales(randomise: dict) -> str:
     config's material)."""
     words = {"stretch_compliance_scale": "stretch", "bend_compliance_scale": "bend",
              "friction_scale": "friction", "thickness_scale": "thickness"}  # fmt: skip
+    return _describe_factors(randomise, words, "material per trial")
+
+
+def _describe_factors(randomise: dict, words: dict, lead: str) -> str:
+    """'; lead x word [min, max], ...' for the factor ranges `words` that are not
+    [1, 1]; '' where all are."""
     ranges = {name: tuple(randomise.get(name, (1.0, 1.0))) for name in words}
     varied = [f"x {words[name]} {list(r)}" for name, r in ranges.items() if r != (1.0, 1.0)]
-    return f"; material per trial {', '.join(varied)}" if varied else ""
+    return f"; {lead} {', '.join(varied)}" if varied else ""
+
+
+def material_defaults(config: dict) -> dict[str, np.ndarray]:
+    """Each of MATERIAL_COLUMNS' value for one sample of the config's own material
+    and garment (float32): what a dataset written before the column, or a
+    batch that leaves it out, holds for every sample."""
+    material, garment = config["material"], config["garment"]
+    values = {
+        "compliance_scale": (1.0, 1.0),
+        "friction": material["friction"],
+        "thickness_m": material["thickness_m"],
+        "garment_size_m": (garment["width_m"], garment["height_m"]),
+    }
+    return {name: np.asarray(value, np.float32) for name, value in values.items()}
+
+
+def _every_sample(value: np.ndarray, n: int) -> np.ndarray:
+    return np.broadcast_to(value, (n, *value.shape)).copy()
 
 
 class DatasetWriter:
@@ -144,9 +166,6 @@ class DatasetWriter:
         group.attrs.update({**attrs, "hangnet_format": FORMAT, "n": n, "garments": GARMENTS})
         return DatasetWriter(group, cfg)
 
-    def _config_size(self) -> np.ndarray:
-        return np.array([self.cfg.garment.width_m, self.cfg.garment.height_m], np.float32)
-
     def missing(self) -> np.ndarray:
         """Indices of samples not yet written (status 0)."""
         return np.flatnonzero(self.group["status"][:] == STATUS_EMPTY)
@@ -172,23 +191,13 @@ class DatasetWriter:
             if pose is None:  # the config's camera took every image
                 pose = calibrated_poses(self.group.attrs, stop - start)
             self.group["camera_pose"][start:stop] = pose
-        if "compliance_scale" in self.group:  # datasets written before the column lack it
-            scale = batch.compliance_scale
-            if scale is None:  # the config's material, every trial
-                scale = np.ones((stop - start, 2), np.float32)
-            self.group["compliance_scale"][start:stop] = scale
-        for name, value in (("friction", self.cfg.material.friction),
-                            ("thickness_m", self.cfg.material.thickness_m)):  # fmt: skip
+        defaults = material_defaults(self.cfg.model_dump())
+        for name in MATERIAL_COLUMNS:
             if name in self.group:  # datasets written before the column lack it
                 column = getattr(batch, name)
-                if column is None:  # the config's material, every trial
-                    column = np.full(stop - start, value, np.float32)
+                if column is None:  # the config's material and garment, every trial
+                    column = _every_sample(defaults[name], stop - start)
                 self.group[name][start:stop] = column
-        if "garment_size_m" in self.group:  # datasets written before the column lack it
-            size = batch.garment_size_m
-            if size is None:  # the config's garment, every trial
-                size = np.tile(self._config_size(), (stop - start, 1))
-            self.group["garment_size_m"][start:stop] = size
         if "garment" in self.group:  # datasets written before the column lack it
             code = GARMENTS.index(self.cfg.garment.kind)
             self.group["garment"][start:stop] = np.full(stop - start, code, np.uint8)
@@ -327,32 +336,27 @@ class Dataset:
         """Each sample's factors [N, 2] on its material's stretch (and shear) and bend
         compliances: the `compliance_scale` column, or ones for a dataset written
         before it."""
-        if "compliance_scale" in self:
-            return self["compliance_scale"]
-        return np.ones((len(self), 2), np.float32)
+        return self._material_column("compliance_scale")
 
     def frictions(self) -> np.ndarray:
         """Each sample's friction coefficient [N] against the scene: the `friction`
         column, or the config's material's for a dataset written before it."""
-        if "friction" in self:
-            return self["friction"]
-        return np.full(len(self), self.attrs["config"]["material"]["friction"], np.float32)
+        return self._material_column("friction")
 
     def garment_sizes(self) -> np.ndarray:
         """Each sample's garment width and height [N, 2], m: the `garment_size_m` column,
         or the config's garment's for a dataset written before it."""
-        if "garment_size_m" in self:
-            return self["garment_size_m"]
-        garment = self.attrs["config"]["garment"]
-        size = np.array([garment["width_m"], garment["height_m"]], np.float32)
-        return np.tile(size, (len(self), 1))
+        return self._material_column("garment_size_m")
 
     def thicknesses(self) -> np.ndarray:
         """Each sample's contact thickness [N] against the scene, m: the `thickness_m`
         column, or the config's material's for a dataset written before it."""
-        if "thickness_m" in self:
-            return self["thickness_m"]
-        return np.full(len(self), self.attrs["config"]["material"]["thickness_m"], np.float32)
+        return self._material_column("thickness_m")
+
+    def _material_column(self, name: str) -> np.ndarray:
+        if name in self:
+            return self[name]
+        return _every_sample(material_defaults(self.attrs["config"])[name], len(self))
 
     def garments(self) -> np.ndarray:
         """Each sample's garment kind [N] (str): the `garment` column, or the config's

@@ -79,14 +79,7 @@ def sample_material_scales(cfg: Config, seeds: np.ndarray) -> np.ndarray:
 
     Drawn in that order, so adding a later factor left the earlier draws as
     they were."""
-    r = cfg.randomise
-    scales = np.ones((len(seeds), len(MATERIAL_SCALES)))
-    if not r.varies_material:
-        return scales
-    for k, seed in enumerate(seeds):
-        rng = np.random.default_rng([int(seed), MATERIAL_STREAM])
-        scales[k] = [rng.uniform(*getattr(r, name)) for name in MATERIAL_SCALES]
-    return scales
+    return _uniform_factors(cfg, seeds, MATERIAL_SCALES, MATERIAL_STREAM)
 
 
 # And the garment's size, so that a config that varies it keeps every other draw.
@@ -96,13 +89,19 @@ GARMENT_STREAM = 0x51E7A5
 def sample_garment_scales(cfg: Config, seeds: np.ndarray) -> np.ndarray:
     """Each trial's factors [B, 2] on its towel's size and aspect, uniform in
     `randomise`'s ranges; ones where they are off."""
+    return _uniform_factors(cfg, seeds, GARMENT_SCALES, GARMENT_STREAM)
+
+
+def _uniform_factors(cfg: Config, seeds: np.ndarray, names, stream: int) -> np.ndarray:
+    """Each trial's factors [B, len(names)] from `randomise`'s ranges `names`, drawn
+    in that order from the trial's seed on `stream`; ones where all are off."""
     r = cfg.randomise
-    scales = np.ones((len(seeds), len(GARMENT_SCALES)))
-    if not r.varies_garment:
+    scales = np.ones((len(seeds), len(names)))
+    if all(getattr(r, name) == (1.0, 1.0) for name in names):
         return scales
     for k, seed in enumerate(seeds):
-        rng = np.random.default_rng([int(seed), GARMENT_STREAM])
-        scales[k] = [rng.uniform(*getattr(r, name)) for name in GARMENT_SCALES]
+        rng = np.random.default_rng([int(seed), stream])
+        scales[k] = [rng.uniform(*getattr(r, name)) for name in names]
     return scales
 
 
