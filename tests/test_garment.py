@@ -191,3 +191,23 @@ def test_a_mesh_garment_runs_whole_trials(tmp_path):
     assert (batch.status == 1).all()
     assert batch.depth_mm.shape[0] == 8 and (batch.depth_mm > 0).any()
     np.testing.assert_array_equal(batch.floor, batch.com[:, -1, 2] < 0.81)
+
+
+def test_a_resized_towels_tethers_are_the_columns_of_its_all_pairs_geodesic():
+    """Each trial's tethers come from one source vertex; they must be the float32
+    values that the whole geodesic matrix of that towel gives (as for the config's)."""
+    from hangnet.config import preset
+    from hangnet.sim.garment import _geodesic, sized_towels, towel_sizes
+
+    cfg = preset("paper-random")
+    garment = build_garment(cfg.garment, cfg.material)
+    factors = np.array([[0.63, 0.67], [1.0, 1.0], [1.46, 1.5], [0.8, 1.2]])
+    towels = sized_towels(garment, cfg.garment, towel_sizes(cfg.garment, factors))
+    everything = [torch.tensor(_geodesic(v, towels.edges), dtype=torch.float32)
+                  for v in towels.verts]  # fmt: skip
+    for pin in range(garment.n_vertices):
+        tethers = towels.tethers(np.full(len(factors), pin))
+        for b, full in enumerate(everything):
+            assert torch.equal(tethers[:, b], full[:, pin])
+    config_sized = build_garment(cfg.garment, cfg.material)
+    assert torch.equal(everything[1], config_sized.geodesic)

@@ -176,8 +176,8 @@ class SizedTowels:
 
     def tethers(self, vertex) -> torch.Tensor:
         """Each trial's geodesic distances [V, B] (float32) to its pin vertex `vertex` [B]:
-        the column of its garment's `geodesic`."""
-        columns = [_geodesic(verts, self.edges)[:, v] for verts, v in zip(self.verts, vertex)]
+        in float32, the column of its garment's `geodesic`."""
+        columns = [_geodesic(verts, self.edges, v) for verts, v in zip(self.verts, vertex)]
         return torch.tensor(np.stack(columns, 1), dtype=torch.float32)
 
 
@@ -190,7 +190,7 @@ def sized_towels(garment: Garment, cfg: GarmentConfig, sizes: np.ndarray) -> Siz
     j = torch.cat([c.j for c in garment.colors]).cpu().numpy()
     flat, rest, mass, all_verts = [], [], [], []
     for width, height in sizes:
-        verts, _, _ = _towel(width, height, nx, ny)
+        verts = _grid_vertices(width, height, nx, ny)
         all_verts.append(verts)
         flat.append(torch.tensor(verts, dtype=torch.float32))
         rest.append(torch.tensor(np.linalg.norm(verts[i] - verts[j], axis=1), dtype=torch.float32))
@@ -244,10 +244,7 @@ def _towel(width: float, height: float, nx: int, ny: int):
     two apart along rows and columns (Provot's bend springs). The triangulation
     alternates its diagonal so that the mesh has the square's symmetry.
     """
-    xs = np.linspace(-width / 2, width / 2, nx)
-    ys = np.linspace(-height / 2, height / 2, ny)
-    gx, gy = np.meshgrid(xs, ys, indexing="xy")
-    verts = np.stack([gx.ravel(), gy.ravel(), np.zeros(nx * ny)], axis=1)
+    verts = _grid_vertices(width, height, nx, ny)
     idx = np.arange(nx * ny).reshape(ny, nx)
 
     def pairs(a, b):
@@ -265,6 +262,14 @@ def _towel(width: float, height: float, nx: int, ny: int):
             else:
                 tris += [(a, b, d), (b, e, d)]
     return verts, np.array(tris), {"stretch": stretch, "shear": shear, "bend": bend}
+
+
+def _grid_vertices(width: float, height: float, nx: int, ny: int) -> np.ndarray:
+    """The towel grid's vertices [nx * ny, 3], row by row, centred in the XY plane."""
+    xs = np.linspace(-width / 2, width / 2, nx)
+    ys = np.linspace(-height / 2, height / 2, ny)
+    gx, gy = np.meshgrid(xs, ys, indexing="xy")
+    return np.stack([gx.ravel(), gy.ravel(), np.zeros(nx * ny)], axis=1)
 
 
 def _load_mesh(path: Path, scale: float):
@@ -317,11 +322,14 @@ def _lumped_mass(verts: np.ndarray, tris: np.ndarray, total: float) -> np.ndarra
     return mass * (total / mass.sum())
 
 
-def _geodesic(verts: np.ndarray, edges: np.ndarray) -> np.ndarray:
-    """Shortest path lengths along mesh edges, an upper bound on surface distance.
+def _geodesic(verts: np.ndarray, edges: np.ndarray, source: int | None = None) -> np.ndarray:
+    """Shortest path lengths along mesh edges, an upper bound on surface distance:
+    [V, V], or [V] from one `source` vertex (a fraction of the cost).
 
     They bound how far a vertex can be from a held vertex (long-range
-    attachments), so an upper bound keeps the bound safe.
+    attachments), so an upper bound keeps the bound safe. A path summed from
+    the other end can differ in a float64's last bit; rounded to float32, the
+    tethers are the same (tests/test_garment.py).
     """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import dijkstra
@@ -329,7 +337,7 @@ def _geodesic(verts: np.ndarray, edges: np.ndarray) -> np.ndarray:
     n = len(verts)
     length = np.linalg.norm(verts[edges[:, 0]] - verts[edges[:, 1]], axis=1)
     graph = coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(n, n))
-    dist = dijkstra(graph, directed=False)
+    dist = dijkstra(graph, directed=False, indices=source)
     if np.isinf(dist).any():
         raise HangnetError("garment mesh is not connected: load one piece of cloth")
     return dist
