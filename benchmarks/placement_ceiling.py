@@ -32,17 +32,11 @@ import numpy as np
 COPY_STREAM = 0x7069_6E73  # the placement copies' own noise stream
 
 
-def placement_offsets(seed: int, trial: int, k: int, sigma_m: float) -> np.ndarray:
-    """Offsets [k, 3] (metres) of trial `trial`'s K displaced copies."""
-    rng = np.random.default_rng([int(seed), COPY_STREAM, int(trial)])
-    return rng.standard_normal((k, 3)) * sigma_m
-
-
 def run_chunk(job: dict) -> dict:
     """The trials of one chunk: their labels, and their two kinds of copies' outcomes."""
     import hangnet
     from hangnet.data.records import STATUS_FAILED, STATUS_OK, label_floor
-    from hangnet.plan.execute import hanged, settle_at, simulate_releases
+    from hangnet.plan.execute import hanged, placement_noise, settle_at, simulate_releases
     from hangnet.sim.replicas import replicate_outcomes
     from hangnet.sim.sampling import sample_pins, sample_seeds
     from hangnet.sim.trial import Simulator
@@ -58,7 +52,8 @@ def run_chunk(job: dict) -> dict:
     floor = label_floor(com, status, sim.cfg.protocol.floor_threshold_m)
     k, n = job["k"], len(trials)
     resim = replicate_outcomes(sim, released, seeds, k, job["resim_sigma_m"], which=ok)
-    offsets = np.stack([placement_offsets(job["seed"], t, k, job["sigma_m"]) for t in trials])
+    offsets = np.stack([placement_noise(job["seed"], t, job["sigma_m"], k, COPY_STREAM)
+                        for t in trials])  # fmt: skip
     copy_floor, copy_status = simulate_releases(
         sim, np.repeat(vertex, k), np.repeat(xyz, k, axis=0) + offsets.reshape(-1, 3)
     )

@@ -95,3 +95,52 @@ def test_predict_remaps_a_sensor_png_to_the_shipped_model(tmp_path, capsys):
     code, _, err = run_cli(["predict", "pretrained/paper-text-classify", wrong,
                             "--intrinsics", cam], capsys)  # fmt: skip
     assert code == 1 and "its intrinsics say 320x240" in err
+
+
+def _sheet(n: int = 40) -> tuple:
+    """A curved 0.5 m sheet hanging in front of the paper hanger's bar: vertices
+    [1, V, 3] and triangles [F, 3] (torch), as the simulator hands them to a camera."""
+    import torch
+
+    s, t = np.meshgrid(np.linspace(-0.25, 0.25, n), np.linspace(0.0, 0.5, n), indexing="xy")
+    verts = np.stack([0.08 + 0.06 * np.cos(6 * s), s, 1.35 - t], -1).reshape(-1, 3)
+    idx = np.arange(n * n).reshape(n, n)
+    a, b, c, d = idx[:-1, :-1], idx[:-1, 1:], idx[1:, :-1], idx[1:, 1:]
+    tris = np.concatenate([np.stack(t, -1).reshape(-1, 3) for t in ((a, b, c), (b, d, c))])
+    return torch.tensor(verts[None], dtype=torch.float32), torch.tensor(tris)
+
+
+def test_a_garment_seen_from_a_moved_camera_is_aligned_to_the_calibrated_view():
+    """The paper camera moved by 5 cm and turned by 3 degrees photographs a sheet;
+    aligned to the calibrated pose it must match the calibrated camera's own
+    photograph of it, pixel for pixel, except along the outline."""
+    from scipy.ndimage import binary_dilation, binary_erosion
+
+    from hangnet.config import preset
+    from hangnet.models.reproject import align_view
+    from hangnet.sim import raycast
+    from hangnet.sim.camera import Camera
+    from hangnet.sim.world import World
+
+    cfg = preset("paper")
+    arrays = raycast.scene_arrays(World.from_config(cfg.scene))
+    nominal = Camera.from_config(cfg.camera)
+    moved = nominal.moved((0.05, -0.04, 0.03), (3.0, -2.0, 1.5))
+    verts, tris = _sheet()
+    scenes = [cam.scene_depth_kernel(arrays) for cam in (nominal, moved)]
+    calibrated = nominal.depth_mm(verts, tris, scenes[0])[0].astype(np.int32)
+    photo = moved.depth_mm(verts, tris, scenes[1])[0]
+    aligned = align_view(photo, moved, nominal, scenes[1].numpy(), scenes[0].numpy())
+    aligned = aligned.astype(np.int32)
+    sheet = (calibrated > 0) & (calibrated < np.round(scenes[0].numpy() * 1000) - 3)
+    assert sheet.sum() > 3000  # the sheet fills a good part of the image
+    inner = binary_erosion(sheet)  # off the outline, where a pixel is partly cloth
+    # Inside the outline the surface lands within the depth's 1 mm steps, up to a
+    # few mm where the curved sheet is seen at a grazing angle; away from the
+    # sheet the scene is the calibrated camera's.
+    error = np.abs(aligned - calibrated)[inner]
+    assert (error <= 1).mean() > 0.98 and error.max() <= 5
+    far = ~binary_dilation(sheet, iterations=2)
+    assert (aligned[far] == calibrated[far]).mean() > 0.999
+    # Unaligned, the moved photograph is another image.
+    assert (np.abs(photo.astype(np.int32) - calibrated)[inner] > 10).mean() > 0.5

@@ -325,12 +325,16 @@ def robustness(
     *,
     sensors: Sequence[str] = ("ideal",),
     progress: bool = True,
+    align_camera: bool = False,
 ) -> Path:
     """Score classifiers (and state models) on every test condition: each
     dataset's test split through each depth sensor model. Writes a table of
     ROC-AUC and hanged F1, rows models and columns conditions, to
     out/robustness.md (and robustness.json), with a progress bar unless
-    `progress` is False; returns its path.
+    `progress` is False; returns its path. With `align_camera`, each image is
+    first aligned from its own camera pose (a dataset's `camera_pose`) to the
+    calibrated camera, as a robot with a calibrated but moved camera would
+    (docs/real-camera.md).
 
     >>> "kinect-v1" in robustness(["tiny-classify"], ["tiny.zarr"], "tiny-robust",
     ...                           sensors=["ideal", "kinect-v1"], progress=False).read_text()
@@ -339,7 +343,7 @@ def robustness(
     from hangnet.eval.robustness import robustness as run
 
     return run([Path(m) for m in models], [Path(d) for d in datasets], list(sensors), out,
-               progress)  # fmt: skip
+               progress, align_camera)  # fmt: skip
 
 
 def load_model(directory: str | Path):

@@ -288,11 +288,17 @@ def robustness(
         ["ideal"], "--sensor", help="Also through this depth sensor model (ideal, kinect-v1, tof)"
     ),
     out: Path = typer.Option(Path("robustness"), "--out", help="Report folder"),
+    align_camera: bool = typer.Option(
+        False,
+        "--align-camera",
+        help="Align each image from its camera's pose to the calibrated one",
+    ),
 ) -> None:
     """ROC-AUC and hanged F1 of every model on every test split through every sensor."""
     from hangnet import api
 
-    typer.echo(f"wrote {api.robustness(models, test, out, sensors=sensor)}")
+    path = api.robustness(models, test, out, sensors=sensor, align_camera=align_camera)
+    typer.echo(f"wrote {path}")
 
 
 @app.command("plan")
@@ -334,6 +340,12 @@ def predict(
     intrinsics: Path = typer.Option(
         None, "--intrinsics", help="The images' camera (JSON fx, fy, cx, cy): remap to the model's"
     ),
+    camera_pose: Path = typer.Option(
+        None,
+        "--camera-pose",
+        help="The images' camera pose in the hanger's frame (JSON world_from_camera): align "
+        "the view to the model's camera",
+    ),
 ) -> None:
     """Predict hanged/floor (or the position) for depth images."""
     import json
@@ -341,14 +353,23 @@ def predict(
     from hangnet.models.depth_input import read_depth_file
     from hangnet.models.files import load_model
     from hangnet.models.predict_text import describe
-    from hangnet.models.reproject import model_intrinsics, read_intrinsics, reproject
+    from hangnet.models.reproject import (
+        align_to_model,
+        model_intrinsics,
+        read_camera_pose,
+        read_intrinsics,
+        reproject,
+    )
 
     loaded = load_model(model)
     source = read_intrinsics(intrinsics) if intrinsics else None
     target = model_intrinsics(loaded) if intrinsics else None
+    pose = read_camera_pose(camera_pose) if camera_pose else None
     for path in files:
         depth_mm = read_depth_file(path)
-        if source is not None:
+        if pose is not None:
+            depth_mm = align_to_model(depth_mm, loaded, pose, source)
+        elif source is not None:
             depth_mm = reproject(depth_mm, source, target)
         result = loaded.predict_mm(depth_mm)
         for i, row in enumerate(describe(result)):

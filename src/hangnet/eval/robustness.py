@@ -29,10 +29,13 @@ def robustness(
     sensors: list[str],
     out: str | Path,
     progress: bool = True,
+    align_camera: bool = False,
 ) -> Path:
     """Score every classifier on every (dataset, sensor) test condition; writes
     out/robustness.md and out/robustness.json, returns the markdown's path.
-    `progress` shows a bar over the (condition, model) pairs."""
+    `progress` shows a bar over the (condition, model) pairs; `align_camera`
+    aligns each image from its camera's pose to the calibrated one first
+    (`models.reproject.align_view`)."""
     for name in sensors:
         sensor_model(name)  # an unknown name fails before any work
     models = [
@@ -45,7 +48,8 @@ def robustness(
     pairs = [(Path(dataset), name) for dataset in datasets for name in sensors]
     bar = tqdm(total=len(pairs) * len(models), desc="robustness", unit="model",
                disable=not progress)  # fmt: skip
-    conditions = [score_condition(dataset, name, models, bar) for dataset, name in pairs]
+    conditions = [score_condition(dataset, name, models, bar, align_camera)
+                  for dataset, name in pairs]  # fmt: skip
     bar.close()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -55,10 +59,10 @@ def robustness(
     return out / "robustness.md"
 
 
-def score_condition(dataset: Path, sensor: str, models, bar) -> dict:
+def score_condition(dataset: Path, sensor: str, models, bar, align_camera: bool = False) -> dict:
     """One column: the test split's size and hang rate, and each model's cell (None
     where the model cannot read these samples: another image size or garment)."""
-    data = load_splits(dataset, ("test",), sensor)
+    data = load_splits(dataset, ("test",), sensor, align_camera=align_camera)
     test = require_nonempty(data, "test")
     ds = Dataset(dataset)
     cells = {}
@@ -72,8 +76,9 @@ def score_condition(dataset: Path, sensor: str, models, bar) -> dict:
         bar.update()
     return {
         "dataset": str(dataset),
-        "label": condition_label(ds, sensor),
+        "label": condition_label(ds, sensor) + (", aligned" if align_camera else ""),
         "sensor": sensor,
+        "aligned": align_camera,
         "n": int(len(test.floor)),
         "hang_rate": float(1.0 - np.mean(test.floor)),
         "cells": cells,

@@ -96,3 +96,194 @@ def model_intrinsics(model) -> dict:
     cam = Camera.from_config(Config.model_validate(config).camera)
     return {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy,
             "width": cam.width, "height": cam.height}  # fmt: skip
+
+
+# --- a camera off its pose ------------------------------------------------------
+
+# Neighbouring pixels whose depths differ by more than this are taken to lie on
+# two surfaces (a fold's edge against the floor behind), not one, and are not
+# joined: at 1.5 m one pixel of the paper camera spans 4 mm.
+SURFACE_JUMP_M = 0.02
+
+
+def align_view(depth_mm: np.ndarray, source, target, source_scene: np.ndarray,
+               target_scene: np.ndarray, margin_m: float = 0.003) -> np.ndarray:  # fmt: skip
+    """The garment in a depth image from camera `source`, as camera `target` sees it
+    in front of the static scene: uint16 mm [H_t, W_t].
+
+    `source` and `target` are `sim.camera.Camera`s (intrinsics and pose in the
+    hanger's frame); `source_scene` and `target_scene` [H, W] are the static
+    scene's depth from each, metres (inf where there is none). A pixel is the
+    garment's where it is nearer than the source's scene by more than
+    `margin_m`. Each 2 x 2 block of garment pixels is two triangles through the
+    pixels' 3D points, unless they span a depth jump (`SURFACE_JUMP_M`), and the
+    target camera rasterises them over its own scene: a surface, so turning the
+    view leaves no cracks between pixels. What the source could not see
+    (behind the bar from where it stood) is the scene's in the result.
+    """
+    import torch
+
+    z = depth_mm.astype(np.float64) / 1000.0
+    garment = (depth_mm > 0) & (z < np.asarray(source_scene, np.float64) - margin_m)
+    points = torch.from_numpy(_world_points(z, source)[garment.ravel()][None].astype(np.float32))
+    triangles = torch.from_numpy(_pixel_triangles(z, garment))
+    depth = target.garment_depth(points, triangles)[0].numpy().astype(np.float64)
+    _splat(depth, points[0], target)
+    return target.to_mm(torch.from_numpy(np.minimum(depth, np.asarray(target_scene))))
+
+
+def _splat(depth: np.ndarray, points, camera) -> None:
+    """Each point into the pixel it falls in, the nearest where several do, in the
+    pixels the surface left empty: the half pixel along the garment's outline
+    that triangles between pixel centres do not reach. (Not elsewhere: a point
+    off its pixel's centre would bring a sloped surface nearer by its slope.)"""
+    if len(points) == 0:
+        return
+    u, v, z = (t[0].double().numpy() for t in camera.project(points[None]))
+    col, row = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
+    h, w = depth.shape
+    inside = (z > 1e-3) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    pixel, z = row[inside] * w + col[inside], z[inside]
+    flat = depth.reshape(-1)
+    empty = ~np.isfinite(flat[pixel])
+    nearest = np.full(h * w, np.inf)
+    np.minimum.at(nearest, pixel[empty], z[empty])
+    filled = np.isfinite(nearest)
+    flat[filled] = nearest[filled]
+
+
+def _world_points(z: np.ndarray, camera) -> np.ndarray:
+    """Each pixel centre's point at depth z [H, W] (along the optical axis), world
+    frame: [H * W, 3] float64."""
+    h, w = z.shape
+    v, u = np.meshgrid(np.arange(h) + 0.5, np.arange(w) + 0.5, indexing="ij")
+    local = np.stack([(u - camera.cx) / camera.fx * z, (v - camera.cy) / camera.fy * z, z], -1)
+    pose = camera.world_from_camera
+    return local.reshape(-1, 3) @ pose[:3, :3].T + pose[:3, 3]
+
+
+def _pixel_triangles(z: np.ndarray, garment: np.ndarray) -> np.ndarray:
+    """Triangles [F, 3] over 2 x 2 blocks of garment pixels, two per block split
+    along one diagonal, as indices into the garment pixels in row order; a
+    triangle whose corners span more than SURFACE_JUMP_M of depth is left out."""
+    h, w = z.shape
+    flat_z, flat_g = z.ravel(), garment.ravel()
+    number = np.cumsum(flat_g) - 1  # each garment pixel's place among them
+    pixel = np.arange(h * w).reshape(h, w)
+    a, b, c, d = pixel[:-1, :-1], pixel[:-1, 1:], pixel[1:, :-1], pixel[1:, 1:]  # TL TR BL BR
+    out = []
+    for tri in ((a, b, c), (b, d, c)):
+        corners = np.stack([t.ravel() for t in tri], 1)
+        depths = flat_z[corners]
+        keep = flat_g[corners].all(1) & (depths.max(1) - depths.min(1) <= SURFACE_JUMP_M)
+        out.append(number[corners[keep]])
+    return np.concatenate(out).astype(np.int64)
+
+
+class ViewAligner:
+    """Images from a dataset's moved cameras, each aligned to its calibrated camera
+    (`align_view`) with the pose it was taken from.
+
+    `config` is the dataset's config (its scene and calibrated camera); `poses`
+    [N, 4, 4] each sample's camera pose (`Dataset.camera_poses`); `margin_m`
+    how far in front of the scene a garment pixel must be (the sensor's noise).
+    """
+
+    def __init__(self, config: dict, poses: np.ndarray, margin_m: float = 0.003):
+        from hangnet.config import config_from_dict
+        from hangnet.sim import raycast
+        from hangnet.sim.camera import Camera
+        from hangnet.sim.world import World
+
+        cfg = config_from_dict(config)
+        self.camera = Camera.from_config(cfg.camera)
+        self.scene_arrays = raycast.scene_arrays(World.from_config(cfg.scene))
+        self.scene = self.camera.scene_depth_kernel(self.scene_arrays).numpy()
+        self.poses, self.margin_m = np.asarray(poses, np.float64), margin_m
+
+    def __call__(self, depth_mm: np.ndarray, samples: np.ndarray) -> np.ndarray:
+        """uint16 mm [n, H, W] of dataset samples `samples` [n] -> aligned [n, H, W]."""
+        from dataclasses import replace
+
+        out = np.empty_like(depth_mm)
+        for k, (image, sample) in enumerate(zip(depth_mm, samples)):
+            pose = self.poses[sample]
+            if np.allclose(pose, self.camera.world_from_camera, rtol=0, atol=1e-6):
+                out[k] = image  # taken from the calibrated pose (float32 in the dataset)
+                continue
+            source = replace(self.camera, world_from_camera=pose)
+            scene = source.scene_depth_kernel(self.scene_arrays).numpy()
+            out[k] = align_view(image, source, self.camera, scene, self.scene, self.margin_m)
+        return out
+
+
+def read_camera_pose(path: str | Path) -> np.ndarray:
+    """A camera's pose in the hanger's frame [4, 4] (world from camera; camera axes
+    x right, y down, z forward, as a dataset's `camera_pose`) from a JSON file
+    {"world_from_camera": [[...], [...], [...], [0, 0, 0, 1]]}, in metres; one-line errors."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise HangnetError(f"{path}: no such camera pose file") from None
+    except (OSError, ValueError) as exc:
+        raise HangnetError(f"{path}: not a readable JSON file ({exc})") from None
+    rows = data.get("world_from_camera") if isinstance(data, dict) else None
+    try:
+        pose = np.array(rows, dtype=np.float64)
+    except (TypeError, ValueError):
+        pose = np.zeros(0)
+    if pose.shape != (4, 4) or not np.isfinite(pose).all():
+        raise HangnetError(f"{path}: world_from_camera must be a 4 x 4 matrix of numbers")
+    rotation = pose[:3, :3]
+    if (
+        not np.allclose(pose[3], [0, 0, 0, 1])
+        or not np.allclose(rotation.T @ rotation, np.eye(3), atol=1e-3)
+        or np.linalg.det(rotation) < 0
+    ):
+        raise HangnetError(
+            f"{path}: world_from_camera must be a rigid motion (a rotation and a "
+            "translation, last row 0 0 0 1)"
+        )
+    return pose
+
+
+def align_to_model(depth_mm: np.ndarray, model, pose: np.ndarray, intrinsics=None) -> np.ndarray:
+    """A depth image (uint16 mm, [H, W] or [N, H, W]) from a camera at `pose` [4, 4] in the hanger's
+    frame, with `intrinsics` (fx, fy, cx, cy; default the model's camera's), as
+    the camera that the model's training images came from would have taken it.
+
+    The static scene is the model's training scene; the garment is what lies
+    nearer than it by the model's own garment margin (3 mm for exact renders).
+    """
+    from dataclasses import replace
+
+    from hangnet.sim import raycast
+
+    if depth_mm.ndim == 3:
+        return np.stack([align_to_model(image, model, pose, intrinsics) for image in depth_mm])
+    target, arrays = _training_view(model)
+    h, w = depth_mm.shape
+    k = intrinsics or {"fx": target.fx, "fy": target.fy, "cx": target.cx, "cy": target.cy}
+    if "width" in k and (k["width"], k["height"]) != (w, h):
+        raise HangnetError(f"the depth image is {w}x{h}, its intrinsics say "
+                           f"{k['width']:.0f}x{k['height']:.0f}")  # fmt: skip
+    source = replace(target, width=w, height=h, fx=k["fx"], fy=k["fy"], cx=k["cx"], cy=k["cy"],
+                     world_from_camera=np.asarray(pose, np.float64))  # fmt: skip
+    margin_m = float(getattr(model.net, "garment_mm", 3.0)) / 1000
+    return align_view(depth_mm, source, target, raycast.scene_depth(source, arrays),
+                      raycast.scene_depth(target, arrays), margin_m)  # fmt: skip
+
+
+def _training_view(model):
+    """The model's training camera (`sim.camera.Camera`) and its scene's primitives."""
+    from hangnet.config import Config
+    from hangnet.sim import raycast
+    from hangnet.sim.camera import Camera
+    from hangnet.sim.world import World
+
+    config = model.meta.get("dataset", {}).get("config")
+    if config is None:
+        raise HangnetError(f"{model.directory}: model.json names no training camera")
+    cfg = Config.model_validate(config)
+    return Camera.from_config(cfg.camera), raycast.scene_arrays(World.from_config(cfg.scene))

@@ -18,9 +18,11 @@ from hangnet.sim.trial import Simulator
 PLACEMENT_STREAM = 0x706C_616E
 
 
-def placement_noise(seed: int, trial: int, sigma_m: float, copies: int = 1) -> np.ndarray:
-    """Offsets [copies, 3] (metres) of trial `trial`'s executed releases."""
-    rng = np.random.default_rng([int(seed), PLACEMENT_STREAM, int(trial)])
+def placement_noise(seed: int, trial: int, sigma_m: float, copies: int = 1,
+                    stream: int = PLACEMENT_STREAM) -> np.ndarray:  # fmt: skip
+    """Offsets [copies, 3] (metres) of trial `trial`'s executed releases; another
+    `stream` gives offsets independent of these."""
+    rng = np.random.default_rng([int(seed), int(stream), int(trial)])
     return rng.standard_normal((copies, 3)) * sigma_m
 
 

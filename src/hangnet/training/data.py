@@ -65,7 +65,8 @@ class SensorNoise:
 class ZarrImages:
     """A split's images in a dataset's `depth_mm` array, preprocessed as they are read,
     through a sensor model where `noise` is given (its draw new in each epoch), then
-    through a model's input transform where `transform` is given."""
+    aligned to the calibrated camera where `align` (a `models.reproject.ViewAligner`)
+    is given, then through a model's input transform where `transform` is given."""
 
     def __init__(
         self,
@@ -73,8 +74,10 @@ class ZarrImages:
         index: np.ndarray,
         noise: SensorNoise | None = None,
         transform: InputTransform | None = None,
+        align=None,
     ):
         self.array, self.index, self.noise, self.transform = array, index, noise, transform
+        self.align = align
         self.chunk = array.chunks[0]
 
     def __len__(self) -> int:
@@ -96,6 +99,8 @@ class ZarrImages:
             if self.noise is not None:
                 n = self.noise
                 depth = apply_sensor(n.model, depth, start + inside, n.camera, n.seed, epoch)
+            if self.align is not None:
+                depth = self.align(depth, start + inside)
             images = preprocess_depth(depth)
             out.append(images if self.transform is None else self.transform(images))
         if out:
@@ -272,12 +277,15 @@ def load_splits(
     names: tuple[str, ...] = ("train", "val", "test"),
     sensor: str = "ideal",
     noise_seed: int = 0,
+    align_camera: bool = False,
 ) -> LoadedData:
     """The named splits of a split dataset (refusing one without a split), their
-    images through the named sensor model (data/sensors.py)."""
+    images through the named sensor model (data/sensors.py); with `align_camera`,
+    each then aligned from its own camera pose to the calibrated one."""
     model = sensor_model(sensor)
     ds = Dataset(path)
     noise = None if sensor == "ideal" else SensorNoise(model, ds.attrs["camera"], noise_seed)
+    align = _aligner(ds, model) if align_camera else None
     indices = {name: split_indices(ds, name) for name in names}
     com, floor, pin, vertex = ds["com"], ds["floor"], ds["pin_xyz"], ds["pin_vertex"]
     sim = ds["p_floor_sim"] if "p_floor_sim" in ds.group else None
@@ -285,7 +293,7 @@ def load_splits(
     splits = {
         name: Split(
             idx,
-            ZarrImages(depth, idx, noise),
+            ZarrImages(depth, idx, noise, align=align),
             floor[idx],
             com[idx],
             pin[idx],
@@ -307,6 +315,15 @@ def load_splits(
         camera=ds.attrs["camera"],
         config=ds.attrs["config"],
     )
+
+
+def _aligner(ds: Dataset, sensor_model):
+    """A ViewAligner for the dataset's camera poses, its garment margin the sensor's."""
+    from hangnet.data.sensors import garment_margin
+    from hangnet.models.reproject import ViewAligner
+
+    margin_mm, _ = garment_margin(sensor_model, ds.attrs["camera"])
+    return ViewAligner(ds.attrs["config"], ds.camera_poses(), margin_mm / 1000)
 
 
 def empty_scene(config: dict) -> np.ndarray:
