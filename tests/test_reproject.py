@@ -144,3 +144,52 @@ def test_a_garment_seen_from_a_moved_camera_is_aligned_to_the_calibrated_view():
     assert (aligned[far] == calibrated[far]).mean() > 0.999
     # Unaligned, the moved photograph is another image.
     assert (np.abs(photo.astype(np.int32) - calibrated)[inner] > 10).mean() > 0.5
+
+
+def test_predict_aligns_a_moved_cameras_png_to_the_shipped_model(tmp_path, capsys):
+    """--camera-pose: the shipped paper model, given a hanging towel photographed
+    from a moved camera and that camera's pose, predicts what it predicts for the
+    calibrated camera's photograph; without the pose it sees another image."""
+    import hangnet
+    from hangnet.config import preset
+    from hangnet.sim import raycast
+    from hangnet.sim.trial import Simulator
+
+    sim = Simulator(preset("paper"))
+    # The planner's best release (docs/planner.md): it hangs, and the model says so.
+    released, _, settled = sim.settle(np.array([78]), np.array([[-0.01, -0.32, 1.425]]))
+    assert settled.all()
+    arrays = raycast.scene_arrays(sim.world)
+    moved = sim.camera.moved((0.05, -0.05, 0.03), (3.0, -3.0, 2.0))
+    photos = [cam.depth_mm(released, sim.garment.triangles, cam.scene_depth_kernel(arrays))[0]
+              for cam in (sim.camera, moved)]  # fmt: skip
+    png = write_png_mm(tmp_path / "moved.png", photos[1])
+    pose = tmp_path / "pose.json"
+    pose.write_text(json.dumps({"world_from_camera": moved.world_from_camera.tolist()}))
+    model = hangnet.load_model("pretrained/paper-classify")
+    calibrated, raw = model.predict_mm(np.stack(photos))["p_floor"]
+    code, out, err = run_cli(["predict", "pretrained/paper-classify", png, "--camera-pose", pose,
+                              "--json"], capsys)  # fmt: skip
+    assert code == 0, err
+    aligned = json.loads(out)["p_floor"]
+    assert abs(aligned - calibrated) < 0.02 and abs(raw - calibrated) > 0.3
+
+
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        ({"pose": []}, "world_from_camera must be a 4 x 4 matrix"),
+        ({"world_from_camera": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}, "must be a 4 x 4 matrix"),
+        ({"world_from_camera": [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]},
+         "must be a rigid motion"),
+        ({"world_from_camera": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, -1, 0], [0, 0, 0, 1]]},
+         "must be a rigid motion"),
+    ],
+)  # fmt: skip
+def test_a_bad_camera_pose_is_one_line(tmp_path, capsys, content, message):
+    pose = tmp_path / "pose.json"
+    pose.write_text(json.dumps(content))
+    png = write_png_mm(tmp_path / "d.png", np.full((240, 320), 1500, np.uint16))
+    code, _, err = run_cli(["predict", "pretrained/paper-classify", png, "--camera-pose", pose],
+                           capsys)  # fmt: skip
+    assert code == 1 and message in err and err.count("\n") <= 1
