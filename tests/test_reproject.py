@@ -156,7 +156,8 @@ def test_predict_aligns_a_moved_cameras_png_to_the_shipped_model(tmp_path, capsy
     from hangnet.sim.trial import Simulator
 
     sim = Simulator(preset("paper"))
-    # The planner's best release (docs/planner.md): it hangs, and the model says so.
+    # The state planner's release for vertex 78 (docs/planner.md), which mostly
+    # hangs: the model's P(floor) is low from the calibrated pose, high from the moved one.
     released, _, settled = sim.settle(np.array([78]), np.array([[-0.01, -0.32, 1.425]]))
     assert settled.all()
     arrays = raycast.scene_arrays(sim.world)
