@@ -315,3 +315,10 @@ def test_robustness_scores_every_model_on_every_condition(tmp_path, capsys):
     assert "toy: towel, tof" in table and "n/a" in table
     code, _, err = run_cli(["robustness", model, "--test", toy, "--sensor", "kinect-v9"], capsys)
     assert code == 1 and "unknown sensor 'kinect-v9'" in err
+    # Taken from the calibrated pose, the images are left as they are by --align-camera.
+    code, _, err = run_cli(["robustness", model, "--test", toy, "--align-camera", "--out",
+                            tmp_path / "a"], capsys)  # fmt: skip
+    assert code == 0, err
+    (aligned,) = json.loads((tmp_path / "a" / "robustness.json").read_text())["conditions"]
+    assert aligned["aligned"] and aligned["label"].endswith(", aligned")
+    assert aligned["cells"][image] == clean["cells"][image]

@@ -99,6 +99,24 @@ def test_the_dataset_stores_each_trials_camera_pose(tmp_path, capsys):
     nominal = np.asarray(ds.attrs["camera"]["world_from_camera"], np.float32)
     assert np.abs(poses[:, :3, 3] - nominal[:3, 3]).max() <= 0.05 + 1e-6
     assert "moved per trial: shift [-0.05, 0.05] m, turn [-3.0, 3.0] deg" in ds.info()
+    # Read with align_camera, each image is aligned from its own pose.
+    from hangnet.data.preprocess import preprocess_depth
+    from hangnet.models.reproject import align_view
+    from hangnet.training.data import load_splits
+
+    code, _, err = run_cli(["split", path, "--test", "0.99", "--val", "0"], capsys)
+    assert code == 0, err
+    test = load_splits(path, ("test",), align_camera=True).splits["test"]
+    images = test.images.read(np.arange(len(test.index)))
+    arrays = raycast.scene_arrays(World.from_config(ds.config.scene))
+    nominal = Camera.from_config(ds.config.camera)
+    for k, sample in enumerate(test.index):
+        source = replace(nominal, world_from_camera=poses[sample].astype(np.float64))
+        expected = align_view(ds["depth_mm"][sample], source, nominal,
+                              source.scene_depth_kernel(arrays).numpy(),
+                              nominal.scene_depth_kernel(arrays).numpy())  # fmt: skip
+        np.testing.assert_array_equal(images[k], preprocess_depth(expected[None])[0])
+        assert (expected != ds["depth_mm"][sample]).mean() > 0.01
 
 
 @pytest.mark.parametrize(

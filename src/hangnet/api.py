@@ -300,12 +300,14 @@ def evaluate(
     out: str | Path = "report",
     *,
     sensor: str = "ideal",
+    align_camera: bool = False,
 ) -> Path:
     """Evaluate models (directories or sweep folders) on the test split: the
     paper's Table 1 and Figs. 4-6, ROC/PR, calibration, baselines and the
     physics ceiling, into out/report.md with its figures. `sensor` passes the
-    test images through a depth sensor model (docs/sensors.md). Returns
-    report.md's path.
+    test images through a depth sensor model (docs/sensors.md); `align_camera`
+    then aligns each from its camera's pose to the calibrated camera
+    (docs/real-camera.md). Returns report.md's path.
 
     >>> evaluate("tiny.zarr", ["tiny-t50", "tiny-sweep"], "tiny-report-2").exists()
     True
@@ -315,7 +317,7 @@ def evaluate(
     """
     from hangnet.eval.report import evaluate as run
 
-    return run(dataset, [Path(m) for m in models], out, sensor) / "report.md"
+    return run(dataset, [Path(m) for m in models], out, sensor, align_camera) / "report.md"
 
 
 def robustness(

@@ -271,11 +271,17 @@ def evaluate(
     sensor: str = typer.Option(
         "ideal", "--sensor", help="Test images through this depth sensor model (kinect-v1, tof)"
     ),
+    align_camera: bool = typer.Option(
+        False,
+        "--align-camera",
+        help="Align each image from its camera's pose to the calibrated one",
+    ),
 ) -> None:
     """Table 1, Figs. 4-6, ROC/PR, calibration and baselines on the test split."""
     from hangnet import api
 
-    typer.echo(f"wrote {api.evaluate(dataset, models, out, sensor=sensor)}")
+    path = api.evaluate(dataset, models, out, sensor=sensor, align_camera=align_camera)
+    typer.echo(f"wrote {path}")
 
 
 @app.command()

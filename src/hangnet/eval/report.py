@@ -56,7 +56,11 @@ def resolve_models(paths: list[Path]) -> list[tuple[Path, Model]]:
 
 
 def evaluate(
-    dataset: str | Path, model_dirs: list[Path], out: str | Path, sensor: str = "ideal"
+    dataset: str | Path,
+    model_dirs: list[Path],
+    out: str | Path,
+    sensor: str = "ideal",
+    align_camera: bool = False,
 ) -> Path:
     """Evaluate models on the test split and write out/report.md, figures and metrics.json.
 
@@ -66,7 +70,7 @@ def evaluate(
     """
     out = Path(out)
     models = resolve_models(model_dirs)
-    data = load_splits(dataset, ("test",), sensor)
+    data = load_splits(dataset, ("test",), sensor, align_camera=align_camera)
     test = require_nonempty(data, "test")
     ds = Dataset(dataset)
     train_idx = split_indices(ds, "train")
@@ -113,7 +117,8 @@ def evaluate(
                                                        test.com[visible, t])  # fmt: skip
             multi_rows[name] = rows
             test_metrics["trajectory_mse_per_t"] = [r["test"]["mse"] for r in rows]
-        if trained_on == data.content_hash and sensor == "ideal":  # its own test split, clean
+        own_test = trained_on == data.content_hash and sensor == "ideal" and not align_camera
+        if own_test:  # its own test split, as stored
             update_metrics(path, "test", test_metrics)
     sweep.sort(key=lambda r: r["t"])
 
@@ -136,6 +141,7 @@ def evaluate(
     summary = {
         "dataset": data.describe(),
         "sensor": sensor,
+        "aligned_camera": align_camera,
         "in_view": {"count": int(visible.sum()), "of": int(len(visible))},
         "ceiling_com_spread_m": spread,
         "models": {model_name(p, m): model_summary(p, m) for p, m in models},
@@ -349,6 +355,15 @@ def markdown(s: dict, notes: list[str]) -> str:
             if s.get("sensor", "ideal") != "ideal"
             else []
         ),
+        *(
+            [
+                "Each test image aligned from its camera's pose to the calibrated camera "
+                "(docs/real-camera.md).",
+                "",
+            ]
+            if s.get("aligned_camera")
+            else []
+        ),  # fmt: skip
         *[f"- Note: {n}" for n in notes],
         "",
         "| model | parameters | epochs | kept epoch | lr | L2 | val loss |",
