@@ -150,6 +150,8 @@ def test_predict_aligns_a_moved_cameras_png_to_the_shipped_model(tmp_path, capsy
     """--camera-pose: the shipped paper model, given a hanging towel photographed
     from a moved camera and that camera's pose, predicts what it predicts for the
     calibrated camera's photograph; without the pose it sees another image."""
+    from dataclasses import replace
+
     import hangnet
     from hangnet.config import preset
     from hangnet.sim import raycast
@@ -174,6 +176,16 @@ def test_predict_aligns_a_moved_cameras_png_to_the_shipped_model(tmp_path, capsy
     assert code == 0, err
     aligned = json.loads(out)["p_floor"]
     assert abs(aligned - calibrated) < 0.02 and abs(raw - calibrated) > 0.3
+    # A 640 x 480 sensor of its own intrinsics at that pose: aligned as well.
+    sensor = replace(moved, width=640, height=480, fx=580.0, fy=580.0, cx=320.0, cy=240.0)
+    big = sensor.depth_mm(released, sim.garment.triangles, sensor.scene_depth_kernel(arrays))[0]
+    cam = tmp_path / "cam.json"
+    cam.write_text(json.dumps({"fx": 580.0, "fy": 580.0, "cx": 319.5, "cy": 239.5}))
+    code, out, err = run_cli(["predict", "pretrained/paper-classify",
+                              write_png_mm(tmp_path / "big.png", big), "--camera-pose", pose,
+                              "--intrinsics", cam, "--json"], capsys)  # fmt: skip
+    assert code == 0, err
+    assert abs(json.loads(out)["p_floor"] - calibrated) < 0.05
 
 
 @pytest.mark.parametrize(
