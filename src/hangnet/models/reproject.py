@@ -129,7 +129,41 @@ def align_view(depth_mm: np.ndarray, source, target, source_scene: np.ndarray,
     triangles = torch.from_numpy(_pixel_triangles(z, garment))
     depth = target.garment_depth(points, triangles)[0].numpy().astype(np.float64)
     _splat(depth, points[0], target)
+    _fill_cracks(depth)
     return target.to_mm(torch.from_numpy(np.minimum(depth, np.asarray(target_scene))))
+
+
+# The widest gap between two parts of the garment, in pixels, taken for cloth
+# that the source camera could not see rather than for a real gap.
+CRACK_PX = 3
+
+
+def _fill_cracks(depth: np.ndarray) -> None:
+    """Empty pixels with garment on both sides within CRACK_PX, along a row or a
+    column, take the farther side's depth. They are cloth that the source saw
+    edge-on or not at all (behind a fold's edge): what is uncovered there is the
+    layer behind, as in depth-image rendering's hole filling."""
+    empty = ~np.isfinite(depth)
+    fill = np.full(depth.shape, np.inf)
+    for axis in (0, 1):
+        before = _nearest_within(depth, axis, +1)
+        after = _nearest_within(depth, axis, -1)
+        both = empty & np.isfinite(before) & np.isfinite(after)
+        fill[both] = np.minimum(fill[both], np.maximum(before, after)[both])
+    depth[np.isfinite(fill)] = fill[np.isfinite(fill)]
+
+
+def _nearest_within(depth: np.ndarray, axis: int, step: int) -> np.ndarray:
+    """Each pixel's nearest finite depth within CRACK_PX pixels on one side along
+    `axis` (+1: from lower indices), inf where there is none."""
+    out = np.full(depth.shape, np.inf)
+    for shift in range(CRACK_PX, 0, -1):  # the nearest pixel last, so it wins
+        moved = np.roll(depth, step * shift, axis)
+        edge = [slice(None)] * 2
+        edge[axis] = slice(0, shift) if step > 0 else slice(-shift, None)
+        moved[tuple(edge)] = np.inf  # nothing wraps around the image's border
+        out = np.where(np.isfinite(moved), moved, out)
+    return out
 
 
 def _splat(depth: np.ndarray, points, camera) -> None:
