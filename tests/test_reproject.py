@@ -206,3 +206,17 @@ def test_a_bad_camera_pose_is_one_line(tmp_path, capsys, content, message):
     code, _, err = run_cli(["predict", "pretrained/paper-classify", png, "--camera-pose", pose],
                            capsys)  # fmt: skip
     assert code == 1 and message in err and err.count("\n") <= 1
+
+
+def test_a_crack_inside_the_garment_takes_the_layer_behind_and_a_real_gap_stays():
+    """Up to 3 empty pixels between garment pixels, along a row or a column, are
+    cloth seen edge-on: they take the farther side's depth. A wider gap is left."""
+    from hangnet.models.reproject import _fill_cracks
+
+    depth = np.full((6, 20), np.inf)
+    depth[:, 0:4], depth[:, 6:10] = 1.2, 1.5  # a 2-pixel crack between two layers
+    depth[:, 14:20] = 1.4  # 4 pixels away from the second layer: a real gap
+    _fill_cracks(depth)
+    np.testing.assert_array_equal(depth[:, 4:6], 1.5)
+    assert np.isinf(depth[:, 10:14]).all()
+    assert np.isfinite(depth[:, :10]).all()

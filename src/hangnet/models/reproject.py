@@ -139,31 +139,34 @@ CRACK_PX = 3
 
 
 def _fill_cracks(depth: np.ndarray) -> None:
-    """Empty pixels with garment on both sides within CRACK_PX, along a row or a
-    column, take the farther side's depth. They are cloth that the source saw
+    """Runs of at most CRACK_PX empty pixels between garment pixels, along a row or
+    a column, take the farther side's depth. They are cloth that the source saw
     edge-on or not at all (behind a fold's edge): what is uncovered there is the
     layer behind, as in depth-image rendering's hole filling."""
     empty = ~np.isfinite(depth)
     fill = np.full(depth.shape, np.inf)
     for axis in (0, 1):
-        before = _nearest_within(depth, axis, +1)
-        after = _nearest_within(depth, axis, -1)
-        both = empty & np.isfinite(before) & np.isfinite(after)
-        fill[both] = np.minimum(fill[both], np.maximum(before, after)[both])
+        before, gap_before = _nearest_within(depth, axis, +1)
+        after, gap_after = _nearest_within(depth, axis, -1)
+        crack = empty & (gap_before + gap_after - 1 <= CRACK_PX)
+        fill[crack] = np.minimum(fill[crack], np.maximum(before, after)[crack])
     depth[np.isfinite(fill)] = fill[np.isfinite(fill)]
 
 
-def _nearest_within(depth: np.ndarray, axis: int, step: int) -> np.ndarray:
+def _nearest_within(depth: np.ndarray, axis: int, step: int):
     """Each pixel's nearest finite depth within CRACK_PX pixels on one side along
-    `axis` (+1: from lower indices), inf where there is none."""
-    out = np.full(depth.shape, np.inf)
+    `axis` (+1: from lower indices) and its distance in pixels; (inf, a distance
+    beyond CRACK_PX) where there is none."""
+    value = np.full(depth.shape, np.inf)
+    distance = np.full(depth.shape, 2 * CRACK_PX + 1)
     for shift in range(CRACK_PX, 0, -1):  # the nearest pixel last, so it wins
         moved = np.roll(depth, step * shift, axis)
         edge = [slice(None)] * 2
         edge[axis] = slice(0, shift) if step > 0 else slice(-shift, None)
         moved[tuple(edge)] = np.inf  # nothing wraps around the image's border
-        out = np.where(np.isfinite(moved), moved, out)
-    return out
+        found = np.isfinite(moved)
+        value, distance = np.where(found, moved, value), np.where(found, shift, distance)
+    return value, distance
 
 
 def _splat(depth: np.ndarray, points, camera) -> None:
