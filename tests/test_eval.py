@@ -322,3 +322,7 @@ def test_robustness_scores_every_model_on_every_condition(tmp_path, capsys):
     (aligned,) = json.loads((tmp_path / "a" / "robustness.json").read_text())["conditions"]
     assert aligned["aligned"] and aligned["label"].endswith(", aligned")
     assert aligned["cells"][image] == clean["cells"][image]
+    report = api.evaluate(toy, [model], tmp_path / "ea", align_camera=True)
+    assert "Each test image aligned from its camera's pose" in report.read_text()
+    again = json.loads((report.parent / "metrics.json").read_text())["classifiers"]
+    assert [m["roc_auc"] for m in again.values()] == [auc]

@@ -363,7 +363,7 @@ def markdown(s: dict, notes: list[str]) -> str:
             ]
             if s.get("aligned_camera")
             else []
-        ),  # fmt: skip
+        ),
         *[f"- Note: {n}" for n in notes],
         "",
         "| model | parameters | epochs | kept epoch | lr | L2 | val loss |",
