@@ -33,12 +33,7 @@ def read_intrinsics(path: str | Path) -> dict:
     """fx, fy, cx, cy (and width, height where given) from an OpenCV-convention JSON
     file, in hangnet's convention; one-line errors."""
     path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise HangnetError(f"{path}: no such intrinsics file") from None
-    except (OSError, ValueError) as exc:
-        raise HangnetError(f"{path}: not a readable JSON file ({exc})") from None
+    data = _read_json(path, "intrinsics")
     if not isinstance(data, dict):
         raise HangnetError(f"{path}: intrinsics must be a JSON object with fx, fy, cx, cy")
     missing = [k for k in INTRINSICS if k not in data]
@@ -55,6 +50,16 @@ def read_intrinsics(path: str | Path) -> dict:
         raise HangnetError(f"{path}: fx and fy must be positive")
     # OpenCV's pixel centres are whole numbers, hangnet's half numbers.
     return {**out, "cx": out["cx"] + 0.5, "cy": out["cy"] + 0.5}
+
+
+def _read_json(path: Path, what: str):
+    """A JSON file's content; a missing or unreadable one is a one-line error."""
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise HangnetError(f"{path}: no such {what} file") from None
+    except (OSError, ValueError) as exc:
+        raise HangnetError(f"{path}: not a readable JSON file ({exc})") from None
 
 
 def reproject(depth_mm: np.ndarray, source: dict, target: dict) -> np.ndarray:
@@ -87,13 +92,9 @@ def reproject(depth_mm: np.ndarray, source: dict, target: dict) -> np.ndarray:
 
 def model_intrinsics(model) -> dict:
     """The intrinsics of the camera a model's training images came from."""
-    from hangnet.config import Config
     from hangnet.sim.camera import Camera
 
-    config = model.meta.get("dataset", {}).get("config")
-    if config is None:
-        raise HangnetError(f"{model.directory}: model.json names no training camera")
-    cam = Camera.from_config(Config.model_validate(config).camera)
+    cam = Camera.from_config(_training_config(model).camera)
     return {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy,
             "width": cam.width, "height": cam.height}  # fmt: skip
 
@@ -228,13 +229,8 @@ class ViewAligner:
 
     def __init__(self, config: dict, poses: np.ndarray, margin_m: float = 0.003):
         from hangnet.config import config_from_dict
-        from hangnet.sim import raycast
-        from hangnet.sim.camera import Camera
-        from hangnet.sim.world import World
 
-        cfg = config_from_dict(config)
-        self.camera = Camera.from_config(cfg.camera)
-        self.scene_arrays = raycast.scene_arrays(World.from_config(cfg.scene))
+        self.camera, self.scene_arrays = _calibrated_view(config_from_dict(config))
         self.scene = self.camera.scene_depth_kernel(self.scene_arrays).numpy()
         self.poses, self.margin_m = np.asarray(poses, np.float64), margin_m
 
@@ -259,12 +255,7 @@ def read_camera_pose(path: str | Path) -> np.ndarray:
     x right, y down, z forward, as a dataset's `camera_pose`) from a JSON file
     {"world_from_camera": [[...], [...], [...], [0, 0, 0, 1]]}, in metres; one-line errors."""
     path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise HangnetError(f"{path}: no such camera pose file") from None
-    except (OSError, ValueError) as exc:
-        raise HangnetError(f"{path}: not a readable JSON file ({exc})") from None
+    data = _read_json(path, "camera pose")
     rows = data.get("world_from_camera") if isinstance(data, dict) else None
     try:
         pose = np.array(rows, dtype=np.float64)
@@ -297,30 +288,38 @@ def align_to_model(depth_mm: np.ndarray, model, pose: np.ndarray, intrinsics=Non
 
     from hangnet.sim import raycast
 
-    if depth_mm.ndim == 3:
-        return np.stack([align_to_model(image, model, pose, intrinsics) for image in depth_mm])
-    target, arrays = _training_view(model)
-    h, w = depth_mm.shape
+    images = depth_mm if depth_mm.ndim == 3 else depth_mm[None]
+    target, arrays = _calibrated_view(_training_config(model))
+    target_scene = raycast.scene_depth(target, arrays)
+    h, w = images.shape[1:]
     k = intrinsics or {"fx": target.fx, "fy": target.fy, "cx": target.cx, "cy": target.cy}
     if "width" in k and (k["width"], k["height"]) != (w, h):
         raise HangnetError(f"the depth image is {w}x{h}, its intrinsics say "
                            f"{k['width']:.0f}x{k['height']:.0f}")  # fmt: skip
     source = replace(target, width=w, height=h, fx=k["fx"], fy=k["fy"], cx=k["cx"], cy=k["cy"],
                      world_from_camera=np.asarray(pose, np.float64))  # fmt: skip
+    source_scene = raycast.scene_depth(source, arrays)  # one pose for every image
     margin_m = float(getattr(model.net, "garment_mm", 3.0)) / 1000
-    return align_view(depth_mm, source, target, raycast.scene_depth(source, arrays),
-                      raycast.scene_depth(target, arrays), margin_m)  # fmt: skip
+    aligned = np.stack([align_view(image, source, target, source_scene, target_scene, margin_m)
+                        for image in images])  # fmt: skip
+    return aligned if depth_mm.ndim == 3 else aligned[0]
 
 
-def _training_view(model):
-    """The model's training camera (`sim.camera.Camera`) and its scene's primitives."""
+def _training_config(model):
+    """The config of the dataset a model was trained on (its camera and scene)."""
     from hangnet.config import Config
-    from hangnet.sim import raycast
-    from hangnet.sim.camera import Camera
-    from hangnet.sim.world import World
 
     config = model.meta.get("dataset", {}).get("config")
     if config is None:
         raise HangnetError(f"{model.directory}: model.json names no training camera")
-    cfg = Config.model_validate(config)
+    return Config.model_validate(config)
+
+
+def _calibrated_view(cfg):
+    """A config's camera (`sim.camera.Camera`) and its scene's primitives for the
+    ray caster (`raycast.scene_arrays`)."""
+    from hangnet.sim import raycast
+    from hangnet.sim.camera import Camera
+    from hangnet.sim.world import World
+
     return Camera.from_config(cfg.camera), raycast.scene_arrays(World.from_config(cfg.scene))
