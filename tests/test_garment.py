@@ -197,12 +197,12 @@ def test_a_resized_towels_tethers_are_the_columns_of_its_all_pairs_geodesic():
     """Each trial's tethers come from one source vertex; they must be the float32
     values that the whole geodesic matrix of that towel gives (as for the config's)."""
     from hangnet.config import preset
-    from hangnet.sim.garment import _geodesic, sized_towels, towel_sizes
+    from hangnet.sim.garment import _geodesic, garment_sizes, sized_garments
 
     cfg = preset("paper-random")
     garment = build_garment(cfg.garment, cfg.material)
     factors = np.array([[0.63, 0.67], [1.0, 1.0], [1.46, 1.5], [0.8, 1.2]])
-    towels = sized_towels(garment, cfg.garment, towel_sizes(cfg.garment, factors))
+    towels = sized_garments(garment, cfg.garment, cfg.material, garment_sizes(cfg.garment, factors))
     everything = [torch.tensor(_geodesic(v, towels.edges), dtype=torch.float32)
                   for v in towels.verts]  # fmt: skip
     for pin in range(garment.n_vertices):

@@ -13,7 +13,7 @@ from hangnet.config import RandomiseConfig
 from hangnet.data.dataset import Dataset
 from hangnet.sim import raycast
 from hangnet.sim.camera import Camera
-from hangnet.sim.garment import towel_sizes
+from hangnet.sim.garment import garment_sizes
 from hangnet.sim.sampling import sample_garment_scales, sample_material_scales, sample_seeds
 from hangnet.sim.trial import Simulator
 from hangnet.sim.world import World
@@ -140,12 +140,12 @@ def test_the_dataset_stores_each_trials_camera_pose(tmp_path, capsys):
          "randomise: garment_aspect_scale: its min 2.0 is above its max 0.5"),
         ("randomise:\n  garment_size_scale: [0.6, 1.5]\n",
          "garment scales need protocol.start: flat"),
-        ("garment:\n  kind: tshirt\nprotocol:\n  start: flat\n"
+        ("garment:\n  kind: mesh\n  mesh_path: shirt.obj\nprotocol:\n  start: flat\n"
          "randomise:\n  garment_size_scale: [0.6, 1.5]\n",
-         "garment scales resize towels only, not 'tshirt'"),
-        ("material:\n  self_collision_m: 0.004\nprotocol:\n  start: flat\n"
-         "randomise:\n  garment_size_scale: [0.6, 1.5]\n",
-         "garment scales need material.self_collision_m: 0"),
+         "garment scales resize towels and sewn garments, not a mesh file"),
+        ("material:\n  self_collision_m: 0.01\nprotocol:\n  start: flat\n"
+         "randomise:\n  garment_size_scale: [0.3, 1.0]\n",
+         "garment scales shrink the cloth to 0.3 of its size"),
     ],
 )  # fmt: skip
 def test_a_range_with_min_above_max_is_a_one_line_error(tmp_path, capsys, yaml, message):
@@ -171,11 +171,11 @@ def with_physics(cfg, scales, size):
     """cfg with its stretch and shear compliances times scales[0], bending times
     scales[1], friction times scales[2] and thickness times scales[3], and its
     towel `size` (width, height) with the mass of that area."""
-    from hangnet.sim.garment import towel_mass_kg
+    from hangnet.sim.garment import garment_mass_kg
 
     g, m = cfg.garment, cfg.material
     garment = g.model_copy(update={"width_m": size[0], "height_m": size[1],
-                                   "mass_kg": towel_mass_kg(g, *size)})  # fmt: skip
+                                   "mass_kg": garment_mass_kg(g, *size)})  # fmt: skip
     material = m.model_copy(update={
         "stretch_compliance": m.stretch_compliance * scales[0],
         "shear_compliance": m.shear_compliance * scales[0],
@@ -199,7 +199,7 @@ def test_a_trial_of_its_own_size_and_material_is_the_trial_of_a_config_with_them
     sim = Simulator(soft)
     varied = sim.run(seeds)
     scales = sample_material_scales(soft, seeds)
-    sizes = towel_sizes(cfg.garment, sample_garment_scales(soft, seeds))
+    sizes = garment_sizes(cfg.garment, sample_garment_scales(soft, seeds))
     np.testing.assert_array_equal(varied.garment_size_m, sizes.astype(np.float32))
     areas = sizes.prod(1) / 0.4787**2
     assert 0.6**2 <= areas.min() and areas.max() <= 1.5**2 and len(set(areas)) == 6
@@ -236,7 +236,7 @@ def test_the_dataset_stores_each_trials_material(tmp_path, capsys):
     np.testing.assert_array_equal(ds.compliance_scales(), expected[:, :2].astype(np.float32))
     np.testing.assert_array_equal(ds.frictions(), np.float32(0.4 * expected[:, 2]))
     np.testing.assert_array_equal(ds.thicknesses(), np.float32(0.004 * expected[:, 3]))
-    sizes = towel_sizes(soft.garment, sample_garment_scales(soft, ds["seed"][:]))
+    sizes = garment_sizes(soft.garment, sample_garment_scales(soft, ds["seed"][:]))
     np.testing.assert_array_equal(ds.garment_sizes(), sizes.astype(np.float32))
     assert ("material per trial x stretch [0.3, 3.0], x bend [0.3, 3.0], "
             "x friction [0.25, 2.5], x thickness [0.5, 1.5]; "

@@ -137,3 +137,54 @@ def test_a_bad_sewn_garment_is_refused():
         garment_outline("sock", 0.4, 0.5)
     with pytest.raises(ValueError, match="edge_m"):
         GarmentConfig(kind="tshirt", edge_m=0.001)
+
+
+def test_a_resized_sewn_garment_is_the_config_garment_stretched():
+    """A sewn garment keeps its mesh at another size: stretched along x and y, its
+    layers the same distance apart, its mass that of the new area; at factors
+    of one it is the config's garment bit for bit."""
+    from hangnet.sim.garment import garment_mass_kg, garment_sizes, sized_garments
+
+    cfg = hangnet.preset("tshirt")
+    garment = build_garment(cfg.garment, cfg.material)
+    sizes = garment_sizes(cfg.garment, np.array([[1.0, 1.0], [1.25, 1.0], [0.8, 1.5]]))
+    sized = sized_garments(garment, cfg.garment, cfg.material, sizes)
+    assert torch.equal(sized.flat[0], garment.rest_positions)
+    assert torch.equal(sized.rest[:, 0], torch.cat([c.rest for c in garment.colors]))
+    assert torch.equal(sized.mass[:, 0], garment.mass)
+    base = garment.rest_positions.double()
+    for b, (width, height) in enumerate(sizes):
+        flat = sized.flat[b].double()
+        stretch = torch.tensor([width / cfg.garment.width_m, height / cfg.garment.height_m])
+        torch.testing.assert_close(flat[:, :2], base[:, :2] * stretch, rtol=0, atol=1e-6)
+        assert torch.equal(flat[:, 2], base[:, 2])  # the layers as far apart
+        total = garment_mass_kg(cfg.garment, width, height)
+        assert sized.mass[:, b].double().sum().item() == pytest.approx(total, rel=1e-5)
+    assert sizes[1] == pytest.approx([0.5, 0.625])  # 1.25 times the 0.4 x 0.5 m body
+
+
+def test_tshirts_of_their_own_sizes_hang_at_their_own_lengths():
+    """Each trial's T-shirt keeps its own edge lengths, not the config's, and its
+    result does not depend on the other sizes in its batch of lanes."""
+    scales = {"garment_size_scale": (0.75, 1.25), "garment_aspect_scale": (0.8, 1.25)}
+    cfg = sewn_config()
+    cfg = cfg.model_copy(update={"randomise": cfg.randomise.model_copy(update=scales)})
+    seeds = sample_seeds(3, np.arange(3))
+    sim = hangnet.Simulator(cfg)
+    batch = sim.run(seeds)
+    assert (batch.status == 1).all() and np.isfinite(batch.com).all()
+    sizes = sim.draw_physics(seeds, len(seeds))[1]
+    np.testing.assert_array_equal(batch.garment_size_m, sizes.astype(np.float32))
+    edges = sim.garment.edges.numpy()
+    own = sim.sized(sizes)
+    config_rest = np.linalg.norm(np.diff(sim.garment.rest_positions.numpy()[edges], axis=1), axis=2)
+    for b in range(len(seeds)):
+        x = np.asarray(batch.released)[b]
+        length = np.linalg.norm(x[edges[:, 0]] - x[edges[:, 1]], axis=1)
+        rest = np.linalg.norm(np.diff(own.verts[b][edges], axis=1), axis=2)[:, 0]
+        assert np.median(length / rest) == pytest.approx(1.0, abs=0.02)
+        area_ratio = np.prod(sizes[b]) / (cfg.garment.width_m * cfg.garment.height_m)
+        if abs(area_ratio - 1) > 0.15:  # a shirt resized enough to tell apart
+            assert abs(np.median(length / config_rest[:, 0]) - 1.0) > 0.05
+    alone = hangnet.Simulator(cfg).run(seeds[1:2])
+    np.testing.assert_array_equal(np.asarray(alone.released)[0], np.asarray(batch.released)[1])

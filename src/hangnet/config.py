@@ -434,10 +434,11 @@ class RandomiseConfig(_Strict):
     # the cloth keeps from the hanger and the floor). (1, 1) is off. Flat
     # starts on the CPU only.
     thickness_scale: tuple[PositiveFloat, PositiveFloat] = (1.0, 1.0)
-    # Factors on a towel's size: `garment_size_scale` on both its sides,
+    # Factors on the garment's size: `garment_size_scale` on both its sides,
     # `garment_aspect_scale` on its width over its height (the width times its
     # square root, the height over it). The mass follows the area. (1, 1) is
-    # off. Towels without self-collision, flat starts, on the CPU only.
+    # off. Towels and sewn garments (stretched, not cut again), flat starts,
+    # on the CPU only.
     garment_size_scale: tuple[PositiveFloat, PositiveFloat] = (1.0, 1.0)
     garment_aspect_scale: tuple[PositiveFloat, PositiveFloat] = (1.0, 1.0)
 
@@ -529,23 +530,18 @@ class Config(_Strict):
         return self
 
     @model_validator(mode="after")
-    def _sizes_of_plain_towels(self) -> Config:
+    def _sizes_of_towels_and_sewn_garments(self) -> Config:
         if not self.randomise.varies_garment:
             return self
-        if self.garment.kind != "towel":
+        if self.garment.kind == "mesh":
             raise ValueError(
-                f"randomise's garment scales resize towels only, not {self.garment.kind!r}: "
-                "set garment.kind: towel, or the scales to [1, 1]"
+                "randomise's garment scales resize towels and sewn garments, not a mesh "
+                "file: scale it with garment.mesh_scale, or set the scales to [1, 1]"
             )
         if self.protocol.start != "flat":
             raise ValueError(
                 "randomise's garment scales need protocol.start: flat "
-                "(a lowered start reuses rest shapes of the config's one towel)"
-            )
-        if self.material.self_collision_m > 0:
-            raise ValueError(
-                "randomise's garment scales need material.self_collision_m: 0 "
-                "(self-contacts are set up for the config's one towel)"
+                "(a lowered start reuses rest shapes of the config's one garment)"
             )
         return self
 

@@ -29,7 +29,7 @@ from hangnet.data.dataset import Dataset, DatasetWriter, dataset_attrs
 from hangnet.errors import HangnetError
 from hangnet.sim.camera import Camera
 from hangnet.sim.engine import Engine, check_device, make_engine
-from hangnet.sim.garment import build_garment
+from hangnet.sim.garment import build_garment, check_self_contact_sizes
 from hangnet.sim.rest import RestShapes, load_rest, rest_cache_path, save_rest, uses_rest_shapes
 from hangnet.sim.sampling import sample_seeds
 
@@ -361,7 +361,9 @@ def generate(
     t0 = time.perf_counter()
     cfg = with_engine_version(cfg)
     camera = Camera.from_config(cfg.camera)
-    n_vertices = build_garment(cfg.garment, cfg.material).n_vertices
+    garment = build_garment(cfg.garment, cfg.material)
+    check_self_contact_sizes(garment, cfg.material, cfg.randomise)  # before anything is written
+    n_vertices = garment.n_vertices
     try:
         writer = DatasetWriter.open(out, cfg, n, dataset_attrs(cfg, camera.attrs()), n_vertices)
         if resim is not None:

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hangnet.config import GarmentConfig, MaterialConfig
+from hangnet.config import GarmentConfig, MaterialConfig, RandomiseConfig
 from hangnet.errors import HangnetError
 from hangnet.sim.sewing import garment_outline, sew
 
@@ -90,11 +90,7 @@ def build_garment(cfg: GarmentConfig, material: MaterialConfig) -> Garment:
         edges = _unique_edges(tris)
         name = f"mesh {Path(cfg.mesh_path).name}"
     else:
-        outline = garment_outline(cfg.kind, cfg.width_m, cfg.height_m)
-        # The layers start apart by the self-collision distance (the contact
-        # thickness when it is off), so the flat garment touches nothing.
-        gap = material.self_collision_m or material.thickness_m
-        verts, tris, _ = sew(outline, cfg.edge_m, gap)
+        verts, tris = _sewn_mesh(cfg, material)
         pairs = _mesh_pairs(tris)
         edges = _unique_edges(tris)
         name = f"{cfg.kind} {cfg.width_m}x{cfg.height_m} m, {len(verts)} vertices"
@@ -139,30 +135,65 @@ def garment_compliances(garment: Garment, material: MaterialConfig, scales) -> t
     return torch.tensor(base[kind][:, None] * factor, dtype=torch.float32)
 
 
-def towel_sizes(cfg: GarmentConfig, scales) -> np.ndarray:
-    """Each trial's towel width and height [B, 2], m, for its factors [B, 2] on the
-    size (both sides) and the aspect (width over height)."""
+def garment_sizes(cfg: GarmentConfig, scales) -> np.ndarray:
+    """Each trial's garment width and height [B, 2], m, for its factors [B, 2] on the
+    size (both sides) and the aspect (width over height): a towel's sides, or
+    a sewn garment's body (`width_m`, `height_m`)."""
     scales = np.asarray(scales, np.float64)
     root = np.sqrt(scales[:, 1])
     return np.stack([cfg.width_m * scales[:, 0] * root, cfg.height_m * scales[:, 0] / root], 1)
 
 
-def towel_mass_kg(cfg: GarmentConfig, width: float, height: float) -> float:
-    """The mass of a towel of the config's cloth resized to width x height."""
+def garment_mass_kg(cfg: GarmentConfig, width: float, height: float) -> float:
+    """The mass of the config's garment resized to width x height: the same cloth,
+    so the mass follows the area."""
     return cfg.mass_kg * (width * height) / (cfg.width_m * cfg.height_m)
 
 
-def largest_towel_edge(cfg: GarmentConfig, size_scale, aspect_scale) -> float:
-    """The longest grid edge, m, of any towel the factor ranges can draw."""
-    nx, ny = cfg.resolution
+def stretch_range(size_scale, aspect_scale) -> tuple[float, float]:
+    """The least and the most any side of a garment is stretched by the factor ranges
+    (`garment_sizes`: the width by size * sqrt(aspect), the height by size / sqrt(aspect))."""
+    wide, tall = math.sqrt(aspect_scale[1]), math.sqrt(aspect_scale[0])
+    least = size_scale[0] * min(tall, 1 / wide)
+    return least, size_scale[1] * max(wide, 1 / tall)
+
+
+def largest_garment_edge(garment: Garment, cfg: GarmentConfig, size_scale, aspect_scale) -> float:
+    """The longest edge, m, of any garment the factor ranges can draw."""
     size, wide, tall = size_scale[1], math.sqrt(aspect_scale[1]), math.sqrt(aspect_scale[0])
-    return max(cfg.width_m * size * wide / (nx - 1), cfg.height_m * size / tall / (ny - 1))
+    if cfg.kind == "towel":
+        nx, ny = cfg.resolution
+        return max(cfg.width_m * size * wide / (nx - 1), cfg.height_m * size / tall / (ny - 1))
+    # A stretch by (sx, sy) makes no edge longer than max(sx, sy) times itself;
+    # the margin covers float32 rounding of the stretched rest positions.
+    return garment.max_edge_length * stretch_range(size_scale, aspect_scale)[1] * 1.0001
+
+
+def check_self_contact_sizes(garment: Garment, material: MaterialConfig,
+                             randomise: RandomiseConfig) -> None:  # fmt: skip
+    """Refuse size ranges that shrink a self-colliding garment below its contacts' scale.
+
+    Self-contact leaves out the vertex pairs within about one edge of each other
+    along the config's cloth (`kernels.SelfContact`), whatever a trial's size.
+    Shrunk until an edge is under twice the contact distance, pairs beyond that
+    neighbourhood would start inside each other's reach and push apart.
+    """
+    distance = material.self_collision_m
+    least = stretch_range(randomise.garment_size_scale, randomise.garment_aspect_scale)[0]
+    if distance <= 0 or least >= 1 or least * garment.max_edge_length >= 2 * distance:
+        return
+    lowest = 2 * distance / garment.max_edge_length
+    raise HangnetError(
+        f"randomise's garment scales shrink the cloth to {least:.3g} of its size, where its "
+        f"edges come under twice material.self_collision_m ({distance} m): keep every "
+        f"side's factor at least {lowest:.3g}, or lower self_collision_m"
+    )
 
 
 @dataclass(frozen=True)
-class SizedTowels:
-    """Each trial's towel, resized: the config's grid and constraints with their
-    lengths and masses rescaled, as `build_garment` builds them at that size."""
+class SizedGarments:
+    """Each trial's garment, resized: the config's mesh and constraints with their
+    lengths and masses rescaled (`sized_garments`)."""
 
     flat: torch.Tensor  # [B, V, 3] rest positions, float32
     rest: torch.Tensor  # [C, B] rest lengths in the garment's colour order, float32
@@ -181,24 +212,36 @@ class SizedTowels:
         return torch.tensor(np.stack(columns, 1), dtype=torch.float32)
 
 
-def sized_towels(garment: Garment, cfg: GarmentConfig, sizes: np.ndarray) -> SizedTowels:
-    """The config's towel at each trial's width and height `sizes` [B, 2]: bit for
-    bit the garment that `build_garment` makes with those sides and the mass
-    that keeps the cloth's areal density (`towel_mass_kg`)."""
-    nx, ny = cfg.resolution
+def sized_garments(
+    garment: Garment, cfg: GarmentConfig, material: MaterialConfig, sizes: np.ndarray
+) -> SizedGarments:
+    """The config's garment at each trial's width and height `sizes` [B, 2], with the
+    mass of that area (`garment_mass_kg`).
+
+    A towel is rebuilt at its sides: bit for bit the garment that `build_garment`
+    makes with them. A sewn garment keeps its triangulation, stretched along x
+    and y (not across its layers, which stay the self-collision distance apart):
+    rebuilding it would cut another mesh, with other vertices to pin.
+    """
     i = torch.cat([c.i for c in garment.colors]).cpu().numpy()
     j = torch.cat([c.j for c in garment.colors]).cpu().numpy()
+    tris = garment.triangles.cpu().numpy()
+    base = None if cfg.kind == "towel" else _sewn_mesh(cfg, material)[0]
     flat, rest, mass, all_verts = [], [], [], []
     for width, height in sizes:
-        verts = _grid_vertices(width, height, nx, ny)
+        total = garment_mass_kg(cfg, width, height)
+        if base is None:
+            verts = _grid_vertices(width, height, *cfg.resolution)
+            masses = _grid_mass(*cfg.resolution, total)
+        else:
+            verts = base * np.array([width / cfg.width_m, height / cfg.height_m, 1.0])
+            masses = _lumped_mass(verts, tris, total)
         all_verts.append(verts)
         flat.append(torch.tensor(verts, dtype=torch.float32))
         rest.append(torch.tensor(np.linalg.norm(verts[i] - verts[j], axis=1), dtype=torch.float32))
-        mass.append(torch.tensor(_grid_mass(nx, ny, towel_mass_kg(cfg, width, height)),
-                                 dtype=torch.float32))  # fmt: skip
-    edges = _unique_edges(garment.triangles.cpu().numpy())
-    return SizedTowels(torch.stack(flat), torch.stack(rest, 1), torch.stack(mass, 1),
-                       tuple(all_verts), edges)  # fmt: skip
+        mass.append(torch.tensor(masses, dtype=torch.float32))
+    return SizedGarments(torch.stack(flat), torch.stack(rest, 1), torch.stack(mass, 1),
+                         tuple(all_verts), _unique_edges(tris))  # fmt: skip
 
 
 def _grid_mass(nx: int, ny: int, total: float) -> np.ndarray:
@@ -270,6 +313,16 @@ def _grid_vertices(width: float, height: float, nx: int, ny: int) -> np.ndarray:
     ys = np.linspace(-height / 2, height / 2, ny)
     gx, gy = np.meshgrid(xs, ys, indexing="xy")
     return np.stack([gx.ravel(), gy.ravel(), np.zeros(nx * ny)], axis=1)
+
+
+def _sewn_mesh(cfg: GarmentConfig, material: MaterialConfig):
+    """A sewn garment's flat vertices [V, 3] (float64) and triangles [F, 3]."""
+    outline = garment_outline(cfg.kind, cfg.width_m, cfg.height_m)
+    # The layers start apart by the self-collision distance (the contact
+    # thickness when it is off), so the flat garment touches nothing.
+    gap = material.self_collision_m or material.thickness_m
+    verts, tris, _ = sew(outline, cfg.edge_m, gap)
+    return verts, tris
 
 
 def _load_mesh(path: Path, scale: float):

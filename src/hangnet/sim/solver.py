@@ -29,7 +29,7 @@ from hangnet.errors import HangnetError
 from hangnet.sim.compiling import compile_dynamic
 from hangnet.sim.contact import Contacts
 from hangnet.sim.engine import resolve_backend
-from hangnet.sim.garment import Garment, largest_towel_edge
+from hangnet.sim.garment import Garment, largest_garment_edge
 from hangnet.sim.kernels import FusedSolver
 from hangnet.sim.world import World
 
@@ -350,7 +350,8 @@ def make_solver(
     edge = None
     if cfg.randomise.varies_garment:
         r = cfg.randomise
-        edge = largest_towel_edge(cfg.garment, r.garment_size_scale, r.garment_aspect_scale)
+        edge = largest_garment_edge(garment, cfg.garment, r.garment_size_scale,
+                                    r.garment_aspect_scale)  # fmt: skip
         edge = max(edge, garment.max_edge_length)
     return Solver(garment, world, cfg.material, frame_dt, substeps, compile, backend=backend,
                   max_edge_length=edge)  # fmt: skip

@@ -38,10 +38,12 @@ from hangnet.sim.camera import Camera
 from hangnet.sim.engine import resolve_backend
 from hangnet.sim.garment import (
     Garment,
+    SizedGarments,
     build_garment,
+    check_self_contact_sizes,
     garment_compliances,
-    sized_towels,
-    towel_sizes,
+    garment_sizes,
+    sized_garments,
 )
 from hangnet.sim.rest import (
     RestShapes,
@@ -92,6 +94,7 @@ class Simulator:
                 "only: use --device cpu, or set them to [1, 1]"
             )
         self.garment: Garment = build_garment(cfg.garment, cfg.material).to(self.device)
+        check_self_contact_sizes(self.garment, cfg.material, cfg.randomise)
         self.world = World.from_config(cfg.scene)
         self.solver = make_solver(cfg, self.garment, self.world, False, compile, self.backend)
         self.held_solver = make_solver(cfg, self.garment, self.world, True, compile, self.backend)
@@ -214,37 +217,37 @@ class Simulator:
     def _start_flat(self, batch_id, key, seeds, vertex, xyz, yaw, scales, sizes, settling):
         """Every garment of the batch joins `settling` flat, at rest, held at its pin.
         `scales` [B, 4] and `sizes` [B, 2] are the trials' factors on their
-        material and their towels' sides (`draw_physics`)."""
-        towels, flat, tethers = None, self.garment.rest_positions, None
+        material and their garments' sides (`draw_physics`)."""
+        garments, flat, tethers = None, self.garment.rest_positions, None
         if self.cfg.randomise.varies_garment:
-            towels = sized_towels(self.garment, self.cfg.garment, sizes)
-            flat, tethers = towels.flat, towels.tethers(vertex)
+            garments = self.sized(sizes)
+            flat, tethers = garments.flat, garments.tethers(vertex)
         shape, pins = flat_placed(flat, vertex, xyz, yaw)
         n = len(seeds)
         pending = _Pending(batch_id, key, seeds, vertex, xyz, yaw, shape,
                            np.full(n, math.inf), np.zeros(n, bool), unsettled=n,
                            material_scale=scales, garment_size=sizes,
-                           physics=self.physics(scales, sizes, towels))  # fmt: skip
+                           physics=self.physics(scales, sizes, garments))  # fmt: skip
         settling.add(batch_id, np.arange(n), shape, vertex, pins, np.zeros(n, np.int64),
                      moving=False, physics=pending.physics, tethers=tethers)  # fmt: skip
         return pending
 
     def draw_physics(self, seeds: np.ndarray | None, n: int) -> tuple[np.ndarray, np.ndarray]:
         """Trials' factors [n, 4] on their material (`sample_material_scales`) and their
-        towels' width and height [n, 2], m, as drawn from their `seeds`; None
+        garments' width and height [n, 2], m, as drawn from their `seeds`; None
         gives the config's material and size."""
         sizes = np.tile([self.cfg.garment.width_m, self.cfg.garment.height_m], (n, 1))
         if seeds is None:
             return np.ones((n, len(MATERIAL_SCALES))), sizes
         scales = sample_material_scales(self.cfg, seeds)
         if self.cfg.randomise.varies_garment:
-            sizes = towel_sizes(self.cfg.garment, sample_garment_scales(self.cfg, seeds))
+            sizes = garment_sizes(self.cfg.garment, sample_garment_scales(self.cfg, seeds))
         return scales, sizes
 
-    def physics(self, scales: np.ndarray, sizes: np.ndarray, towels=None) -> TrialPhysics | None:
+    def physics(self, scales: np.ndarray, sizes: np.ndarray, garments=None) -> TrialPhysics | None:
         """Each trial's own physics for its material factors `scales` [B, 4] and its
-        towel's sides `sizes` [B, 2] (`draw_physics`); `towels` are those towels
-        (`sized_towels`) if already made. None when every trial's is the config's."""
+        garment's sides `sizes` [B, 2] (`draw_physics`); `garments` are those garments
+        (`sized`) if already made. None when every trial's is the config's."""
         r = self.cfg.randomise
         if not r.varies_physics:
             return None
@@ -252,8 +255,9 @@ class Simulator:
         compliance = garment_compliances(self.garment, self.cfg.material, scales)
         friction, thickness = self.contact_params(scales)
         if r.varies_garment:
-            towels = towels or sized_towels(self.garment, self.cfg.garment, sizes)
-            rest, mass, edge = towels.rest, towels.mass, towels.longest_edges(self.garment.edges)
+            garments = garments or self.sized(sizes)
+            rest, mass = garments.rest, garments.mass
+            edge = garments.longest_edges(self.garment.edges)
         else:
             rest = torch.cat([c.rest for c in self.garment.colors])[:, None].repeat(1, n)
             mass = self.garment.mass[:, None].repeat(1, n)
@@ -261,6 +265,10 @@ class Simulator:
         dev = self.device
         return TrialPhysics(rest.to(dev), compliance.to(dev), mass.to(dev), friction, thickness,
                             edge)  # fmt: skip
+
+    def sized(self, sizes: np.ndarray) -> SizedGarments:
+        """The config's garment at each trial's width and height `sizes` [B, 2]."""
+        return sized_garments(self.garment, self.cfg.garment, self.cfg.material, sizes)
 
     def contact_params(self, scales: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """Each trial's friction coefficient and contact thickness (m) [B], float32, for
@@ -305,7 +313,7 @@ class Simulator:
         return batch
 
     def _sizes(self, pending: _Pending) -> np.ndarray:
-        """The batch's towel width and height [B, 2]: its own, or the config's."""
+        """The batch's garment width and height [B, 2]: its own, or the config's."""
         if pending.garment_size is not None:
             return pending.garment_size
         return self.draw_physics(None, len(pending.seeds))[1]
@@ -383,7 +391,7 @@ class _Pending:
     settled: np.ndarray  # [B] bool
     unsettled: int = 0  # garments still in the pool
     material_scale: np.ndarray | None = None  # [B, 4] factors (`Simulator.draw_physics`)
-    garment_size: np.ndarray | None = None  # [B, 2] towel width and height, m
+    garment_size: np.ndarray | None = None  # [B, 2] garment width and height, m
     physics: TrialPhysics | None = None  # the trials' own, from those
 
     def __post_init__(self):
