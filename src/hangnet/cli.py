@@ -263,6 +263,12 @@ def with_train_options(command):
 app.command()(with_train_options(train))
 
 
+# Shared by evaluate and robustness: both read each sample's stored camera pose.
+ALIGN_CAMERA = typer.Option(
+    False, "--align-camera", help="Align each image from its camera's pose to the calibrated one"
+)
+
+
 @app.command()
 def evaluate(
     dataset: Path,
@@ -271,11 +277,7 @@ def evaluate(
     sensor: str = typer.Option(
         "ideal", "--sensor", help="Test images through this depth sensor model (kinect-v1, tof)"
     ),
-    align_camera: bool = typer.Option(
-        False,
-        "--align-camera",
-        help="Align each image from its camera's pose to the calibrated one",
-    ),
+    align_camera: bool = ALIGN_CAMERA,
 ) -> None:
     """Table 1, Figs. 4-6, ROC/PR, calibration and baselines on the test split."""
     from hangnet import api
@@ -294,11 +296,7 @@ def robustness(
         ["ideal"], "--sensor", help="Also through this depth sensor model (ideal, kinect-v1, tof)"
     ),
     out: Path = typer.Option(Path("robustness"), "--out", help="Report folder"),
-    align_camera: bool = typer.Option(
-        False,
-        "--align-camera",
-        help="Align each image from its camera's pose to the calibrated one",
-    ),
+    align_camera: bool = ALIGN_CAMERA,
 ) -> None:
     """ROC-AUC and hanged F1 of every model on every test split through every sensor."""
     from hangnet import api
