@@ -87,7 +87,7 @@ def test_a_randomised_trial_keeps_its_physics_and_is_photographed_from_its_own_p
     np.testing.assert_array_equal(alone.camera_pose[0], jittered.camera_pose[4])
 
 
-def test_the_dataset_stores_each_trials_camera_pose(tmp_path, capsys):
+def test_the_dataset_stores_each_trials_camera_pose(tmp_path, capsys, monkeypatch):
     path = tmp_path / "moved.zarr"
     config = tmp_path / "moved.yaml"
     hangnet.preset("tiny").model_copy(update={"randomise": MOVED}).save(config)
@@ -117,6 +117,19 @@ def test_the_dataset_stores_each_trials_camera_pose(tmp_path, capsys):
                               nominal.scene_depth_kernel(arrays).numpy())  # fmt: skip
         np.testing.assert_array_equal(images[k], preprocess_depth(expected[None])[0])
         assert (expected != ds["depth_mm"][sample]).mean() > 0.01
+    # Read again (the next model of a report), each image is aligned once; the
+    # first samples alone (`head`) are aligned too; another image is new work.
+    calls = []
+    aligner = test.images.align
+    real = aligner._align
+    monkeypatch.setattr(aligner, "_align", lambda *a: calls.append(1) or real(*a))
+    np.testing.assert_array_equal(test.images.read(np.arange(len(test.index))), images)
+    np.testing.assert_array_equal(test.head(2).images.read(np.arange(2)), images[:2])
+    assert not calls
+    sample = test.index[:1]
+    nearer = ds["depth_mm"][sample] - np.uint16(5)
+    assert not np.array_equal(aligner(nearer, sample), aligner(ds["depth_mm"][sample], sample))
+    assert len(calls) == 1
 
 
 @pytest.mark.parametrize(

@@ -19,7 +19,9 @@ pixel.
 
 from __future__ import annotations
 
+import hashlib
 import json
+from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
@@ -225,29 +227,53 @@ class ViewAligner:
     `config` is the dataset's config (its scene and calibrated camera); `poses`
     [N, 4, 4] each sample's camera pose (`Dataset.camera_poses`); `margin_m`
     how far in front of the scene a garment pixel must be (the sensor's noise).
+    Aligned images are kept, up to `keep_bytes`, by sample and by the image's
+    content: models scored one after another on the same split (`hangnet
+    robustness`, `evaluate`) align each image once, and a new noise draw is a
+    new image.
     """
 
-    def __init__(self, config: dict, poses: np.ndarray, margin_m: float = 0.003):
+    def __init__(self, config: dict, poses: np.ndarray, margin_m: float = 0.003,
+                 keep_bytes: int = 1 << 30):  # fmt: skip
         from hangnet.config import config_from_dict
 
         self.camera, self.scene_arrays = _calibrated_view(config_from_dict(config))
         self.scene = self.camera.scene_depth_kernel(self.scene_arrays).numpy()
         self.poses, self.margin_m = np.asarray(poses, np.float64), margin_m
+        self.keep_bytes = keep_bytes
+        self._kept: OrderedDict[tuple[int, bytes], np.ndarray] = OrderedDict()
+        self._kept_bytes = 0
 
     def __call__(self, depth_mm: np.ndarray, samples: np.ndarray) -> np.ndarray:
         """uint16 mm [n, H, W] of dataset samples `samples` [n] -> aligned [n, H, W]."""
-        from dataclasses import replace
-
         out = np.empty_like(depth_mm)
         for k, (image, sample) in enumerate(zip(depth_mm, samples)):
             pose = self.poses[sample]
             if np.allclose(pose, self.camera.world_from_camera, rtol=0, atol=1e-6):
                 out[k] = image  # taken from the calibrated pose (float32 in the dataset)
                 continue
-            source = replace(self.camera, world_from_camera=pose)
-            scene = source.scene_depth_kernel(self.scene_arrays).numpy()
-            out[k] = align_view(image, source, self.camera, scene, self.scene, self.margin_m)
+            key = (int(sample), hashlib.blake2b(image.tobytes(), digest_size=16).digest())
+            if key in self._kept:
+                self._kept.move_to_end(key)
+                out[k] = self._kept[key]
+                continue
+            out[k] = self._align(image, pose)
+            self._keep(key, out[k].copy())
         return out
+
+    def _align(self, image: np.ndarray, pose: np.ndarray) -> np.ndarray:
+        from dataclasses import replace
+
+        source = replace(self.camera, world_from_camera=pose)
+        scene = source.scene_depth_kernel(self.scene_arrays).numpy()
+        return align_view(image, source, self.camera, scene, self.scene, self.margin_m)
+
+    def _keep(self, key: tuple[int, bytes], image: np.ndarray) -> None:
+        """Keep an aligned image, forgetting the least recently used beyond `keep_bytes`."""
+        self._kept[key] = image
+        self._kept_bytes += image.nbytes
+        while self._kept_bytes > self.keep_bytes and self._kept:
+            self._kept_bytes -= self._kept.popitem(last=False)[1].nbytes
 
 
 def read_camera_pose(path: str | Path) -> np.ndarray:

@@ -133,7 +133,8 @@ class Split:
 
         images = self.images
         if isinstance(images, ZarrImages):
-            images = ZarrImages(images.array, images.index[:n], images.noise, images.transform)
+            images = ZarrImages(images.array, images.index[:n], images.noise, images.transform,
+                                images.align)  # fmt: skip
         else:
             images = ArrayImages(images.images[:n], images.chunk)
         return Split(self.index[:n], images, self.floor[:n], self.com[:n], self.pin_xyz[:n],
