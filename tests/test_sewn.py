@@ -143,7 +143,12 @@ def test_a_resized_sewn_garment_is_the_config_garment_stretched():
     """A sewn garment keeps its mesh at another size: stretched along x and y, its
     layers the same distance apart, its mass that of the new area; at factors
     of one it is the config's garment bit for bit."""
-    from hangnet.sim.garment import garment_mass_kg, garment_sizes, sized_garments
+    from hangnet.sim.garment import (
+        garment_mass_kg,
+        garment_sizes,
+        largest_garment_edge,
+        sized_garments,
+    )
 
     cfg = hangnet.preset("tshirt")
     garment = build_garment(cfg.garment, cfg.material)
@@ -161,6 +166,9 @@ def test_a_resized_sewn_garment_is_the_config_garment_stretched():
         total = garment_mass_kg(cfg.garment, width, height)
         assert sized.mass[:, b].double().sum().item() == pytest.approx(total, rel=1e-5)
     assert sizes[1] == pytest.approx([0.5, 0.625])  # 1.25 times the 0.4 x 0.5 m body
+    # The contact search's margin covers the longest edge of any of them.
+    bound = largest_garment_edge(garment, cfg.garment, (0.8, 1.25), (1.0, 1.5))
+    assert (sized.longest_edges(garment.edges) <= bound).all()
 
 
 def test_tshirts_of_their_own_sizes_hang_at_their_own_lengths():
