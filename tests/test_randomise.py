@@ -130,6 +130,17 @@ def test_the_dataset_stores_each_trials_camera_pose(tmp_path, capsys, monkeypatc
     nearer = ds["depth_mm"][sample] - np.uint16(5)
     assert not np.array_equal(aligner(nearer, sample), aligner(ds["depth_mm"][sample], sample))
     assert len(calls) == 1
+    # Full, it keeps the images it has: read in the same order again, those are not
+    # aligned again, and the rest are.
+    from hangnet.models.reproject import ViewAligner
+
+    first = test.index[:3]
+    small = ViewAligner(ds.attrs["config"], poses, 0.003, keep_bytes=2 * images[0].size * 2)
+    monkeypatch.setattr(small, "_align", lambda *a: calls.append(1) or real(*a))
+    once = small(ds["depth_mm"][first], first)
+    del calls[:]
+    np.testing.assert_array_equal(small(ds["depth_mm"][first], first), once)
+    assert len(calls) == 1
 
 
 @pytest.mark.parametrize(

@@ -152,7 +152,8 @@ def test_a_resized_sewn_garment_is_the_config_garment_stretched():
 
     cfg = hangnet.preset("tshirt")
     garment = build_garment(cfg.garment, cfg.material)
-    sizes = garment_sizes(cfg.garment, np.array([[1.0, 1.0], [1.25, 1.0], [0.8, 1.5]]))
+    factors = np.array([[1.0, 1.0], [1.25, 1.0], [0.8, 1.5], [1.25, 1.5]])
+    sizes = garment_sizes(cfg.garment, factors)
     sized = sized_garments(garment, cfg.garment, cfg.material, sizes)
     assert torch.equal(sized.flat[0], garment.rest_positions)
     assert torch.equal(sized.rest[:, 0], torch.cat([c.rest for c in garment.colors]))
@@ -168,7 +169,31 @@ def test_a_resized_sewn_garment_is_the_config_garment_stretched():
     assert sizes[1] == pytest.approx([0.5, 0.625])  # 1.25 times the 0.4 x 0.5 m body
     # The contact search's margin covers the longest edge of any of them.
     bound = largest_garment_edge(garment, cfg.garment, (0.8, 1.25), (1.0, 1.5))
-    assert (sized.longest_edges(garment.edges) <= bound).all()
+    longest = sized.longest_edges(garment.edges)
+    assert (longest <= bound).all()
+    # The bound is the longest edge times the largest stretch (1.25 sqrt(1.5) along x).
+    assert bound == pytest.approx(garment.max_edge_length * 1.25 * 1.5**0.5, rel=2e-4)
+
+
+def test_a_size_range_that_shrinks_edges_under_the_self_contact_distance_is_refused():
+    """Self-contact leaves out the pairs within the config garment's longest edge
+    along the cloth; a shirt shrunk until that edge is under twice the contact
+    distance is refused, one just above it is not."""
+    from hangnet.config import RandomiseConfig
+    from hangnet.sim.garment import check_self_contact_sizes
+
+    cfg = hangnet.preset("tshirt")
+    garment = build_garment(cfg.garment, cfg.material)
+    limit = 2 * cfg.material.self_collision_m / garment.max_edge_length
+    above = RandomiseConfig(garment_size_scale=(1.01 * limit, 1.0))
+    check_self_contact_sizes(garment, cfg.material, above)
+    below = RandomiseConfig(garment_size_scale=(0.99 * limit, 1.0))
+    with pytest.raises(HangnetError, match="longest edge comes under twice"):
+        check_self_contact_sizes(garment, cfg.material, below)
+    # Through the aspect: the narrow side is the size times 1 / sqrt(aspect max).
+    narrow = RandomiseConfig(garment_size_scale=(1.01 * limit, 1.0), garment_aspect_scale=(1, 2))
+    with pytest.raises(HangnetError, match="longest edge comes under twice"):
+        check_self_contact_sizes(garment, cfg.material, narrow)
 
 
 def test_tshirts_of_their_own_sizes_hang_at_their_own_lengths():

@@ -406,7 +406,7 @@ MATERIAL_SCALES = (
     "friction_scale",
     "thickness_scale",
 )
-# And on the towel's size, drawn in a stream of their own.
+# And on the garment's size, drawn in a stream of their own.
 GARMENT_SCALES = ("garment_size_scale", "garment_aspect_scale")
 
 

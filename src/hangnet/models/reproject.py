@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
@@ -230,7 +229,8 @@ class ViewAligner:
     Aligned images are kept, up to `keep_bytes`, by sample and by the image's
     content: models scored one after another on the same split (`hangnet
     robustness`, `evaluate`) align each image once, and a new noise draw is a
-    new image.
+    new image. Once full it keeps what it has: each model reads the split in
+    the same order, so forgetting the oldest would forget the next one wanted.
     """
 
     def __init__(self, config: dict, poses: np.ndarray, margin_m: float = 0.003,
@@ -241,7 +241,7 @@ class ViewAligner:
         self.scene = self.camera.scene_depth_kernel(self.scene_arrays).numpy()
         self.poses, self.margin_m = np.asarray(poses, np.float64), margin_m
         self.keep_bytes = keep_bytes
-        self._kept: OrderedDict[tuple[int, bytes], np.ndarray] = OrderedDict()
+        self._kept: dict[tuple[int, bytes], np.ndarray] = {}
         self._kept_bytes = 0
 
     def __call__(self, depth_mm: np.ndarray, samples: np.ndarray) -> np.ndarray:
@@ -254,11 +254,12 @@ class ViewAligner:
                 continue
             key = (int(sample), hashlib.blake2b(image.tobytes(), digest_size=16).digest())
             if key in self._kept:
-                self._kept.move_to_end(key)
                 out[k] = self._kept[key]
                 continue
             out[k] = self._align(image, pose)
-            self._keep(key, out[k].copy())
+            if self._kept_bytes + out[k].nbytes <= self.keep_bytes:
+                self._kept[key] = out[k].copy()
+                self._kept_bytes += out[k].nbytes
         return out
 
     def _align(self, image: np.ndarray, pose: np.ndarray) -> np.ndarray:
@@ -267,13 +268,6 @@ class ViewAligner:
         source = replace(self.camera, world_from_camera=pose)
         scene = source.scene_depth_kernel(self.scene_arrays).numpy()
         return align_view(image, source, self.camera, scene, self.scene, self.margin_m)
-
-    def _keep(self, key: tuple[int, bytes], image: np.ndarray) -> None:
-        """Keep an aligned image, forgetting the least recently used beyond `keep_bytes`."""
-        self._kept[key] = image
-        self._kept_bytes += image.nbytes
-        while self._kept_bytes > self.keep_bytes and self._kept:
-            self._kept_bytes -= self._kept.popitem(last=False)[1].nbytes
 
 
 def read_camera_pose(path: str | Path) -> np.ndarray:

@@ -173,10 +173,11 @@ def check_self_contact_sizes(garment: Garment, material: MaterialConfig,
                              randomise: RandomiseConfig) -> None:  # fmt: skip
     """Refuse size ranges that shrink a self-colliding garment below its contacts' scale.
 
-    Self-contact leaves out the vertex pairs within about one edge of each other
-    along the config's cloth (`kernels.SelfContact`), whatever a trial's size.
-    Shrunk until an edge is under twice the contact distance, pairs beyond that
-    neighbourhood would start inside each other's reach and push apart.
+    Self-contact leaves out the vertex pairs within the longest edge of each
+    other along the config's cloth (`kernels.SelfContact`), whatever a trial's
+    size. Shrunk until that edge is under twice the contact distance, pairs
+    beyond that neighbourhood would start inside each other's reach and push
+    apart.
     """
     distance = material.self_collision_m
     least = stretch_range(randomise.garment_size_scale, randomise.garment_aspect_scale)[0]
@@ -185,8 +186,9 @@ def check_self_contact_sizes(garment: Garment, material: MaterialConfig,
     lowest = 2 * distance / garment.max_edge_length
     raise HangnetError(
         f"randomise's garment scales shrink the cloth to {least:.3g} of its size, where its "
-        f"edges come under twice material.self_collision_m ({distance} m): keep every "
-        f"side's factor at least {lowest:.3g}, or lower self_collision_m"
+        f"longest edge comes under twice material.self_collision_m ({distance} m): keep "
+        f"garment_size_scale's min times min(sqrt(aspect min), 1 / sqrt(aspect max)) at "
+        f"least {lowest:.3g}, or lower self_collision_m"
     )
 
 
@@ -221,7 +223,9 @@ def sized_garments(
     A towel is rebuilt at its sides: bit for bit the garment that `build_garment`
     makes with them. A sewn garment keeps its triangulation, stretched along x
     and y (not across its layers, which stay the self-collision distance apart):
-    rebuilding it would cut another mesh, with other vertices to pin.
+    rebuilding it would cut another mesh, with other vertices to pin. Its
+    masses are the config's scaled to the new area: lumped again over the
+    stretched triangles, the tilted ones along the seams would move them.
     """
     i = torch.cat([c.i for c in garment.colors]).cpu().numpy()
     j = torch.cat([c.j for c in garment.colors]).cpu().numpy()
@@ -235,7 +239,7 @@ def sized_garments(
             masses = _grid_mass(*cfg.resolution, total)
         else:
             verts = base * np.array([width / cfg.width_m, height / cfg.height_m, 1.0])
-            masses = _lumped_mass(verts, tris, total)
+            masses = _lumped_mass(base, tris, total)
         all_verts.append(verts)
         flat.append(torch.tensor(verts, dtype=torch.float32))
         rest.append(torch.tensor(np.linalg.norm(verts[i] - verts[j], axis=1), dtype=torch.float32))

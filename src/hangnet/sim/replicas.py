@@ -139,8 +139,8 @@ class _Dropping:
         p, solver = sim.cfg.protocol, sim.solver
         self.last_frame = p.n_frames - 1
         self.threshold = p.floor_threshold_m
-        # The shared masses serve copies of resized towels too: a towel's masses
-        # are these times one factor (its area's), which cancels in
+        # The shared masses serve copies of resized garments too: a garment's
+        # masses are these times one factor (its area's), which cancels in
         # `reachable_height`'s energy over weight and in its centre of mass.
         self.mass = solver.mass.double()  # [V, 1]
         self.weight = float(self.mass.sum()) * math.hypot(*sim.world.gravity)  # M g, newtons

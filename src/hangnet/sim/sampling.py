@@ -87,7 +87,7 @@ GARMENT_STREAM = 0x51E7A5
 
 
 def sample_garment_scales(cfg: Config, seeds: np.ndarray) -> np.ndarray:
-    """Each trial's factors [B, 2] on its towel's size and aspect, uniform in
+    """Each trial's factors [B, 2] on its garment's size and aspect, uniform in
     `randomise`'s ranges; ones where they are off."""
     return _uniform_factors(cfg, seeds, GARMENT_SCALES, GARMENT_STREAM)
 
