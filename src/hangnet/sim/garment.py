@@ -160,8 +160,8 @@ def stretch_range(size_scale, aspect_scale) -> tuple[float, float]:
 
 def largest_garment_edge(garment: Garment, cfg: GarmentConfig, size_scale, aspect_scale) -> float:
     """The longest edge, m, of any garment the factor ranges can draw."""
-    size, wide, tall = size_scale[1], math.sqrt(aspect_scale[1]), math.sqrt(aspect_scale[0])
-    if cfg.kind == "towel":
+    if cfg.kind == "towel":  # the grid's spacing along each side, at its longest
+        size, wide, tall = size_scale[1], math.sqrt(aspect_scale[1]), math.sqrt(aspect_scale[0])
         nx, ny = cfg.resolution
         return max(cfg.width_m * size * wide / (nx - 1), cfg.height_m * size / tall / (ny - 1))
     # A stretch by (sx, sy) makes no edge longer than max(sx, sy) times itself;
