@@ -24,6 +24,7 @@ from hangnet.plan.planners import (
     StatePlanner,
 )
 from hangnet.plan.region import ReleaseRegion, candidate_points
+from hangnet.sim.sampling import sample_seeds
 from hangnet.sim.trial import Simulator
 from hangnet.training.config import TrainConfig
 from hangnet.training.state import train_state
@@ -60,7 +61,7 @@ def test_every_planner_but_random_chooses_inside_the_region(models, sim):
     planners = [
         CentrePlanner(cfg),
         StatePlanner(cfg, state),
-        ImagePlanner(cfg, sim, image, state, m=4),
+        ImagePlanner(cfg, sim, image, state, m=4, stop_at=None),
         SimulatePlanner(cfg, sim, state, m=3, k=2),
     ]
     vertex, seeds = np.array([3, 24, 45]), np.array([1, 2, 3], np.uint64)
@@ -168,6 +169,9 @@ def test_the_cli_plans_reports_and_refuses_bad_input(models, tmp_path, capsys):
         (["--k", 0], "--k must be at least 1"),
         (["--planners", "genius"], "unknown planner"),
         (["--grasp", "maybe"], "--grasp must be given or choose"),
+        (["--stop-at", "1.5"], "stop-at must be a P(hang) in (0, 1]"),
+        (["--stop-at", "0"], "stop-at must be a P(hang) in (0, 1]"),
+        (["--stop-at", "soon"], "--stop-at must be a P(hang) in (0, 1] or off"),
     ]
     for extra, message in bad:
         code, _, err = run_cli([*args[:-1], tmp_path / "bad", *extra], capsys)
@@ -218,7 +222,7 @@ def test_plan_release_and_the_image_search_refuse_bad_input(models, sim):
 
 def test_the_image_search_visits_each_candidate_once_and_picks_the_best(models):
     _, _, image = models
-    search = ImageSearch(image, np.array([[0, 0, 1.5], [0, 0.1, 1.5]]))
+    search = ImageSearch(image, np.array([[0, 0, 1.5], [0, 0.1, 1.5]]), stop_at=None)
     seen = []
     while (xyz := search.next()) is not None:
         seen.append(xyz)
@@ -228,6 +232,55 @@ def test_the_image_search_visits_each_candidate_once_and_picks_the_best(models):
     assert p == max(search.p_hang) and (best == seen[int(np.argmax(search.p_hang))]).all()
     with pytest.raises(HangnetError, match="every candidate"):
         search.observe(np.zeros((16, 16), np.uint16))
+
+
+def test_the_image_search_lets_go_on_sight_once_a_view_reaches_stop_at(models):
+    _, _, image = models
+    views = [np.full((16, 16), mm, np.uint16) for mm in (1500, 1100, 700)]
+    p = 1 - image.predict_mm(np.stack(views))["p_floor"]
+    assert len(set(np.round(p, 6))) == 3, "the toy classifier must tell the views apart"
+    order = np.argsort(p)  # visit the worst view first, then the others
+    candidates = np.array([[0, 0.1 * k, 1.5] for k in range(3)])
+    search = ImageSearch(image, candidates, stop_at=float(p[order[1]]))
+    search.observe(views[order[0]])
+    assert not search.stopped and (search.next() == candidates[1]).all()
+    search.observe(views[order[1]])  # reaches stop_at: let go here, the third is never seen
+    assert search.stopped and search.next() is None
+    xyz, p_best = search.best()
+    assert (xyz == candidates[1]).all() and p_best == pytest.approx(p[order[1]])
+    with pytest.raises(HangnetError, match="the search is over"):
+        search.observe(views[order[2]])
+    with pytest.raises(HangnetError, match="stop-at must be a P"):
+        ImageSearch(image, candidates, stop_at=1.5)
+
+
+def test_an_on_sight_release_lets_go_of_the_state_that_was_photographed(models, sim, tmp_path):
+    """Stopping at the first view, the closed loop releases at that visit's own point
+    (its placement noise included), not at the aim plus the trial's noise, and the
+    garment it lets go is the one the camera saw."""
+    from hangnet.plan.execute import photograph, settle_at
+
+    _, state, image = models
+    run = small_run(("image",), trials=3, m=3, stop_at=1e-9)  # every view stops the search
+    parts = loop.run_plan(run, tmp_path / "sight", sim, state, image, progress=False)["parts"]
+    got = parts["image"]
+    assert got["on_sight"].all() and (got["images"] == 1).all()
+    planner = ImagePlanner(sim.cfg, sim, image, state, m=3, stop_at=1e-9, noise_m=0.005)
+    seeds = sample_seeds(run.seed, np.arange(run.trials))
+    for i, seed in enumerate(seeds):
+        aim = planner.shortlist(int(got["vertex"][i]))[1]
+        visits = aim + planner.visit_noise(int(seed), 3)
+        np.testing.assert_array_equal(got["xyz"][i], aim[0])
+        np.testing.assert_array_equal(got["executed"][i], visits[0])
+    # The release, settled again on its own, is the state photographed among the visits.
+    seen, _ = settle_at(sim, np.full(3, got["vertex"][-1]), visits)
+    released, _ = settle_at(sim, got["vertex"][-1:], got["executed"][-1:])
+    np.testing.assert_array_equal(photograph(sim, released)[0], photograph(sim, seen)[0])
+    never = loop.run_plan(small_run(("image",), trials=3, m=3, stop_at=None), tmp_path / "off",
+                          sim, state, image, progress=False)["parts"]["image"]  # fmt: skip
+    assert not never["on_sight"].any() and (never["images"] == 3).all()
+    np.testing.assert_allclose(never["executed"] - never["xyz"], noise_of(small_run(
+        ("image",), trials=3)), atol=1e-12)  # fmt: skip
 
 
 @pytest.mark.parametrize("hung, n", [(0, 500), (500, 500), (3, 7), (1, 1)])

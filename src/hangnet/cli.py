@@ -321,19 +321,34 @@ def plan_command(
     m: int = typer.Option(16, "--m", help="Candidates the image and simulate planners visit"),
     k: int = typer.Option(4, "--k", help="The simulate oracle's drops per candidate"),
     noise_mm: float = typer.Option(5.0, "--noise-mm", help="Placement noise per axis, mm"),
+    stop_at: str = typer.Option(
+        "0.85",
+        "--stop-at",
+        help="The image planner lets go on sight once P(hang) reaches this; "
+        "off: it goes back to the best of its views",
+    ),
 ) -> None:
     """Where to let go: planners judged by simulating every release they choose."""
     from hangnet.plan.closed_loop import plan
 
     names = tuple(p.strip() for p in planners.split(",") if p.strip()) or None
     summary = plan(models, out, trials=trials, seed=seed, planners=names, grasp=grasp, m=m,
-                   k=k, noise_mm=noise_mm)  # fmt: skip
+                   k=k, noise_mm=noise_mm, stop_at=_stop_at(stop_at))  # fmt: skip
     for name, s in summary["planners"].items():
         lo, hi = s["interval_95"]
         typer.echo(f"{name:>8}: hanged {s['success_rate']:.1%} ({lo:.1%}-{hi:.1%}) of "
-                   f"{s['trials']}, {s['images_per_decision']:.0f} images, "
+                   f"{s['trials']}, {s['images_per_decision']:.1f} images, "
                    f"{s['seconds_per_decision'] * 1000:.0f} ms per decision")  # fmt: skip
     typer.echo(f"wrote {out / 'report.md'}")
+
+
+def _stop_at(text: str) -> float | None:
+    if text.strip().lower() == "off":
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise HangnetError(f"--stop-at must be a P(hang) in (0, 1] or off (got {text!r})") from None
 
 
 @app.command()

@@ -25,12 +25,14 @@ from hangnet.errors import HangnetError
 from hangnet.plan.execute import hanged, placement_noise, simulate_releases
 from hangnet.plan.planners import (
     PLANNERS,
+    STOP_AT,
     CentrePlanner,
     ImagePlanner,
     RandomPlanner,
     SimulatePlanner,
     StatePlanner,
     check_count,
+    check_stop_at,
 )
 
 CHUNK = 64
@@ -50,6 +52,7 @@ class PlanRun:
     noise_mm: float  # placement noise, per axis
     models: tuple[str, ...]
     config: dict
+    stop_at: float | None = STOP_AT  # the image planner lets go on sight at this P(hang)
 
     def check(self) -> PlanRun:
         check_count("--trials", self.trials)
@@ -62,6 +65,7 @@ class PlanRun:
             raise HangnetError(f"--grasp must be given or choose (got {self.grasp!r})")
         if self.noise_mm < 0:
             raise HangnetError(f"--noise-mm must be non-negative (got {self.noise_mm})")
+        check_stop_at(self.stop_at)
         return self
 
 
@@ -97,7 +101,9 @@ def make_planners(run: PlanRun, cfg, sim, state, image) -> dict:
         "random": lambda: RandomPlanner(cfg),
         "centre": lambda: CentrePlanner(cfg),
         "state": lambda: StatePlanner(cfg, state),
-        "image": lambda: ImagePlanner(cfg, sim, image, state, run.m),
+        "image": lambda: ImagePlanner(
+            cfg, sim, image, state, run.m, stop_at=run.stop_at, noise_m=run.noise_mm / 1000
+        ),
         "simulate": lambda: SimulatePlanner(cfg, sim, state, run.m, run.k, run.noise_mm / 1000),
     }
     return {name: make[name]() for name in run.planners}
@@ -120,8 +126,13 @@ def run_chunk(run: PlanRun, planner, sim, lo: int, hi: int) -> dict:
     choice = planner.choose(trial_grasps(sim, seeds, run.grasp), seeds)
     noise = np.stack([placement_noise(run.seed, i, run.noise_mm / 1000)[0] for i in range(lo, hi)])
     executed = choice.xyz + noise
+    on_sight = np.zeros(hi - lo, bool)
+    if choice.released_at is not None:  # let go where it was photographed: that state again
+        on_sight = np.isfinite(choice.released_at).all(1)
+        executed[on_sight] = choice.released_at[on_sight]
     floor, status = simulate_releases(sim, choice.vertex, executed)
-    return {**asdict(choice), "executed": executed, "floor": floor, "status": status}
+    fields = {k: v for k, v in asdict(choice).items() if k != "released_at"}
+    return {**fields, "on_sight": on_sight, "executed": executed, "floor": floor, "status": status}
 
 
 def summarise(parts: dict) -> dict:
@@ -137,6 +148,7 @@ def summarise(parts: dict) -> dict:
             "success_rate": hung / n if n else math.nan,
             "interval_95": [lo, hi],
             "failed_trials": int((p["status"] != STATUS_OK).sum()),
+            "released_on_sight": int(p["on_sight"].sum()),
             "images_per_decision": float(np.mean(p["images"])) if n else 0.0,
             "seconds_per_decision": float(np.mean(p["seconds"])) if n else 0.0,
             "seconds_per_decision_p95": float(np.quantile(p["seconds"], 0.95)) if n else 0.0,
@@ -222,13 +234,16 @@ def plan(
     m: int = 16,
     k: int = 4,
     noise_mm: float = 5.0,
+    stop_at: float | None = STOP_AT,
     progress: bool = True,
 ) -> dict:
     """Load the models, build the simulator of their setup, run the planners, report.
 
     `models`: directories of a state model and/or an image classifier
     (classification or multi), trained on the same setup. `planners`: by
-    default every planner that the given models allow.
+    default every planner that the given models allow. `stop_at`: the image
+    planner lets go on sight once P(hang) reaches it (None: never, it goes
+    back to the best of its M views).
     """
     from hangnet.config import check_seed
     from hangnet.models.files import load_model
@@ -261,7 +276,7 @@ def plan(
         given = {name for name, m in (("state", state), ("image", image)) if m}
         planners = [p for p in PLANNERS if models_needed(p, grasp) <= given]
     run = PlanRun(trials, seed, tuple(planners), grasp, m, k, float(noise_mm),
-                  tuple(str(Path(d)) for d in models), configs[0]).check()  # fmt: skip
+                  tuple(str(Path(d)) for d in models), configs[0], stop_at).check()  # fmt: skip
     sim = Simulator(cfg, compile=True)
     result = run_plan(run, out, sim, state[0] if state else None, image[0] if image else None,
                       progress)  # fmt: skip

@@ -46,9 +46,11 @@ def write_report(out: Path, result: dict, sim, state) -> Path:
         p = s["mean_predicted_p_hang"]
         lines.append(
             f"| {name} | {s['hanged']} / {s['trials']} | {s['success_rate']:.1%} | "
-            f"{lo:.1%}-{hi:.1%} | {s['failed_trials']} | {s['images_per_decision']:.0f} | "
+            f"{lo:.1%}-{hi:.1%} | {s['failed_trials']} | {s['images_per_decision']:.1f} | "
             f"{s['seconds_per_decision'] * 1000:.1f} ms | {'-' if p is None else f'{p:.3f}'} |"
         )
+    if "image" in summary["planners"]:
+        lines += ["", _describe_image(summary["run"], summary["planners"]["image"])]
     lines += ["", "![success](success.png)", ""]
     if state is not None:
         grasps = _map_grasps(parts)
@@ -80,6 +82,16 @@ def _describe(run: dict) -> str:
         f"{run['trials']} trials (seed {run['seed']}), {grasp}; placement noise "
         f"{run['noise_mm']} mm per axis; image and simulate planners visit {run['m']} "
         f"candidates, the oracle drops {run['k']} times at each. Compute excludes simulation."
+    )
+
+
+def _describe_image(run: dict, image: dict) -> str:
+    if run.get("stop_at") is None:
+        return "The image planner saw all its candidates and went back to the best."
+    return (
+        f"The image planner let go on sight in {image['released_on_sight']} of "
+        f"{image['trials']} trials, where a view's P(hang) reached {run['stop_at']}; "
+        "in the others it went back to the best of its views."
     )
 
 
