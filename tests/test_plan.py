@@ -283,6 +283,28 @@ def test_an_on_sight_release_lets_go_of_the_state_that_was_photographed(models, 
         ("image",), trials=3)), atol=1e-12)  # fmt: skip
 
 
+def test_the_views_benchmark_predicts_the_closed_loops_rate_for_every_stop_at(models, sim,
+                                                                            tmp_path):  # fmt: skip
+    """benchmarks/plan_views.py lets every view go once; its rate for a --stop-at must
+    be what the closed loop gets with it on the same trials."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "benchmarks" / "plan_views.py"
+    spec = importlib.util.spec_from_file_location("plan_views", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    _, state, image = models
+    views = bench.measure(state, image, trials=8, seed=5, m=3, noise_mm=5.0, sim=sim)
+    stops = sorted({float(p) for p in views["p_image"].ravel() if 0 < p <= 1})[::3] + [None]
+    for stop in stops:
+        run = small_run(("image",), trials=8, m=3, stop_at=stop)
+        got = loop.run_plan(run, tmp_path / str(stop), sim, state, image, progress=False)
+        rate, images = bench.on_sight_rate(views, stop)
+        s = got["summary"]["planners"]["image"]
+        assert s["success_rate"] == rate and s["images_per_decision"] == images, stop
+
+
 @pytest.mark.parametrize("hung, n", [(0, 500), (500, 500), (3, 7), (1, 1)])
 def test_the_wilson_interval_contains_the_rate_and_matches_a_hand_value(hung, n):
     lo, hi = loop.wilson(hung, n)
