@@ -283,8 +283,9 @@ def test_an_on_sight_release_lets_go_of_the_state_that_was_photographed(models, 
         ("image",), trials=3)), atol=1e-12)  # fmt: skip
 
 
-def test_the_views_benchmark_predicts_the_closed_loops_rate_for_every_stop_at(models, sim,
-                                                                            tmp_path):  # fmt: skip
+def test_the_views_benchmark_predicts_the_closed_loops_rate_for_every_stop_at(
+    models, sim, tmp_path
+):
     """benchmarks/plan_views.py lets every view go once; its rate for a --stop-at must
     be what the closed loop gets with it on the same trials."""
     import importlib.util
@@ -303,6 +304,52 @@ def test_the_views_benchmark_predicts_the_closed_loops_rate_for_every_stop_at(mo
         rate, images = bench.on_sight_rate(views, stop)
         s = got["summary"]["planners"]["image"]
         assert s["success_rate"] == rate and s["images_per_decision"] == images, stop
+
+
+def test_plan_views_writes_the_planners_views_and_lets_each_go(models, sim, tmp_path, capsys):
+    """A view's image, point and label are those of the image planner's visit, let go
+    in the simulator; a killed run resumes to the same arrays, two workers write the
+    same as one, and another run's folder is refused."""
+    from hangnet.data.dataset import Dataset
+    from hangnet.plan.execute import photograph, settle_at
+    from hangnet.plan.views import plan_views
+
+    root, state, image = models
+    one = plan_views(root / "state", root / "image", tmp_path / "v1", trials=4, seed=3, m=3,
+                     progress=False)  # fmt: skip
+    assert one["written"] == 12 and one["failed"] == 0
+    ds = Dataset(tmp_path / "v1")
+    planner = ImagePlanner(sim.cfg, sim, image, state, m=3, noise_m=0.005)
+    seeds = sample_seeds(3, np.arange(4))
+    grasps = loop.trial_grasps(sim, seeds, "given")
+    for i in (0, 3):
+        g, aims = planner.shortlist(int(grasps[i]))
+        visits = aims + planner.visit_noise(int(seeds[i]), 3)
+        rows = slice(3 * i, 3 * i + 3)
+        np.testing.assert_array_equal(ds["pin_vertex"][rows], np.full(3, g))
+        np.testing.assert_allclose(ds["pin_xyz"][rows], visits, atol=1e-6)
+        released, _ = settle_at(sim, np.full(3, g), visits)
+        np.testing.assert_array_equal(ds["depth_mm"][rows], photograph(sim, released))
+        floor, status = simulate_releases(sim, np.full(3, g), visits)
+        np.testing.assert_array_equal(ds["floor"][rows], floor)
+    assert "the image planner's views" in ds.info()
+    two = tmp_path / "v2"
+    plan_views(root / "state", root / "image", two, trials=20, seed=3, m=3, workers=2,
+               progress=False)  # fmt: skip
+    both = Dataset(two)
+    for key in ("depth_mm", "floor", "pin_xyz", "com"):
+        np.testing.assert_array_equal(both[key][:12], ds[key][:], err_msg=key)
+    import zarr
+
+    group = zarr.open_group(str(two), mode="r+")
+    group["status"][24:] = 0  # a killed run: its last batch never written
+    plan_views(root / "state", root / "image", two, trials=20, seed=3, m=3, progress=False)
+    np.testing.assert_array_equal(Dataset(two)["depth_mm"][:], both["depth_mm"][:])
+    with pytest.raises(HangnetError, match="holds other views"):
+        plan_views(root / "state", root / "image", two, trials=20, seed=4, m=3, progress=False)
+    code, _, err = run_cli(["plan-views", root / "image", "--trials", 2, "--seed", 1,
+                            "--out", tmp_path / "v3"], capsys)  # fmt: skip
+    assert code == 1 and "give a state model and an image classifier" in err
 
 
 @pytest.mark.parametrize("hung, n", [(0, 500), (500, 500), (3, 7), (1, 1)])

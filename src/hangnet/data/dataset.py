@@ -82,6 +82,18 @@ def config_difference(a: dict, b: dict, prefix: str = "") -> str | None:
     return None
 
 
+def _describe_pins(attrs, config: dict) -> str:
+    """Where the pins were: the config's sampling, or the image planner's views."""
+    views = attrs.get("views")
+    if views is None:
+        return pin_distribution(config["sampling"])
+    return (
+        f"the image planner's views (hangnet plan-views): {views['trials']} grasps of seed "
+        f"{views['seed']}, each at {views['state_model']}'s top {views['m']} release points, "
+        f"{views['noise_mm']} mm placement noise"
+    )
+
+
 def calibrated_poses(attrs, n: int) -> np.ndarray:
     """The dataset's `camera` attribute's pose, once for each of n samples [n, 4, 4]."""
     pose = np.asarray(attrs["camera"]["world_from_camera"], np.float32)
@@ -408,7 +420,7 @@ class Dataset:
             f"garment   {self._describe_garment(g)}"
             + describe_material_scales(c.get("randomise", {}))
             + describe_garment_scales(c.get("randomise", {})),
-            f"pins      {pin_distribution(c['sampling'])}",
+            f"pins      {_describe_pins(self.attrs, c)}",
             f"camera    {cam['width']}x{cam['height']} px, range {cam['max_range_m']} m"
             + describe_camera_moves(c.get("randomise", {})),
             f"frames    {self.attrs['n_frames']} at {fps:.0f} fps; seed {c['seed']}",

@@ -1,0 +1,177 @@
+"""The image planner's views as a dataset (`hangnet plan-views`): what its camera
+sees at the candidates it visits, and what happens when the garment is let go there.
+
+An image model trained on random releases tells a hanging garment from a
+falling one across the whole release region, but the image planner asks a
+narrower question: which of one grasp's best candidates to let go at. Those
+views look alike, and the shipped paper classifier ranks them with a mean
+ROC-AUC of only 0.68 within a trial (`benchmarks/plan_views.py`). Fine-tuned
+on these views (`hangnet train --init`), a model learns that distinction.
+
+Each trial draws a grasp as `hangnet plan --grasp given` does; its M views
+are the state model's top M candidates for it, each with its own placement
+noise (`ImagePlanner.visit_noise`). A view is a sample of the dataset format
+(docs/dataset.md): its depth image, its drop's centre of mass, its label
+(eq. 2), with the grasp as `pin_vertex` and the visited point as `pin_xyz`.
+The config is the state model's, so that a model trained on the views pairs
+with it in `hangnet plan`; the `views` attribute says how they were drawn.
+Trials are written in whole chunks, so a killed run resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from hangnet.errors import HangnetError
+
+_WORKER = None
+
+
+def plan_views(state_dir, image_dir, out, *, trials: int, seed: int, m: int = 16,
+               noise_mm: float = 5.0, workers: int = 1, progress: bool = True) -> dict:  # fmt: skip
+    """Write (or finish) the views of `trials` trials at `out`; returns its summary."""
+    from tqdm import tqdm
+
+    from hangnet.config import check_seed
+    from hangnet.data.dataset import Dataset
+    from hangnet.plan.planners import check_count
+
+    check_seed(seed)
+    for name, value in (("--trials", trials), ("--m", m), ("--workers", workers)):
+        check_count(name, value)
+    if noise_mm < 0:
+        raise HangnetError(f"--noise-mm must be non-negative (got {noise_mm})")
+    spec = {"state_model": str(state_dir), "image_model": str(image_dir), "trials": trials,
+            "seed": seed, "m": m, "noise_mm": float(noise_mm)}  # fmt: skip
+    t0 = time.perf_counter()
+    writer = _open(out, spec)
+    per = trials_per_batch(m, writer.chunk)
+    batches = [(lo, min(lo + per, trials)) for lo in range(0, trials, per)]
+    status = writer.group["status"][:]
+    todo = [(lo, hi) for lo, hi in batches if (status[lo * m : hi * m] == 0).any()]
+    bar = tqdm(total=sum(hi - lo for lo, hi in todo), desc="views", unit="trial",
+               disable=not progress)  # fmt: skip
+    if workers == 1 or len(todo) <= 1:
+        _init(str(out), spec)
+        for lo, hi in todo:
+            bar.update(_write_batch(lo, hi))
+    else:
+        ctx = get_context("spawn")  # no forked torch thread pools
+        pool = ProcessPoolExecutor(workers, ctx, initializer=_init, initargs=(str(out), spec))
+        with pool:
+            for done in pool.map(_write_batch, *zip(*todo)):
+                bar.update(done)
+    bar.close()
+    summary = Dataset(out).summary()
+    return {**summary, "seconds": time.perf_counter() - t0}
+
+
+def trials_per_batch(m: int, chunk: int) -> int:
+    """Trials whose m views fill whole chunks (so that no two batches share one)."""
+    return chunk // math.gcd(chunk, m)
+
+
+def _open(out, spec: dict):
+    """Create the dataset of the views, or reopen one of the same views to finish it."""
+    from hangnet.data.dataset import DatasetWriter, dataset_attrs
+    from hangnet.models.files import load_model
+    from hangnet.plan import model_config
+    from hangnet.plan.planners import check_task
+    from hangnet.sim.camera import Camera
+    from hangnet.sim.garment import build_garment
+
+    state, image = load_model(spec["state_model"]), load_model(spec["image_model"])
+    check_task(state, ("state",), "hangnet plan-views")
+    check_task(image, ("classification", "multi"), "hangnet plan-views")
+    cfg = model_config(state)
+    if model_config(image).to_dict() != cfg.to_dict():
+        raise HangnetError("the models were trained on different setups: give models of one setup")
+    if Path(out).exists():
+        import zarr
+
+        held = zarr.open_group(str(out), mode="r").attrs.get("views")
+        if held != spec:
+            raise HangnetError(
+                f"{out} holds other views (or another dataset): give another --out, "
+                "or the same options to resume it"
+            )
+    n = spec["trials"] * spec["m"]
+    attrs = {**dataset_attrs(cfg, Camera.from_config(cfg.camera).attrs()), "views": spec}
+    n_vertices = build_garment(cfg.garment, cfg.material).n_vertices
+    return DatasetWriter.open(out, cfg, n, attrs, n_vertices)
+
+
+class _ViewWorker:
+    """One process's simulator, planner and writer."""
+
+    def __init__(self, out: str, spec: dict):
+        import torch
+
+        from hangnet.data.dataset import DatasetWriter
+        from hangnet.models.files import load_model
+        from hangnet.plan import model_config
+        from hangnet.plan.closed_loop import trial_grasps
+        from hangnet.plan.planners import ImagePlanner
+        from hangnet.sim.sampling import sample_seeds
+        from hangnet.sim.trial import Simulator
+
+        torch.set_num_threads(1)
+        import zarr
+
+        state, image = load_model(spec["state_model"]), load_model(spec["image_model"])
+        cfg = model_config(state)
+        self.sim = Simulator(cfg, compile=True)
+        self.m = spec["m"]
+        self.planner = ImagePlanner(cfg, self.sim, image, state, self.m, stop_at=None,
+                                    noise_m=spec["noise_mm"] / 1000)  # fmt: skip
+        self.seeds = sample_seeds(spec["seed"], np.arange(spec["trials"]))
+        self.grasps = trial_grasps(self.sim, self.seeds, "given")
+        self.writer = DatasetWriter(zarr.open_group(out, mode="r+"), cfg)
+
+    def write(self, lo: int, hi: int) -> int:
+        """Visit, photograph and let go the views of trials lo..hi-1; write them."""
+        from hangnet.data.records import STATUS_FAILED, STATUS_OK, TrialBatch, label_floor
+        from hangnet.plan.execute import photograph
+
+        vertex, xyz, seed = [], [], []
+        for i in range(lo, hi):
+            grasp, aims = self.planner.shortlist(int(self.grasps[i]))
+            vertex.append(np.full(self.m, grasp))
+            xyz.append(aims + self.planner.visit_noise(int(self.seeds[i]), self.m))
+            seed.append(np.full(self.m, self.seeds[i]))
+        vertex, xyz, seed = np.concatenate(vertex), np.concatenate(xyz), np.concatenate(seed)
+        released, settle_s, settled = self.sim.settle(vertex, xyz)
+        depth = photograph(self.sim, released)
+        com, final, exploded, _ = self.sim.drop(released)
+        status = np.where(np.asarray(settled, bool) & ~exploded, STATUS_OK, STATUS_FAILED)
+        status = status.astype(np.uint8)
+        batch = TrialBatch(
+            depth_mm=depth,
+            com=com.astype(np.float32),
+            floor=label_floor(com, status, self.sim.cfg.protocol.floor_threshold_m),
+            pin_vertex=vertex.astype(np.int32),
+            pin_xyz=xyz.astype(np.float32),
+            pin_yaw_deg=np.zeros(len(vertex), np.float32),
+            seed=seed.astype(np.uint64),
+            status=status,
+            settle_s=np.asarray(settle_s, np.float32),
+            verts_release=released.cpu().numpy().astype(np.float16),
+            verts_final=final.cpu().numpy().astype(np.float16),
+        )
+        self.writer.write(lo * self.m, batch)
+        return hi - lo
+
+
+def _init(out: str, spec: dict) -> None:
+    global _WORKER
+    _WORKER = _ViewWorker(out, spec)
+
+
+def _write_batch(lo: int, hi: int) -> int:
+    return _WORKER.write(lo, hi)
