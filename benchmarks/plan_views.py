@@ -3,7 +3,9 @@
     .venv/bin/python benchmarks/plan_views.py [MODEL_DIR...] [--trials 200] [--seed 11]
         [--m 16] [--noise-mm 5]
 
-By default the shipped `pretrained/paper-state` and `pretrained/paper-classify`.
+A state model and one or more image models, by default the shipped
+`pretrained/paper-state`, `pretrained/paper-classify` and
+`pretrained/paper-views-classify`; the image models are scored on the same views.
 For release-only trials drawn as `hangnet plan --grasp given` draws them, the
 image planner's M visits (the state model's top M candidates, each with its
 own placement noise) are settled, photographed and rated by the image model,
@@ -32,9 +34,11 @@ STOPS = (0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95)
 CALIBRATION_BINS = (0.0, 0.3, 0.5, 0.7, 0.8, 0.9, 0.95, 1.0001)
 
 
-def measure(state, image, trials: int, seed: int, m: int, noise_mm: float, sim=None) -> dict:
-    """Per trial and view: P(hang) from the image model and from the state model, and
-    whether the view, let go, hung; per trial: whether the revisited best view hung."""
+def measure(state, images: list, trials: int, seed: int, m: int, noise_mm: float,
+            sim=None) -> list[dict]:  # fmt: skip
+    """For each image model, on the same views: per trial and view, P(hang) from it and
+    from the state model, and whether the view, let go, hung; per trial, whether its
+    best view, revisited, hung."""
     from tqdm import tqdm
 
     from hangnet.data.records import STATUS_FAILED, STATUS_OK, label_floor
@@ -52,26 +56,34 @@ def measure(state, image, trials: int, seed: int, m: int, noise_mm: float, sim=N
     from hangnet.sim.trial import Simulator
 
     sim = sim or Simulator(model_config(state), compile=True)
-    planner = ImagePlanner(sim.cfg, sim, image, state, m, stop_at=None, noise_m=noise_mm / 1000)
+    planner = ImagePlanner(sim.cfg, sim, images[0], state, m, stop_at=None,
+                           noise_m=noise_mm / 1000)  # fmt: skip
     seeds = sample_seeds(seed, np.arange(trials))
     grasps = trial_grasps(sim, seeds, "given")
-    p_image, p_state, view_hung = (np.zeros((trials, m)) for _ in range(3))
-    best = np.zeros((trials, 3))
+    p_state, view_hung = np.zeros((trials, m)), np.zeros((trials, m), bool)
+    p_image = np.zeros((len(images), trials, m))
+    best = np.zeros((len(images), trials, 3))
     for i in tqdm(range(trials), desc="views", unit="trial", disable=trials < 10):
         g, aims = planner.shortlist(int(grasps[i]))
         visits = aims + planner.visit_noise(int(seeds[i]), m)
         released, settled = settle_at(sim, np.full(m, g), visits)
-        p = 1 - image.predict_mm(photograph(sim, released))["p_floor"]
-        p_image[i] = np.where(settled, p, -1.0)  # as the planner rejects a restless view
+        depth = photograph(sim, released)
+        for k, image in enumerate(images):
+            p = 1 - image.predict_mm(depth)["p_floor"]
+            p_image[k, i] = np.where(settled, p, -1.0)  # as the planner rejects a restless view
+            noise = placement_noise(seed, i, noise_mm / 1000)[0]
+            best[k, i] = aims[np.argmax(p_image[k, i])] + noise
         p_state[i] = 1 - state.predict(np.full(m, g), aims)["p_floor"]
         com, _, exploded, _ = sim.drop(released)
         status = np.where(settled & ~exploded, STATUS_OK, STATUS_FAILED).astype(np.uint8)
         floor = label_floor(com, status, sim.cfg.protocol.floor_threshold_m)
         view_hung[i] = hanged(floor, status)
-        best[i] = aims[np.argmax(p_image[i])] + placement_noise(seed, i, noise_mm / 1000)[0]
-    floor, status = simulate_releases(sim, grasps, best)
-    return {"p_image": p_image, "p_state": p_state, "view_hung": view_hung.astype(bool),
-            "best_hung": hanged(floor, status)}  # fmt: skip
+    out = []
+    for k in range(len(images)):
+        floor, status = simulate_releases(sim, grasps, best[k])
+        out.append({"p_image": p_image[k], "p_state": p_state, "view_hung": view_hung,
+                    "best_hung": hanged(floor, status)})  # fmt: skip
+    return out
 
 
 def on_sight_rate(views: dict, stop_at: float | None) -> tuple[float, float]:
@@ -120,7 +132,8 @@ def main() -> None:
     import hangnet
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    shipped = ["pretrained/paper-state", "pretrained/paper-classify"]
+    shipped = ["pretrained/paper-state", "pretrained/paper-classify",
+               "pretrained/paper-views-classify"]  # fmt: skip
     parser.add_argument("models", nargs="*", default=shipped)
     parser.add_argument("--trials", type=int, default=200)
     parser.add_argument("--seed", type=int, default=11)
@@ -129,12 +142,14 @@ def main() -> None:
     args = parser.parse_args()
     loaded = [hangnet.load_model(d) for d in args.models]
     state = next(x for x in loaded if x.meta.get("task") == "state")
-    image = next(x for x in loaded if x.meta.get("task") in ("classification", "multi"))
+    images = [x for x in loaded if x.meta.get("task") in ("classification", "multi")]
     t0 = time.perf_counter()
-    views = measure(state, image, args.trials, args.seed, args.m, args.noise_mm)
+    results = measure(state, images, args.trials, args.seed, args.m, args.noise_mm)
     print(f"{args.trials} trials, seed {args.seed}, M = {args.m}, placement noise "
           f"{args.noise_mm} mm; {time.perf_counter() - t0:.0f} s")  # fmt: skip
-    report(views)
+    for image, views in zip(images, results):
+        print(f"\n{image.directory}")
+        report(views)
 
 
 if __name__ == "__main__":

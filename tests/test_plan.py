@@ -296,7 +296,7 @@ def test_the_views_benchmark_predicts_the_closed_loops_rate_for_every_stop_at(
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
     _, state, image = models
-    views = bench.measure(state, image, trials=8, seed=5, m=3, noise_mm=5.0, sim=sim)
+    views = bench.measure(state, [image], trials=8, seed=5, m=3, noise_mm=5.0, sim=sim)[0]
     stops = sorted({float(p) for p in views["p_image"].ravel() if 0 < p <= 1})[::3] + [None]
     for stop in stops:
         run = small_run(("image",), trials=8, m=3, stop_at=stop)
@@ -315,7 +315,7 @@ def test_plan_views_writes_the_planners_views_and_lets_each_go(models, sim, tmp_
     from hangnet.plan.views import plan_views
 
     root, state, image = models
-    one = plan_views(root / "state", root / "image", tmp_path / "v1", trials=4, seed=3, m=3,
+    one = plan_views(root / "state", tmp_path / "v1", trials=4, seed=3, m=3,
                      progress=False)  # fmt: skip
     assert one["written"] == 12 and one["failed"] == 0
     ds = Dataset(tmp_path / "v1")
@@ -334,7 +334,7 @@ def test_plan_views_writes_the_planners_views_and_lets_each_go(models, sim, tmp_
         np.testing.assert_array_equal(ds["floor"][rows], floor)
     assert "the image planner's views" in ds.info()
     two = tmp_path / "v2"
-    plan_views(root / "state", root / "image", two, trials=20, seed=3, m=3, workers=2,
+    plan_views(root / "state", two, trials=20, seed=3, m=3, workers=2,
                progress=False)  # fmt: skip
     both = Dataset(two)
     for key in ("depth_mm", "floor", "pin_xyz", "com"):
@@ -343,13 +343,16 @@ def test_plan_views_writes_the_planners_views_and_lets_each_go(models, sim, tmp_
 
     group = zarr.open_group(str(two), mode="r+")
     group["status"][24:] = 0  # a killed run: its last batch never written
-    plan_views(root / "state", root / "image", two, trials=20, seed=3, m=3, progress=False)
+    plan_views(root / "state", two, trials=20, seed=3, m=3, progress=False)
     np.testing.assert_array_equal(Dataset(two)["depth_mm"][:], both["depth_mm"][:])
     with pytest.raises(HangnetError, match="holds other views"):
-        plan_views(root / "state", root / "image", two, trials=20, seed=4, m=3, progress=False)
+        plan_views(root / "state", two, trials=20, seed=4, m=3, progress=False)
     code, _, err = run_cli(["plan-views", root / "image", "--trials", 2, "--seed", 1,
                             "--out", tmp_path / "v3"], capsys)  # fmt: skip
-    assert code == 1 and "give a state model and an image classifier" in err
+    assert code == 1 and "needs a model of task state" in err and err.count("\n") == 1
+    code, out, err = run_cli(["plan-views", root / "state", "--trials", 2, "--seed", 1, "--m", 2,
+                              "--out", tmp_path / "v3"], capsys)  # fmt: skip
+    assert code == 0 and "4 views of 2 grasps" in out, err
 
 
 @pytest.mark.parametrize("hung, n", [(0, 500), (500, 500), (3, 7), (1, 1)])

@@ -58,6 +58,23 @@ def test_the_kinect_model_is_the_paper_presets_and_reads_the_examples_through_th
     np.testing.assert_array_equal(kinect_model.predict_mm(noisy)["p_floor"] > 0.5, floor)
 
 
+def test_the_views_model_pairs_with_the_paper_state_model_and_reads_the_examples():
+    """The image planner's model (fine-tuned on its views): of the paper preset, of
+    the state model's very setup (so that `hangnet plan` takes the pair), and still
+    right on the examples of random releases."""
+    from hangnet.plan import model_config
+
+    views = hangnet.load_model(PRETRAINED / "paper-views-classify")
+    state = hangnet.load_model(PRETRAINED / "paper-state")
+    assert model_config(views).to_dict() == model_config(state).to_dict()
+    trained = config_without_seed(config_from_dict(views.meta["dataset"]["config"]).to_dict())
+    assert trained == config_without_seed(preset("paper").to_dict())
+    examples = sorted(EXAMPLES["paper"].glob("*.png"))
+    floor = np.array([path.name.startswith("floor") for path in examples])
+    p_floor = views.predict_mm(np.stack([read_depth_file(path) for path in examples]))["p_floor"]
+    np.testing.assert_array_equal(p_floor > 0.5, floor)
+
+
 @pytest.mark.parametrize("name", PRESETS)
 def test_the_classifier_predicts_the_example_images_from_the_command_line(name):
     """Each example is named after its simulated outcome; the model gets them right."""

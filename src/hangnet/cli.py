@@ -344,7 +344,7 @@ def plan_command(
 
 @app.command("plan-views")
 def plan_views_command(
-    models: list[Path] = typer.Argument(..., help="A state model and an image classifier"),
+    state: Path = typer.Argument(..., help="A state model: its top M points are the views"),
     trials: int = typer.Option(..., "--trials", help="Grasps, each visited at M candidates"),
     seed: int = typer.Option(..., "--seed", help="Draws the grasps and the placement noise"),
     out: Path = typer.Option(..., "--out", help="The dataset to write (resumable)"),
@@ -353,16 +353,9 @@ def plan_views_command(
     workers: int = typer.Option(1, "--workers", help="Processes"),
 ) -> None:
     """The image planner's views as a dataset, each let go: to fine-tune its image model."""
-    from hangnet.models.files import load_model
     from hangnet.plan.views import plan_views
 
-    tasks = {load_model(d).meta.get("task"): d for d in models}
-    state = tasks.get("state")
-    image = tasks.get("multi") or tasks.get("classification")
-    if len(models) != 2 or state is None or image is None:
-        raise HangnetError("give a state model and an image classifier (classification or multi)")
-    s = plan_views(state, image, out, trials=trials, seed=seed, m=m, noise_mm=noise_mm,
-                   workers=workers)  # fmt: skip
+    s = plan_views(state, out, trials=trials, seed=seed, m=m, noise_mm=noise_mm, workers=workers)
     typer.echo(f"{s['written']} views of {trials} grasps in {s['seconds']:.0f} s, "
                f"{s['failed']} failed, hang rate {s['hang_rate']:.1%}: {out}")  # fmt: skip
 

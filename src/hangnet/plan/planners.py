@@ -342,9 +342,13 @@ class ImagePlanner(_SimulatingPlanner):
         return choice
 
     def visit_noise(self, seed: int, m: int) -> np.ndarray:
-        """Offsets [m, 3] of a trial's visits: a robot misses every point it aims at."""
-        rng = np.random.default_rng([seed, VISIT_STREAM])
-        return rng.standard_normal((m, 3)) * self.noise_m
+        return visit_noise(seed, m, self.noise_m)
+
+
+def visit_noise(seed: int, m: int, sigma_m: float) -> np.ndarray:
+    """Offsets [m, 3] of a trial's visits: a robot misses every point it aims at."""
+    rng = np.random.default_rng([seed, VISIT_STREAM])
+    return rng.standard_normal((m, 3)) * sigma_m
 
 
 class SimulatePlanner(_SimulatingPlanner):

@@ -33,7 +33,7 @@ from hangnet.errors import HangnetError
 _WORKER = None
 
 
-def plan_views(state_dir, image_dir, out, *, trials: int, seed: int, m: int = 16,
+def plan_views(state_dir, out, *, trials: int, seed: int, m: int = 16,
                noise_mm: float = 5.0, workers: int = 1, progress: bool = True) -> dict:  # fmt: skip
     """Write (or finish) the views of `trials` trials at `out`; returns its summary."""
     from tqdm import tqdm
@@ -47,8 +47,8 @@ def plan_views(state_dir, image_dir, out, *, trials: int, seed: int, m: int = 16
         check_count(name, value)
     if noise_mm < 0:
         raise HangnetError(f"--noise-mm must be non-negative (got {noise_mm})")
-    spec = {"state_model": str(state_dir), "image_model": str(image_dir), "trials": trials,
-            "seed": seed, "m": m, "noise_mm": float(noise_mm)}  # fmt: skip
+    spec = {"state_model": str(state_dir), "trials": trials, "seed": seed, "m": m,
+            "noise_mm": float(noise_mm)}  # fmt: skip
     t0 = time.perf_counter()
     writer = _open(out, spec)
     per = trials_per_batch(m, writer.chunk)
@@ -86,12 +86,9 @@ def _open(out, spec: dict):
     from hangnet.sim.camera import Camera
     from hangnet.sim.garment import build_garment
 
-    state, image = load_model(spec["state_model"]), load_model(spec["image_model"])
+    state = load_model(spec["state_model"])
     check_task(state, ("state",), "hangnet plan-views")
-    check_task(image, ("classification", "multi"), "hangnet plan-views")
     cfg = model_config(state)
-    if model_config(image).to_dict() != cfg.to_dict():
-        raise HangnetError("the models were trained on different setups: give models of one setup")
     if Path(out).exists():
         import zarr
 
@@ -108,7 +105,7 @@ def _open(out, spec: dict):
 
 
 class _ViewWorker:
-    """One process's simulator, planner and writer."""
+    """One process's simulator, state model and writer."""
 
     def __init__(self, out: str, spec: dict):
         import torch
@@ -117,19 +114,18 @@ class _ViewWorker:
         from hangnet.models.files import load_model
         from hangnet.plan import model_config
         from hangnet.plan.closed_loop import trial_grasps
-        from hangnet.plan.planners import ImagePlanner
+        from hangnet.plan.region import ReleaseRegion, candidate_points
         from hangnet.sim.sampling import sample_seeds
         from hangnet.sim.trial import Simulator
 
         torch.set_num_threads(1)
         import zarr
 
-        state, image = load_model(spec["state_model"]), load_model(spec["image_model"])
-        cfg = model_config(state)
+        self.state = load_model(spec["state_model"])
+        cfg = model_config(self.state)
         self.sim = Simulator(cfg, compile=True)
-        self.m = spec["m"]
-        self.planner = ImagePlanner(cfg, self.sim, image, state, self.m, stop_at=None,
-                                    noise_m=spec["noise_mm"] / 1000)  # fmt: skip
+        self.m, self.noise_m = spec["m"], spec["noise_mm"] / 1000
+        self.grid = candidate_points(cfg, ReleaseRegion.default(cfg))
         self.seeds = sample_seeds(spec["seed"], np.arange(spec["trials"]))
         self.grasps = trial_grasps(self.sim, self.seeds, "given")
         self.writer = DatasetWriter(zarr.open_group(out, mode="r+"), cfg)
@@ -138,12 +134,14 @@ class _ViewWorker:
         """Visit, photograph and let go the views of trials lo..hi-1; write them."""
         from hangnet.data.records import STATUS_FAILED, STATUS_OK, TrialBatch, label_floor
         from hangnet.plan.execute import photograph
+        from hangnet.plan.planners import top_candidates, visit_noise
 
         vertex, xyz, seed = [], [], []
         for i in range(lo, hi):
-            grasp, aims = self.planner.shortlist(int(self.grasps[i]))
+            grasp = int(self.grasps[i])
+            aims = top_candidates(self.state, grasp, self.grid, self.m)
             vertex.append(np.full(self.m, grasp))
-            xyz.append(aims + self.planner.visit_noise(int(self.seeds[i]), self.m))
+            xyz.append(aims + visit_noise(int(self.seeds[i]), self.m, self.noise_m))
             seed.append(np.full(self.m, self.seeds[i]))
         vertex, xyz, seed = np.concatenate(vertex), np.concatenate(xyz), np.concatenate(seed)
         released, settle_s, settled = self.sim.settle(vertex, xyz)
