@@ -4,13 +4,14 @@ sees at the candidates it visits, and what happens when the garment is let go th
 An image model trained on random releases tells a hanging garment from a
 falling one across the whole release region, but the image planner asks a
 narrower question: which of one grasp's best candidates to let go at. Those
-views look alike, and the shipped paper classifier ranks them with a mean
-ROC-AUC of only 0.68 within a trial (`benchmarks/plan_views.py`). Fine-tuned
-on these views (`hangnet train --init`), a model learns that distinction.
+views look alike, and the paper classifier trained on random releases ranks
+them poorly (`benchmarks/plan_views.py`). Fine-tuned on these views
+(`hangnet train --init`), it makes the planner hang more garments
+(`pretrained/paper-views-classify`, docs/planner.md).
 
 Each trial draws a grasp as `hangnet plan --grasp given` does; its M views
 are the state model's top M candidates for it, each with its own placement
-noise (`ImagePlanner.visit_noise`). A view is a sample of the dataset format
+noise (`planners.visit_noise`), as the image planner visits them. A view is a sample of the dataset format
 (docs/dataset.md): its depth image, its drop's centre of mass, its label
 (eq. 2), with the grasp as `pin_vertex` and the visited point as `pin_xyz`.
 The config is the state model's, so that a model trained on the views pairs
