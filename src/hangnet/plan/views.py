@@ -11,9 +11,10 @@ them poorly (`benchmarks/plan_views.py`). Fine-tuned on these views
 
 Each trial draws a grasp as `hangnet plan --grasp given` does; its M views
 are the state model's top M candidates for it, each with its own placement
-noise (`planners.visit_noise`), as the image planner visits them. A view is a sample of the dataset format
-(docs/dataset.md): its depth image, its drop's centre of mass, its label
-(eq. 2), with the grasp as `pin_vertex` and the visited point as `pin_xyz`.
+noise (`planners.visit_noise`), as the image planner visits them. A view is
+a sample of the dataset format (docs/dataset.md): its depth image, its
+drop's centre of mass, its label (eq. 2), with the grasp as `pin_vertex`
+and the visited point as `pin_xyz`.
 The config is the state model's, so that a model trained on the views pairs
 with it in `hangnet plan`; the `views` attribute says how they were drawn.
 Trials are written in whole chunks, so a killed run resumes where it stopped.
