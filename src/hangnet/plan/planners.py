@@ -9,9 +9,10 @@ has one, and what the decision cost (images taken, seconds of compute).
 - `centre`: over the bar's middle at the sampling mean's height.
 - `state`: the best of the region's grid under the state model.
 - `image`: the closed loop a robot runs: the state model's top M candidates,
-  visited in turn, settled and photographed. The garment is let go where it
-  hangs as soon as the image model's P(hang) reaches `stop_at` (the state
-  photographed is the state released); otherwise the best seen is revisited.
+  visited in turn, settled and photographed; the best view's point is
+  revisited and let go. With `stop_at`, the garment is let go on sight as
+  soon as a view's P(hang) reaches it (the state photographed is the state
+  released).
 - `simulate`: the oracle: K simulated drops at each of the top candidates.
 """
 
@@ -210,10 +211,12 @@ def check_count(name: str, value: int) -> int:
     return value
 
 
-# The image planner lets go on sight once P(hang) reaches this. Chosen on 200
-# release-only trials of seed 11 (docs/planner.md): among visited states the
-# shipped paper classifier rates 0.8 or more, 86-91 % hang.
-STOP_AT = 0.85
+# By default the image planner sees all M views and goes back to the best. Letting
+# go on sight once P(hang) reaches a threshold (0.85, say) hangs as many random
+# grasps with half the views, but takes the first good-enough point: with the
+# grasp chosen, whose first candidate hangs about 86 %, it stops there
+# (docs/planner.md).
+STOP_AT = None
 
 
 def check_stop_at(stop_at: float | None) -> float | None:
@@ -231,7 +234,7 @@ class ImageSearch:
     a candidate lets go of another swing of it, and misses the point by its
     placement error again. The view it has now is the one it can trust.
 
-    >>> search = ImageSearch(image_model, candidates)    # doctest: +SKIP
+    >>> search = ImageSearch(image_model, candidates, stop_at=0.85)  # doctest: +SKIP
     >>> while (xyz := search.next()) is not None:         # doctest: +SKIP
     ...     robot.move_held_garment_to(xyz); robot.wait_until_still()
     ...     search.observe(camera.depth_mm())
@@ -301,8 +304,8 @@ class _SimulatingPlanner(Planner):
 
 class ImagePlanner(_SimulatingPlanner):
     """Visit the state model's top M candidates in turn, each with its own placement
-    noise, and photograph the garment settled there; let go on sight once the image
-    model's P(hang) reaches `stop_at`, else go back to the best seen."""
+    noise, and photograph the garment settled there; go back to the best seen, or,
+    with `stop_at`, let go on sight once the image model's P(hang) reaches it."""
 
     name = "image"
 
