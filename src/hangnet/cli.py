@@ -356,7 +356,8 @@ def plan_views_command(
     from hangnet.plan.views import plan_views
 
     s = plan_views(state, out, trials=trials, seed=seed, m=m, noise_mm=noise_mm, workers=workers)
-    typer.echo(f"{s['written']} views of {trials} grasps in {s['seconds']:.0f} s, "
+    grasps = "1 grasp" if trials == 1 else f"{trials} grasps"
+    typer.echo(f"{s['written']} views of {grasps} in {s['seconds']:.0f} s, "
                f"{s['failed']} failed, hang rate {s['hang_rate']:.1%}: {out}")  # fmt: skip
 
 
