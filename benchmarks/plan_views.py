@@ -41,10 +41,10 @@ def measure(state, images: list, trials: int, seed: int, m: int, noise_mm: float
     best view, revisited, hung."""
     from tqdm import tqdm
 
-    from hangnet.data.records import STATUS_FAILED, STATUS_OK, label_floor
     from hangnet.plan import model_config
     from hangnet.plan.closed_loop import trial_grasps
     from hangnet.plan.execute import (
+        drop_and_label,
         hanged,
         photograph,
         placement_noise,
@@ -68,15 +68,13 @@ def measure(state, images: list, trials: int, seed: int, m: int, noise_mm: float
         visits = aims + planner.visit_noise(int(seeds[i]), m)
         released, settled = settle_at(sim, np.full(m, g), visits)
         depth = photograph(sim, released)
+        noise = placement_noise(seed, i, noise_mm / 1000)[0]  # the closed loop's return
         for k, image in enumerate(images):
             p = 1 - image.predict_mm(depth)["p_floor"]
             p_image[k, i] = np.where(settled, p, -1.0)  # as the planner rejects a restless view
-            noise = placement_noise(seed, i, noise_mm / 1000)[0]
             best[k, i] = aims[np.argmax(p_image[k, i])] + noise
         p_state[i] = 1 - state.predict(np.full(m, g), aims)["p_floor"]
-        com, _, exploded, _ = sim.drop(released)
-        status = np.where(settled & ~exploded, STATUS_OK, STATUS_FAILED).astype(np.uint8)
-        floor = label_floor(com, status, sim.cfg.protocol.floor_threshold_m)
+        _, _, floor, status = drop_and_label(sim, released, settled)
         view_hung[i] = hanged(floor, status)
     out = []
     for k in range(len(images)):

@@ -55,8 +55,15 @@ def simulate_releases(sim: Simulator, vertex, xyz, batch: int = 256):
     for lo in range(0, len(vertex), batch):
         part = slice(lo, lo + batch)
         released, settled = settle_at(sim, vertex[part], xyz[part])
-        com, _, exploded, _ = sim.drop(released)
-        st = np.where(settled & ~exploded, STATUS_OK, STATUS_FAILED).astype(np.uint8)
-        floor[part] = label_floor(com, st, sim.cfg.protocol.floor_threshold_m)
-        status[part] = st
+        _, _, floor[part], status[part] = drop_and_label(sim, released, settled)
     return floor, status
+
+
+def drop_and_label(sim: Simulator, released: torch.Tensor, settled: np.ndarray):
+    """Let go of settled garments [N, V, 3] and label them (eq. 2): (com [N, T, 3],
+    final positions [N, V, 3], floor [N] uint8, status [N] uint8). A garment that
+    never got still (`settled` False) or exploded is STATUS_FAILED and never labelled."""
+    com, final, exploded, _ = sim.drop(released)
+    status = np.where(np.asarray(settled, bool) & ~exploded, STATUS_OK, STATUS_FAILED)
+    status = status.astype(np.uint8)
+    return com, final, label_floor(com, status, sim.cfg.protocol.floor_threshold_m), status

@@ -134,8 +134,8 @@ class _ViewWorker:
 
     def write(self, lo: int, hi: int) -> int:
         """Visit, photograph and let go the views of trials lo..hi-1; write them."""
-        from hangnet.data.records import STATUS_FAILED, STATUS_OK, TrialBatch, label_floor
-        from hangnet.plan.execute import photograph
+        from hangnet.data.records import TrialBatch
+        from hangnet.plan.execute import drop_and_label, photograph
         from hangnet.plan.planners import top_candidates, visit_noise
 
         vertex, xyz, seed = [], [], []
@@ -148,13 +148,11 @@ class _ViewWorker:
         vertex, xyz, seed = np.concatenate(vertex), np.concatenate(xyz), np.concatenate(seed)
         released, settle_s, settled = self.sim.settle(vertex, xyz)
         depth = photograph(self.sim, released)
-        com, final, exploded, _ = self.sim.drop(released)
-        status = np.where(np.asarray(settled, bool) & ~exploded, STATUS_OK, STATUS_FAILED)
-        status = status.astype(np.uint8)
+        com, final, floor, status = drop_and_label(self.sim, released, settled)
         batch = TrialBatch(
             depth_mm=depth,
             com=com.astype(np.float32),
-            floor=label_floor(com, status, self.sim.cfg.protocol.floor_threshold_m),
+            floor=floor,
             pin_vertex=vertex.astype(np.int32),
             pin_xyz=xyz.astype(np.float32),
             pin_yaw_deg=np.zeros(len(vertex), np.float32),
