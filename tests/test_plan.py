@@ -86,6 +86,23 @@ def test_the_state_planner_takes_the_grid_point_the_model_rates_best(models, sim
     assert choice.p_hang[0] == pytest.approx(1 - p_floor.min(), abs=1e-6)
 
 
+def test_a_chosen_grasps_candidates_start_at_the_state_planners_choice(models, sim):
+    """With the grasp chosen, the image planner and the oracle search the state
+    planner's window around its choice, best first: never worse-rated points
+    elsewhere on the bar that the saturated state model ranks above it."""
+    _, state, _ = models
+    grasp, xyz, _, _ = StatePlanner(sim.cfg, state).decide(-1, 0)
+    window_grasp, window = StatePlanner(sim.cfg, state).grasp_window()
+    grid = candidate_points(sim.cfg, ReleaseRegion.default(sim.cfg))
+    assert window_grasp == grasp and 1 < len(window) < len(grid)
+    for planner in (ImagePlanner(sim.cfg, sim, models[2], state, m=4),
+                    SimulatePlanner(sim.cfg, sim, state, m=4, k=1)):  # fmt: skip
+        g, shortlist = planner.shortlist(-1)
+        assert g == grasp and len(shortlist) == min(4, len(window))
+        np.testing.assert_array_equal(shortlist[0], xyz)
+        assert all((window == p).all(1).any() for p in shortlist)
+
+
 def test_the_oracles_rate_is_that_of_direct_simulation_of_its_copies(models, sim):
     """Each of the oracle's K drops at its chosen point, simulated again on its own,
     gives the same outcomes: its estimate counts real releases."""

@@ -34,6 +34,9 @@ PLANNERS = ("random", "centre", "state", "image", "simulate")
 # Grasp choice scores every vertex on a coarser grid (over the bar's centre line,
 # 5 cm steps), then refines the best on the full grid nearby.
 GRASP_GRID = (1, 21, 17)
+# P(hang) this close to a grasp's best counts as as good: a saturated state model
+# ranks no finer (StatePlanner.grasp_window).
+GRASP_TOLERANCE = 0.01
 
 
 @dataclass
@@ -167,22 +170,35 @@ class StatePlanner(Planner):
 
     def decide(self, vertex, seed):
         if vertex < 0:  # the same for every trial: the setup is fixed
-            if self._grasp is None:
-                g, xyz, _ = best_grasp(
-                    self.state, self.state.n_vertices, self.candidates(GRASP_GRID)
-                )
-                self._grasp = (g, self._refine(g, xyz))
-            g, (xyz, p) = self._grasp
+            g, window = self.grasp_window()
+            xyz, p, _ = best_release(self.state, g, window)
             return g, xyz, p, 0
         xyz, p, _ = best_release(self.state, vertex, self.candidates())
         return vertex, xyz, p, 0
 
-    def _refine(self, vertex, xyz):
-        """The best point of the full grid near a coarse choice (+- two coarse steps)."""
-        fine = self.candidates()
-        near = np.all(np.abs(fine - xyz) <= self._coarse_step() * 2 + 1e-9, axis=1)
-        point, p, _ = best_release(self.state, vertex, fine[near] if near.any() else fine)
-        return point, p
+    def grasp_window(self) -> tuple[int, np.ndarray]:
+        """The chosen grasp and the full grid's points [K, 3] around its coarse release
+        point (+- two coarse steps), where its release is refined.
+
+        For a good grasp the state model's P(hang) saturates near 1 over much
+        of the bar, and its ranking there says little: its top points for the
+        centre vertex lie near the box's ends, where the garment's width
+        reaches past the bar's end and hangs less often than over its middle
+        (docs/planner.md). So among coarse points within GRASP_TOLERANCE of the
+        best, the one nearest the bar's middle is taken, and the window around
+        it, not the whole grid, is where the release is sought.
+        """
+        if self._grasp is None:
+            coarse = self.candidates(GRASP_GRID)
+            g, _, p_best = best_grasp(self.state, self.state.n_vertices, coarse)
+            p = 1 - self.state.predict(np.full(len(coarse), g), coarse)["p_floor"]
+            off_middle = np.abs(coarse[:, 1] - np.mean(self.region.y))
+            off_middle[p < p_best - GRASP_TOLERANCE] = np.inf
+            point = coarse[np.lexsort((-p, off_middle))[0]]  # nearest the middle, then best
+            fine = self.candidates()
+            near = np.all(np.abs(fine - point) <= self._coarse_step() * 2 + 1e-9, axis=1)
+            self._grasp = (g, fine[near] if near.any() else fine)
+        return self._grasp
 
     def _coarse_step(self) -> np.ndarray:
         spans = np.array([hi - lo for lo, hi in (self.region.x, self.region.y, self.region.z)])
@@ -290,12 +306,16 @@ class _SimulatingPlanner(Planner):
         self._grasp_choice = StatePlanner(cfg, state, region) if state is not None else None
 
     def shortlist(self, vertex: int) -> tuple[int, np.ndarray]:
-        """(grasp, its M candidates): the state model's best, or a spread of the grid."""
+        """(grasp, its M candidates): the state model's best, or a spread of the grid.
+
+        A chosen grasp's candidates are the best of the state planner's window
+        around its choice, that choice first.
+        """
+        grid = self.candidates()
         if vertex < 0:
             if self._grasp_choice is None:
                 raise HangnetError(f"planner {self.name} needs a state model to choose the grasp")
-            vertex = self._grasp_choice.decide(-1, 0)[0]
-        grid = self.candidates()
+            vertex, grid = self._grasp_choice.grasp_window()
         if self.state is None:
             pick = np.linspace(0, len(grid) - 1, min(self.m, len(grid))).round().astype(int)
             return vertex, grid[pick]
