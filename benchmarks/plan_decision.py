@@ -72,7 +72,7 @@ def main() -> None:
                     5)  # fmt: skip
     report("state, grasp and release (first)", first, 1.0)
     images = example_images(args.models)
-    search = ImageSearch(image, np.zeros((args.decisions * len(images) + 1, 3)))
+    search = ImageSearch(image, np.zeros((args.decisions * len(images) + 1, 3)), stop_at=None)
     search.observe(images[0])  # warm up
     per_image = []
     for _ in range(args.decisions):

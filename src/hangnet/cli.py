@@ -322,7 +322,7 @@ def plan_command(
     k: int = typer.Option(4, "--k", help="The simulate oracle's drops per candidate"),
     noise_mm: float = typer.Option(5.0, "--noise-mm", help="Placement noise per axis, mm"),
     stop_at: str = typer.Option(
-        "off",
+        "0.85",  # plan.planners.STOP_AT
         "--stop-at",
         help="The image planner lets go on sight once P(hang) reaches this "
         "(off: it sees all M views and goes back to the best)",

@@ -9,10 +9,10 @@ has one, and what the decision cost (images taken, seconds of compute).
 - `centre`: over the bar's middle at the sampling mean's height.
 - `state`: the best of the region's grid under the state model.
 - `image`: the closed loop a robot runs: the state model's top M candidates,
-  visited in turn, settled and photographed; the best view's point is
-  revisited and let go. With `stop_at`, the garment is let go on sight as
-  soon as a view's P(hang) reaches it (the state photographed is the state
-  released).
+  visited in turn, settled and photographed. The garment is let go on sight
+  as soon as a view's P(hang) reaches `stop_at` (the state photographed is
+  the state released); if none does, or with `stop_at` None, the best
+  view's point is revisited and let go.
 - `simulate`: the oracle: K simulated drops at each of the top candidates.
 """
 
@@ -227,12 +227,11 @@ def check_count(name: str, value: int) -> int:
     return value
 
 
-# By default the image planner sees all M views and goes back to the best. Letting
-# go on sight once P(hang) reaches a threshold (0.85, say) hangs as many random
-# grasps with half the views, but takes the first good-enough point: with the
-# grasp chosen, whose first candidate hangs about 86 %, it stops there
-# (docs/planner.md).
-STOP_AT = None
+# By default the image planner lets go on sight once a view's P(hang) reaches 0.85:
+# it hangs as many random grasps as going back to the best of all M views, or
+# more, with about half the views, and with the grasp chosen it lets go at the
+# first (docs/planner.md). None: it sees all M and goes back to the best.
+STOP_AT = 0.85
 
 
 def check_stop_at(stop_at: float | None) -> float | None:
