@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from hangnet.errors import HangnetError
-from hangnet.plan.region import GRID, ReleaseRegion, candidate_points
+from hangnet.plan.region import GRID, ReleaseRegion, candidate_points, reachable
 
 if TYPE_CHECKING:
     from hangnet.config import Config
@@ -195,9 +195,12 @@ class StatePlanner(Planner):
             off_middle = np.abs(coarse[:, 1] - np.mean(self.region.y))
             off_middle[p < p_best - GRASP_TOLERANCE] = np.inf
             point = coarse[np.lexsort((-p, off_middle))[0]]  # nearest the middle, then best
-            fine = self.candidates()
-            near = np.all(np.abs(fine - point) <= self._coarse_step() * 2 + 1e-9, axis=1)
-            self._grasp = (g, fine[near] if near.any() else fine)
+            # Only the window's points are tested for reach: the whole grid's test
+            # would be most of the decision's compute.
+            fine = self.region.grid(GRID)
+            window = fine[np.all(np.abs(fine - point) <= self._coarse_step() * 2 + 1e-9, axis=1)]
+            window = window[reachable(self.cfg, window)]
+            self._grasp = (g, window if len(window) else self.candidates())
         return self._grasp
 
     def _coarse_step(self) -> np.ndarray:
