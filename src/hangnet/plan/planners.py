@@ -32,7 +32,8 @@ if TYPE_CHECKING:
 
 PLANNERS = ("random", "centre", "state", "image", "simulate")
 # Grasp choice scores every vertex on a coarser grid (over the bar's centre line,
-# 5 cm steps), then refines the best on the full grid nearby.
+# 5 cm steps), takes the best vertex's point nearest the region's middle along
+# the bar among those as good as its best, then refines it on the full grid nearby.
 GRASP_GRID = (1, 21, 17)
 # P(hang) this close to a grasp's best counts as as good: a saturated state model
 # ranks no finer (StatePlanner.grasp_window).
@@ -185,7 +186,7 @@ class StatePlanner(Planner):
         centre vertex lie near the box's ends, where the garment's width
         reaches past the bar's end and hangs less often than over its middle
         (docs/planner.md). So among coarse points within GRASP_TOLERANCE of the
-        best, the one nearest the bar's middle is taken, and the window around
+        best, the one nearest the region's middle along the bar is taken, and the window around
         it, not the whole grid, is where the release is sought.
         """
         if self._grasp is None:
@@ -313,11 +314,12 @@ class _SimulatingPlanner(Planner):
         A chosen grasp's candidates are the best of the state planner's window
         around its choice, that choice first.
         """
-        grid = self.candidates()
         if vertex < 0:
             if self._grasp_choice is None:
                 raise HangnetError(f"planner {self.name} needs a state model to choose the grasp")
             vertex, grid = self._grasp_choice.grasp_window()
+        else:
+            grid = self.candidates()
         if self.state is None:
             pick = np.linspace(0, len(grid) - 1, min(self.m, len(grid))).round().astype(int)
             return vertex, grid[pick]
