@@ -31,7 +31,7 @@ from hangnet.errors import HangnetError
 
 if TYPE_CHECKING:  # imported on first use, by __getattr__ below
     from hangnet.config import Config, load_config, preset
-    from hangnet.plan import plan_release
+    from hangnet.plan import plan_grasp, plan_release
     from hangnet.sim.trial import Simulator
 
 __all__ = [
@@ -48,6 +48,7 @@ __all__ = [
     "robustness",
     "load_model",
     "plan_release",
+    "plan_grasp",
     "Simulator",
 ]
 
@@ -372,8 +373,8 @@ def __getattr__(name: str):
         from hangnet.sim.trial import Simulator
 
         return Simulator
-    if name == "plan_release":
-        from hangnet.plan import plan_release
+    if name in ("plan_release", "plan_grasp"):
+        from hangnet import plan
 
-        return plan_release
+        return getattr(plan, name)
     raise AttributeError(f"module 'hangnet.api' has no attribute {name!r}")

@@ -1,6 +1,6 @@
 """The release planner: where a robot should let go of a held garment so that it hangs.
 
-`plan_release` is the call for robot code; `closed_loop.run_plan` evaluates
+`plan_release` and `plan_grasp` are the calls for robot code; `closed_loop.run_plan` evaluates
 planners by simulating their choices (`hangnet plan`). See docs/planner.md.
 """
 
@@ -24,11 +24,9 @@ def plan_release(model, grasp_vertex: int, candidates=None) -> tuple[np.ndarray,
     >>> bool(p_hang > 0.5)
     True
     """
-    from hangnet.models.files import load_model
-    from hangnet.plan.planners import best_release, check_task
+    from hangnet.plan.planners import best_release
 
-    state = load_model(model) if not hasattr(model, "predict") else model
-    check_task(state, ("state",), "plan_release")
+    state = state_model(model, "plan_release")
     if not 0 <= int(grasp_vertex) < state.n_vertices:
         raise HangnetError(
             f"grasp vertex {grasp_vertex} is not a vertex of the garment "
@@ -43,6 +41,37 @@ def plan_release(model, grasp_vertex: int, candidates=None) -> tuple[np.ndarray,
         )
     xyz, p_hang, _ = best_release(state, int(grasp_vertex), candidates)
     return xyz, p_hang
+
+
+def plan_grasp(model) -> tuple[int, np.ndarray, float]:
+    """Where to pick a flat garment up and where to let go of it: (grasp vertex,
+    xyz [3] metres, P(hang)), as `hangnet plan --grasp choose` decides.
+
+    The grasp is the vertex whose best release the state model rates highest;
+    its release point is the one nearest the region's middle along the bar
+    among those rated as good (docs/planner.md, "Grasp and release"). The
+    decision is the same for every garment of the setup: make it once.
+
+    >>> import hangnet
+    >>> vertex, xyz, p_hang = hangnet.plan_grasp("pretrained/paper-state")
+    >>> vertex, [round(float(c), 3) for c in xyz], bool(p_hang > 0.99)
+    (78, [-0.01, 0.08, 1.425], True)
+    """
+    from hangnet.plan.planners import StatePlanner
+
+    state = state_model(model, "plan_grasp")
+    vertex, xyz, p_hang, _ = StatePlanner(model_config(state), state).decide(-1, 0)
+    return vertex, xyz, p_hang
+
+
+def state_model(model, user: str):
+    """A state model from itself or its directory; a one-line error for another task."""
+    from hangnet.models.files import load_model
+    from hangnet.plan.planners import check_task
+
+    state = load_model(model) if not hasattr(model, "predict") else model
+    check_task(state, ("state",), user)
+    return state
 
 
 def default_candidates(model) -> np.ndarray:
