@@ -54,7 +54,7 @@ def print_table(points, values, fmt: str, title: str) -> None:
         print(f"{y:+7.2f}  " + " ".join(format(v, fmt) for v in row))
 
 
-def plot(points, rate, p_hang, choice, path: Path, vertex: int, drops: int) -> None:
+def plot(points, rate, log_floor, choice, path: Path, vertex: int, drops: int) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -65,7 +65,7 @@ def plot(points, rate, p_hang, choice, path: Path, vertex: int, drops: int) -> N
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
     panels = [
         (rate, f"simulated: hanged of {drops} drops (5 mm noise)", (0, 1)),
-        (np.log10(np.maximum(1 - p_hang, 1e-6)), "state model: log10 P(floor)", None),
+        (log_floor, "state model: log10 P(floor)", None),
     ]
     for ax, (values, title, lim) in zip(axes, panels):
         grid = values.reshape(len(ys), len(zs)).T
@@ -104,14 +104,14 @@ def main() -> None:
     rate = hang_rates(sim, vertex, points, args.drops, args.seed)
     at_choice = hang_rates(sim, vertex, choice[None], args.drops, args.seed + 1)[0]
     print(f"{len(points)} points x {args.drops} drops in {time.perf_counter() - t0:.0f} s")
-    p_hang = 1 - state.predict(np.full(len(points), vertex), points)["p_floor"]
+    p_floor = state.predict(np.full(len(points), vertex), points)["p_floor"]
     print_table(points, rate, "5.2f", "simulated: fraction hanged")
-    log_floor = np.log10(np.maximum(1 - p_hang, 1e-6))
+    log_floor = np.log10(np.maximum(p_floor, 1e-6))
     print_table(points, log_floor, "+5.1f", "state model: log10 P(floor)")
     print(f"\nhanged: over the map {rate.mean():.3f}, at its best point {rate.max():.3f}, "
           f"at the state planner's choice {at_choice:.3f}")  # fmt: skip
     if args.png:
-        plot(points, rate, p_hang, choice, args.png, vertex, args.drops)
+        plot(points, rate, log_floor, choice, args.png, vertex, args.drops)
 
 
 if __name__ == "__main__":

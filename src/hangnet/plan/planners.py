@@ -186,13 +186,13 @@ class StatePlanner(Planner):
         centre vertex lie near the box's ends, where the garment's width
         reaches past the bar's end and hangs less often than over its middle
         (docs/planner.md). So among coarse points within GRASP_TOLERANCE of the
-        best, the one nearest the region's middle along the bar is taken, and the window around
-        it, not the whole grid, is where the release is sought.
+        best, the one nearest the region's middle along the bar is taken, and
+        the window around it, not the whole grid, is where the release is sought.
         """
         if self._grasp is None:
             coarse = self.candidates(GRASP_GRID)
-            g, _, p_best = best_grasp(self.state, self.state.n_vertices, coarse)
-            p = 1 - self.state.predict(np.full(len(coarse), g), coarse)["p_floor"]
+            g, _, _ = best_grasp(self.state, self.state.n_vertices, coarse)
+            _, p_best, p = best_release(self.state, g, coarse)
             off_middle = np.abs(coarse[:, 1] - np.mean(self.region.y))
             off_middle[p < p_best - GRASP_TOLERANCE] = np.inf
             point = coarse[np.lexsort((-p, off_middle))[0]]  # nearest the middle, then best
@@ -328,8 +328,9 @@ class _SimulatingPlanner(Planner):
 
 class ImagePlanner(_SimulatingPlanner):
     """Visit the state model's top M candidates in turn, each with its own placement
-    noise, and photograph the garment settled there; go back to the best seen, or,
-    with `stop_at`, let go on sight once the image model's P(hang) reaches it."""
+    noise, and photograph the garment settled there; let go on sight once the image
+    model's P(hang) reaches `stop_at`, else (or with `stop_at` None) go back to the
+    best seen."""
 
     name = "image"
 
