@@ -1,9 +1,12 @@
 """Generator and dataset: layout, determinism, resume, refusal, inspection."""
 
+import contextlib
 import json
+import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -114,6 +117,62 @@ def test_a_hard_killed_run_resumes_to_the_uninterrupted_result(reference, tmp_pa
     a, b = arrays(out), arrays(target)
     for name in a:
         np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
+def descendants(pid: int) -> set[int]:
+    """The live processes below `pid` (Linux's /proc), at any depth."""
+    found, todo = set(), [pid]
+    while todo:
+        for task in Path(f"/proc/{todo.pop()}/task").glob("*"):
+            children = (task / "children").read_text().split() if task.exists() else []
+            found |= {int(c) for c in children}
+            todo += [int(c) for c in children]
+    return found
+
+
+def alive(pid: int) -> bool:
+    try:  # a zombie has ended; only its entry is left for its parent to reap
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_a_hard_kill_of_generate_alone_stops_its_workers(tmp_path):
+    # `kill -9` of the main process only, as `kill PID` from a shell or a job
+    # manager does: the workers write shards themselves, and once went on
+    # through the whole queue beside the resumed run.
+    cfg_path = tmp_path / "tiny.yaml"
+    tiny_config(seed=5).save(cfg_path)
+    target = tmp_path / "long.zarr"
+    main = subprocess.Popen(
+        [sys.executable, "-m", "hangnet.cli", "generate", "--config", str(cfg_path),
+         "--n", "200000", "--workers", "2", "--out", str(target)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+    )  # fmt: skip
+    try:
+        for _ in range(600):  # until the workers have written a shard
+            time.sleep(0.2)
+            if (target / "status").exists() and written(target)[:4096].any():
+                break
+        else:
+            pytest.fail("no shard was written in two minutes")
+        below = descendants(main.pid)
+        assert len(below) >= 3, "a manager and two workers"
+        main.send_signal(signal.SIGKILL)
+        main.wait()
+        for _ in range(100):
+            if not any(alive(p) for p in below):
+                break
+            time.sleep(0.1)
+        assert not [p for p in below if alive(p)], "processes left running after the kill"
+    finally:
+        with contextlib.suppress(ProcessLookupError):  # the group is gone when all went
+            os.killpg(main.pid, signal.SIGKILL)
+
+
+def written(path) -> np.ndarray:
+    return zarr.open_group(str(path), mode="r")["status"]
 
 
 def test_another_config_at_the_same_path_is_refused_naming_the_difference(reference):

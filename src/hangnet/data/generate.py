@@ -12,12 +12,17 @@ running the same command again finishes only the missing ones.
 
 from __future__ import annotations
 
+import ctypes
 import errno
+import os
 import queue
+import signal
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from multiprocessing import get_context
+from multiprocessing.managers import SyncManager
 from pathlib import Path
 
 import numpy as np
@@ -178,9 +183,29 @@ def _drain(tasks):
 _WORKER: ShardWorker | None = None
 
 
-def _init_process(cfg_json: str, device: str, compile: bool) -> None:
+def _init_worker(cfg_json: str, device: str, compile: bool) -> None:
     global _WORKER
     _WORKER = ShardWorker(cfg_json, device, compile)
+
+
+def _init_process(parent: int, *worker_args) -> None:
+    exit_with_parent(parent)
+    _init_worker(*worker_args)
+
+
+def exit_with_parent(parent: int) -> None:
+    """Have the kernel kill this process when `parent` dies (Linux).
+
+    The workers write shards themselves, from a queue that outlives a killed
+    parent in the manager process: without this, a `kill -9` of `hangnet
+    generate` left both running, and the workers went on through every
+    shard, beside the resumed run that then did the same ones again.
+    """
+    if sys.platform.startswith("linux"):
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    if os.getppid() != parent:  # it died before the request was in place
+        os._exit(1)
 
 
 def _call(method: str, *args):
@@ -205,10 +230,10 @@ class LocalExecutor:
         self.ctx = get_context("spawn")  # no forked torch thread pools
         if workers == 1:
             self.pool = None
-            _init_process(*args)
+            _init_worker(*args)
         else:
             self.pool = ProcessPoolExecutor(
-                workers, self.ctx, initializer=_init_process, initargs=args
+                workers, self.ctx, initializer=_init_process, initargs=(os.getpid(), *args)
             )
 
     def map(self, method: str, arg_list):
@@ -225,7 +250,9 @@ class LocalExecutor:
         if self.pool is None:
             yield from _WORKER.shards(out, _queue_of(queue.Queue(), shards), rest, job)
             return
-        with self.ctx.Manager() as manager:  # queues the pool's processes share
+        manager = SyncManager(ctx=self.ctx)
+        manager.start(exit_with_parent, (os.getpid(),))
+        with manager:  # queues the pool's processes share
             tasks, done = _queue_of(manager.Queue(), shards), manager.Queue()
             futures = [
                 self.pool.submit(_call, "run_shards", out, tasks, done, rest, job)

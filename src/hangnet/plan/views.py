@@ -23,6 +23,7 @@ Trials are written in whole chunks, so a killed run resumes where it stopped.
 from __future__ import annotations
 
 import math
+import os
 import time
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
@@ -65,7 +66,9 @@ def plan_views(state_dir, out, *, trials: int, seed: int, m: int = 16,
             bar.update(_write_batch(lo, hi))
     else:
         ctx = get_context("spawn")  # no forked torch thread pools
-        pool = ProcessPoolExecutor(workers, ctx, initializer=_init, initargs=(str(out), spec))
+        pool = ProcessPoolExecutor(
+            workers, ctx, initializer=_init_process, initargs=(os.getpid(), str(out), spec)
+        )
         with pool:
             for done in pool.map(_write_batch, *zip(*todo)):
                 bar.update(done)
@@ -169,6 +172,13 @@ class _ViewWorker:
 def _init(out: str, spec: dict) -> None:
     global _WORKER
     _WORKER = _ViewWorker(out, spec)
+
+
+def _init_process(parent: int, out: str, spec: dict) -> None:
+    from hangnet.data.generate import exit_with_parent
+
+    exit_with_parent(parent)  # a killed run leaves no worker writing behind it
+    _init(out, spec)
 
 
 def _write_batch(lo: int, hi: int) -> int:
