@@ -124,7 +124,12 @@ def descendants(pid: int) -> set[int]:
     found, todo = set(), [pid]
     while todo:
         for task in Path(f"/proc/{todo.pop()}/task").glob("*"):
-            children = (task / "children").read_text().split() if task.exists() else []
+            try:
+                children = (task / "children").read_text().split()
+            except (FileNotFoundError, ProcessLookupError):  # ended, or not listed here
+                if task.exists():
+                    pytest.skip("this kernel does not list a task's children in /proc")
+                continue
             found |= {int(c) for c in children}
             todo += [int(c) for c in children]
     return found
