@@ -20,11 +20,12 @@ train and val splits, once for each set of inputs:
 Each is scored (ROC-AUC) on RANDOM's test split and on PAPER's test split,
 where the drawn quantities take the fixed condition's values. With
 `--fixed-train`, the same learner fitted on that fixed-condition dataset's
-train and val splits is the single-condition reference. No image is read,
-so the rows estimate what the state allows a model trained on RANDOM: the gap between
-the first and last rows is what the hidden quantities cost, and the gap
-that is left to the reference, told everything, is what the wider
-distribution costs (docs/robustness.md, "What randomisation costs").
+train and val splits is the single-condition reference. No image is
+read, so the rows estimate what the state allows a model trained on
+RANDOM: the gap between the first and last rows is what the hidden
+quantities cost, and the gap left to the reference, told everything, is
+what the wider distribution costs (docs/robustness.md, "What
+randomisation costs").
 """
 
 from __future__ import annotations

@@ -158,7 +158,7 @@ def test_a_hard_kill_of_generate_alone_stops_its_workers(tmp_path):
     try:
         for _ in range(600):  # until the workers have written a shard
             time.sleep(0.2)
-            if (target / "status").exists() and written(target)[:4096].any():
+            if (target / "status").exists() and status_array(target)[:4096].any():
                 break
         else:
             pytest.fail("no shard was written in two minutes")
@@ -176,7 +176,8 @@ def test_a_hard_kill_of_generate_alone_stops_its_workers(tmp_path):
             os.killpg(main.pid, signal.SIGKILL)
 
 
-def written(path) -> np.ndarray:
+def status_array(path):
+    """A dataset's `status` array, read as it is being written."""
     return zarr.open_group(str(path), mode="r")["status"]
 
 
