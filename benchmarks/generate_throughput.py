@@ -27,8 +27,11 @@ import time
 import numpy as np
 import torch
 
-from hangnet.config import Config, GenerationConfig, preset
-from hangnet.data.dataset import DatasetWriter, dataset_attrs
+from hangnet.config import Config
+from hangnet.config.trials import GenerationConfig
+from hangnet.data.layout import dataset_attrs
+from hangnet.data.writer import DatasetWriter
+from hangnet.presets import preset
 from hangnet.sim.rest import RestShapes
 from hangnet.sim.sampling import sample_seeds
 from hangnet.sim.trial import Simulator

@@ -24,13 +24,15 @@ import time
 import numpy as np
 import torch
 
-from hangnet.config import preset
 from hangnet.models.files import Model
-from hangnet.models.nets import HANGres
+from hangnet.models.res import HANGres
+from hangnet.presets import preset
 from hangnet.sim.camera import Camera
-from hangnet.training.config import TrainConfig
+from hangnet.training.checkpoint import make_optimizer, make_schedule
 from hangnet.training.data import ArrayImages, Split
-from hangnet.training.trainer import Runner, batch_gradient, make_optimizer, make_schedule, train
+from hangnet.training.loop import batch_gradient, train
+from hangnet.training.recipes import TrainConfig
+from hangnet.training.runner import Runner
 
 GOAL_TRAIN_S = 60 * 60
 GOAL_LATENCY_S = 0.010

@@ -35,8 +35,8 @@ COPY_STREAM = 0x7069_6E73  # the placement copies' own noise stream
 def run_chunk(job: dict) -> dict:
     """The trials of one chunk: their labels, and their two kinds of copies' outcomes."""
     import hangnet
-    from hangnet.data.records import STATUS_FAILED, STATUS_OK, label_floor
     from hangnet.plan.execute import hanged, placement_noise, settle_at, simulate_releases
+    from hangnet.sim.records import STATUS_OK
     from hangnet.sim.replicas import replicate_outcomes
     from hangnet.sim.sampling import sample_pins, sample_seeds
     from hangnet.sim.trial import Simulator
@@ -45,11 +45,10 @@ def run_chunk(job: dict) -> dict:
     trials = np.arange(job["lo"], job["hi"])
     seeds = sample_seeds(job["seed"], trials)
     vertex, xyz, _ = sample_pins(sim.cfg, seeds, sim.garment.n_vertices)
-    released, settled = settle_at(sim, vertex, xyz)
-    com, _, exploded, _ = sim.drop(released)
-    ok = settled & ~exploded
-    status = np.where(ok, STATUS_OK, STATUS_FAILED).astype(np.uint8)
-    floor = label_floor(com, status, sim.cfg.protocol.floor_threshold_m)
+    settled = settle_at(sim, vertex, xyz)
+    released = settled.positions
+    floor, status = sim.outcome(settled.settled, sim.drop(released))
+    ok = status == STATUS_OK
     k, n = job["k"], len(trials)
     resim = replicate_outcomes(sim, released, seeds, k, job["resim_sigma_m"], which=ok)
     offsets = np.stack([placement_noise(job["seed"], t, job["sigma_m"], k, COPY_STREAM)

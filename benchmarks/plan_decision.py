@@ -27,7 +27,8 @@ import torch
 import hangnet
 from hangnet.models.depth_input import read_depth_file
 from hangnet.plan import model_config
-from hangnet.plan.planners import ImageSearch, StatePlanner
+from hangnet.plan.image_planner import ImageSearch
+from hangnet.plan.planners import StatePlanner
 
 ROOT = Path(__file__).resolve().parent.parent
 PRETRAINED = ROOT / "pretrained"

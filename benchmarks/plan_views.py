@@ -51,7 +51,7 @@ def measure(state, images: list, trials: int, seed: int, m: int, noise_mm: float
         settle_at,
         simulate_releases,
     )
-    from hangnet.plan.planners import ImagePlanner
+    from hangnet.plan.image_planner import ImagePlanner
     from hangnet.sim.sampling import sample_seeds
     from hangnet.sim.trial import Simulator
 
@@ -66,15 +66,16 @@ def measure(state, images: list, trials: int, seed: int, m: int, noise_mm: float
     for i in tqdm(range(trials), desc="views", unit="trial", disable=trials < 10):
         g, aims = planner.shortlist(int(grasps[i]))
         visits = aims + planner.visit_noise(int(seeds[i]), m)
-        released, settled = settle_at(sim, np.full(m, g), visits)
-        depth = photograph(sim, released)
+        settled = settle_at(sim, np.full(m, g), visits)
+        depth = photograph(sim, settled.positions)
         noise = placement_noise(seed, i, noise_mm / 1000)[0]  # the closed loop's return
         for k, image in enumerate(images):
             p = 1 - image.predict_mm(depth)["p_floor"]
-            p_image[k, i] = np.where(settled, p, -1.0)  # as the planner rejects a restless view
+            # -1 as the planner rejects a restless view
+            p_image[k, i] = np.where(settled.settled, p, -1.0)
             best[k, i] = aims[np.argmax(p_image[k, i])] + noise
         p_state[i] = 1 - state.predict(np.full(m, g), aims)["p_floor"]
-        _, _, floor, status = drop_and_label(sim, released, settled)
+        floor, status = drop_and_label(sim, settled)
         view_hung[i] = hanged(floor, status)
     out = []
     for k in range(len(images)):

@@ -36,8 +36,7 @@ import numpy as np
 from sklearn.ensemble import HistGradientBoostingClassifier
 from sklearn.metrics import roc_auc_score
 
-from hangnet.data.dataset import Dataset
-from hangnet.data.split import split_indices
+from hangnet.data.dataset import Dataset, split_indices
 from hangnet.models.state import canonical_inputs
 from hangnet.training.state import state_net
 

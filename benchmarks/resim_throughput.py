@@ -18,7 +18,7 @@ import time
 import numpy as np
 import torch
 
-from hangnet.config import preset
+from hangnet.presets import preset
 from hangnet.sim.replicas import replicate_outcomes
 from hangnet.sim.sampling import sample_seeds
 from hangnet.sim.trial import Simulator

@@ -15,7 +15,7 @@ above 1 means the goal is met):
   - batch-1 inference under 10 ms.
 bf16 also reports how far its P(floor) strays from float32 for the same weights.
 
-`--fit-epochs N` then runs the real trainer (`hangnet.training.trainer.fit`, its
+`--fit-epochs N` then runs the real trainer (`hangnet.training.loop.fit`, its
 defaults, validation and checkpoints included) for N epochs on 9,600 training
 and 2,400 validation images of random pixels, and projects 10 epochs from it.
 """
@@ -35,9 +35,10 @@ import numpy as np
 import torch
 
 from hangnet.models.nets import HANGnetClassify
-from hangnet.training.config import TrainConfig
 from hangnet.training.data import ArrayImages, LoadedData, Split
-from hangnet.training.trainer import Runner, batch_gradient, fit
+from hangnet.training.loop import batch_gradient, fit
+from hangnet.training.recipes import TrainConfig
+from hangnet.training.runner import Runner
 
 HW = (240, 240)
 GOAL_TRAIN_S = 15 * 60  # for 10 epochs of 9,600 images

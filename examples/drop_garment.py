@@ -18,7 +18,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import hangnet  # noqa: E402
-from hangnet.config import GarmentConfig  # noqa: E402
+from hangnet.config.scene import GarmentConfig  # noqa: E402
 from hangnet.sim.sampling import sample_seeds  # noqa: E402
 
 HERE = Path(__file__).parent

@@ -16,8 +16,7 @@ from pathlib import Path
 import numpy as np
 
 import hangnet
-from hangnet.data.dataset import Dataset
-from hangnet.data.split import split_indices
+from hangnet.data.dataset import Dataset, split_indices
 from hangnet.models.depth_input import write_png_mm
 
 PER_OUTCOME = 3

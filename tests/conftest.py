@@ -3,7 +3,8 @@ import os
 import pytest
 import torch
 
-from hangnet.config import Config, preset
+from hangnet.config import Config
+from hangnet.presets import preset
 
 # One thread: the generator runs each worker on one thread, and the tests
 # check the same numbers.

@@ -11,7 +11,8 @@ from pathlib import Path
 
 from conftest import tiny_config
 
-from hangnet.config import CameraConfig, SamplingConfig, SolverConfig
+from hangnet.config.scene import CameraConfig
+from hangnet.config.trials import SamplingConfig, SolverConfig
 from hangnet.data.generate import generate
 from hangnet.data.split import write_split
 

@@ -66,7 +66,7 @@ def test_train_options_are_trainconfig_fields_and_unknown_ones_are_refused(tmp_p
     """`hangnet train` offers one option per TrainConfig option field, declared
     there; a misspelt keyword to `hangnet.train` is an error naming it."""
     from hangnet.cli import app
-    from hangnet.training.config import TrainConfig
+    from hangnet.training.recipes import TrainConfig
 
     command = next(c for c in app.registered_commands if c.callback.__name__ == "train")
     import inspect
@@ -106,7 +106,7 @@ def test_config_helpers_check_their_values():
         cfg.with_engine("bullet")
     with pytest.raises(HangnetError, match=r"--seed must lie in 0..2\*\*63-1"):
         cfg.with_seed(-1)
-    assert api.as_config("tiny") == api.preset("tiny")
+    assert api._as_config("tiny") == api.preset("tiny")
 
 
 def test_split_through_the_cli_prints_the_api_counts(tmp_path, capsys):

@@ -15,7 +15,8 @@ from cli_helper import run_cli
 from conftest import tiny_config
 
 import hangnet
-from hangnet.config import CameraConfig, Config, SceneConfig
+from hangnet.config import Config
+from hangnet.config.scene import CameraConfig, SceneConfig
 from hangnet.data.dataset import Dataset
 from hangnet.errors import HangnetError
 from hangnet.sim.sampling import sample_seeds

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import torch
 
-from hangnet.config import CameraConfig, Plane, SceneConfig
+from hangnet.config.scene import CameraConfig, Plane, SceneConfig
 from hangnet.sim.camera import Camera
 from hangnet.sim.world import World
 

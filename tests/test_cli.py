@@ -16,13 +16,15 @@ from test_label import fetch
 from toy_dataset import N_VERTICES, toy_batch, write_toy_dataset
 
 import hangnet.eval.crosscheck as crosscheck_module
-from hangnet.config import Config, config_from_dict, load_config, preset
-from hangnet.data.dataset import DatasetWriter, dataset_attrs
-from hangnet.data.records import STATUS_FAILED, STATUS_OK
+from hangnet.config import Config, config_from_dict, load_config
+from hangnet.data.layout import dataset_attrs
+from hangnet.data.writer import DatasetWriter
 from hangnet.models.files import load_model
+from hangnet.presets import preset
 from hangnet.sim.camera import Camera
-from hangnet.training.config import TrainConfig
-from hangnet.training.trainer import train, train_sweep
+from hangnet.sim.records import STATUS_FAILED, STATUS_OK
+from hangnet.training.loop import train, train_sweep
+from hangnet.training.recipes import TrainConfig
 
 N = 40
 N_FAILED = 3  # toy_batch fails the last N_FAILED samples

@@ -6,28 +6,25 @@ import sys
 import pytest
 from pydantic import BaseModel
 
-from hangnet.config import (
-    BlenderConfig,
+from hangnet.config import BlenderConfig, Config, EngineConfig, config_from_dict, load_config
+from hangnet.config.scene import (
     Box,
     CameraConfig,
     Capsule,
-    Config,
-    EngineConfig,
     GarmentConfig,
-    GenerationConfig,
     MaterialConfig,
     Plane,
+    SceneConfig,
+)
+from hangnet.config.trials import (
+    GenerationConfig,
     ProtocolConfig,
     RandomiseConfig,
     SamplingConfig,
-    SceneConfig,
     SolverConfig,
-    config_from_dict,
-    load_config,
-    preset,
-    published,
 )
 from hangnet.errors import HangnetError
+from hangnet.presets import preset, published
 
 
 def test_the_default_preset_is_the_published_setup():
@@ -206,12 +203,14 @@ thickness_scale = [0.75, 1.25]
 def test_every_section_of_the_nondefault_config_differs_from_the_default():
     # Otherwise a save that dropped that section would still round-trip.
     cfg, default = nondefault_config(), Config()
-    for section in Config.model_fields:
+    # The robot and the room refuse the Blender engine that this config names:
+    # tests/test_picture.py saves and reloads them.
+    for section in set(Config.model_fields) - {"robot", "room"}:
         assert getattr(cfg, section) != getattr(default, section), section
         if isinstance(getattr(default, section), BaseModel):
             # The camera's up stays +Z. The towel's size factors refuse the
             # nondefault mesh garment: tests/test_randomise.py saves and reloads them.
-            kept = ("up", "garment_size_scale", "garment_aspect_scale")
+            kept = ("up", "garment_size_scale", "garment_aspect_scale", "robot")
             for key in type(getattr(default, section)).model_fields:
                 if key not in kept:
                     assert getattr(getattr(cfg, section), key) != getattr(

@@ -78,7 +78,7 @@ def test_two_workers_give_bit_identical_arrays(reference, tmp_path):
 KILL_MID_SECOND_SHARD = """
 import os, signal, sys
 from hangnet.cli import main
-from hangnet.data.dataset import DatasetWriter
+from hangnet.data.writer import DatasetWriter
 
 calls = []
 real_write = DatasetWriter.write
@@ -290,15 +290,17 @@ def test_yaw_turns_a_free_hanging_garment_about_its_pin():
 
     sim = Simulator(tiny_config())
     vertex, pin = np.array([0, 0]), np.array([[0.0, 0.9, 1.6], [0.0, 0.9, 1.6]])  # far from the bar
-    released, _, settled = sim.settle(vertex, pin, np.array([0.0, 90.0]))
-    assert settled.all()
-    rel = released - torch.tensor(pin, dtype=torch.float32)[:, None]
+    settled = sim.settle(vertex, pin, np.array([0.0, 90.0]))
+    assert settled.settled.all()
+    rel = settled.positions - torch.tensor(pin, dtype=torch.float32)[:, None]
     turned = np.stack([-rel[0, :, 1], rel[0, :, 0], rel[0, :, 2]], -1)
     np.testing.assert_allclose(rel[1].numpy(), turned, atol=1e-6)
 
 
 def test_split_is_stratified_seeded_and_stored(reference, tmp_path):
-    from hangnet.data.split import TEST, TRAIN, VAL, split_indices, stratified_split, write_split
+    from hangnet.data.dataset import split_indices
+    from hangnet.data.layout import TEST, TRAIN, VAL
+    from hangnet.data.split import stratified_split, write_split
 
     floor = np.r_[np.zeros(750, np.uint8), np.ones(250, np.uint8)]
     ok = np.ones(1000, bool)

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 from conftest import tiny_config
 
+from hangnet.sim.backend import resolve_backend, uses_kernels
 from hangnet.sim.blender import BlenderSimulator
-from hangnet.sim.engine import Engine, make_engine, resolve_backend, uses_kernels
+from hangnet.sim.engine import Engine, make_engine
 from hangnet.sim.sampling import sample_seeds
 from hangnet.sim.trial import Simulator
 

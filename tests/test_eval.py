@@ -7,15 +7,14 @@ import pytest
 from cli_helper import run_cli
 from toy_dataset import write_toy_dataset
 
-from hangnet.data.dataset import Dataset
+from hangnet.data.dataset import Dataset, split_indices
 from hangnet.data.preprocess import preprocess_depth
-from hangnet.data.split import split_indices
 from hangnet.errors import HangnetError
 from hangnet.eval.metrics import calibration, classification_metrics
 from hangnet.eval.report import evaluate
 from hangnet.models.files import load_model
-from hangnet.training.config import TrainConfig
-from hangnet.training.trainer import train, train_sweep
+from hangnet.training.loop import train, train_sweep
+from hangnet.training.recipes import TrainConfig
 
 FAST = {"epochs": 2, "batch_size": 16, "lr": 1e-3}
 

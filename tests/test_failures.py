@@ -5,12 +5,13 @@ import numpy as np
 import pytest
 from conftest import tiny_config
 
-from hangnet.config import ProtocolConfig
+from hangnet.config.trials import ProtocolConfig
 from hangnet.data.dataset import Dataset
 from hangnet.data.generate import generate
-from hangnet.data.records import STATUS_FAILED, STATUS_OK
-from hangnet.data.split import NO_SPLIT, write_split
+from hangnet.data.layout import NO_SPLIT
+from hangnet.data.split import write_split
 from hangnet.errors import HangnetError
+from hangnet.sim.records import STATUS_FAILED, STATUS_OK
 from hangnet.sim.sampling import sample_seeds
 from hangnet.sim.trial import Simulator
 
@@ -40,16 +41,16 @@ def test_a_blown_up_garment_fails_alone():
     flagged; the healthy garment beside them drops exactly as it does alone
     (the fused kernels keep trials independent, bit for bit)."""
     sim = Simulator(tiny_config())
-    released, _, settled = sim.settle(np.array([0, 0, 0]), np.tile([0.5, 0.0, 1.5], (3, 1)))
-    assert settled.all()
-    released = released.clone()
+    settled = sim.settle(np.array([0, 0, 0]), np.tile([0.5, 0.0, 1.5], (3, 1)))
+    assert settled.settled.all()
+    released = settled.positions.clone()
     released[1, 5, 0] = float("nan")
     released[2, 5, 2] += 100.0
-    com, _, exploded, _ = sim.drop(released)
-    assert exploded.tolist() == [False, True, True]
-    alone, _, exploded_alone, _ = sim.drop(released[:1])
-    assert not exploded_alone[0]
-    np.testing.assert_array_equal(com[0], alone[0])
+    dropped = sim.drop(released)
+    assert dropped.exploded.tolist() == [False, True, True]
+    alone = sim.drop(released[:1])
+    assert not alone.exploded[0]
+    np.testing.assert_array_equal(dropped.com[0], alone.com[0])
 
 
 def test_trials_over_the_speed_limit_fail_and_are_never_labelled():

@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 import torch
 
-from hangnet.config import Box, Capsule, Config, Plane, SceneConfig
+from hangnet.config import Config
+from hangnet.config.scene import Box, Capsule, Plane, SceneConfig
 from hangnet.sim.garment import build_garment
 from hangnet.sim.kernels import LANES
 from hangnet.sim.rest import first_contact_lift, first_contact_lift_torch
@@ -243,6 +244,7 @@ def test_damping_matches_torch():
     """The kernels' end-of-frame damping (float64 sums) against solver.damp_deformation,
     on the same moving garments: both keep the rigid motion and take the rest."""
     from hangnet.sim import kernels
+    from hangnet.sim.fused import Held
     from hangnet.sim.solver import damp_deformation
 
     garment, x, v = garments_on_the_scene(LANES, seed=5)
@@ -251,7 +253,7 @@ def test_damping_matches_torch():
     block, mass = fused.block, fused.mass
     w = np.ones((garment.n_vertices, LANES), np.float32)
     xs, vs = state.x.numpy().copy(), state.v.numpy().copy()
-    held = kernels.Held.none(garment.n_vertices)
+    held = Held.none(garment.n_vertices)
     lanes = np.arange(LANES)
     kernels._load_block(xs, vs, w, held, lanes, block)
     kernels.damp_deformation(block, mass, np.float32(0.5))
@@ -312,6 +314,7 @@ def test_a_block_searches_again_once_a_vertex_may_have_outrun_the_search():
     """The search allows for the travel its velocities bound; measured travel beyond it
     (a recoil from rest, at release) calls for a new search before the next substep."""
     from hangnet.sim import kernels as K
+    from hangnet.sim.fused import Held
 
     garment, x, v = garments_on_the_scene(LANES, seed=9)
     _, fused = both_solvers(garment, substeps=8)
@@ -320,7 +323,7 @@ def test_a_block_searches_again_once_a_vertex_may_have_outrun_the_search():
     w = np.ascontiguousarray(w.numpy(), dtype=np.float32)
     state = ClothState.from_positions(x.clone(), torch.zeros_like(v))  # at rest: a small bound
     block = fs.block
-    K._load_block(state.x.numpy(), state.v.numpy(), w, K.Held.none(garment.n_vertices),
+    K._load_block(state.x.numpy(), state.v.numpy(), w, Held.none(garment.n_vertices),
                   K._lanes(0, LANES), block)  # fmt: skip
     surface = (fs.friction, fs.thickness, fs.edges[2])
     K.find_contacts(block, fs.edges, fs.scene, F32(8) * fs.dt, surface)

@@ -9,7 +9,8 @@ import pytest
 import torch
 from conftest import tiny_config
 
-from hangnet.config import Config, GarmentConfig, MaterialConfig, SceneConfig
+from hangnet.config import Config
+from hangnet.config.scene import GarmentConfig, MaterialConfig, SceneConfig
 from hangnet.errors import HangnetError
 from hangnet.sim.garment import build_garment
 from hangnet.sim.solver import ClothState, Solver
@@ -196,14 +197,15 @@ def test_a_mesh_garment_runs_whole_trials(tmp_path):
 def test_a_resized_towels_tethers_are_the_columns_of_its_all_pairs_geodesic():
     """Each trial's tethers come from one source vertex; they must be the float32
     values that the whole geodesic matrix of that towel gives (as for the config's)."""
-    from hangnet.config import preset
-    from hangnet.sim.garment import _geodesic, garment_sizes, sized_garments
+    from hangnet.presets import preset
+    from hangnet.sim.garment import garment_sizes, sized_garments
+    from hangnet.sim.mesh import geodesic
 
     cfg = preset("paper-random")
     garment = build_garment(cfg.garment, cfg.material)
     factors = np.array([[0.63, 0.67], [1.0, 1.0], [1.46, 1.5], [0.8, 1.2]])
     towels = sized_garments(garment, cfg.garment, cfg.material, garment_sizes(cfg.garment, factors))
-    everything = [torch.tensor(_geodesic(v, towels.edges), dtype=torch.float32)
+    everything = [torch.tensor(geodesic(v, towels.edges), dtype=torch.float32)
                   for v in towels.verts]  # fmt: skip
     for pin in range(garment.n_vertices):
         tethers = towels.tethers(np.full(len(factors), pin))

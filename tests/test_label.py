@@ -10,8 +10,7 @@ import numpy as np
 import pytest
 from labelkit import hangnet, labelled_dataset
 
-from hangnet.data.dataset import Dataset
-from hangnet.data.split import split_indices
+from hangnet.data.dataset import Dataset, split_indices
 from hangnet.errors import HangnetError
 from hangnet.label.labelling import LabelApp
 from hangnet.label.labels_file import WITHDRAWN, pick_subset, read_labels

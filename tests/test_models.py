@@ -8,15 +8,8 @@ import pytest
 import torch
 from torch import nn
 
-from hangnet.models.nets import (
-    PAPER_PARAMETERS,
-    HANGnet,
-    HANGnetClassify,
-    HANGnetMulti,
-    build,
-    count_parameters,
-    parameter_report,
-)
+from hangnet.models.architectures import PAPER_PARAMETERS, build, count_parameters, parameter_report
+from hangnet.models.nets import HANGnet, HANGnetClassify, HANGnetMulti
 from hangnet.training.losses import (
     balanced_class_weights,
     kernels,
@@ -195,7 +188,7 @@ def test_hangres_visible_centroid_finds_a_rendered_square_facing_the_camera():
     the eye, not their depth, would move it 4 mm towards the far edge."""
     from hangnet.config import Config
     from hangnet.data.preprocess import preprocess_depth
-    from hangnet.models.nets import HANGres
+    from hangnet.models.res import HANGres
     from hangnet.sim.camera import Camera
     from hangnet.sim.world import World
 
@@ -221,7 +214,7 @@ def test_hangres_anchor_sets_the_trajectory_base_and_keeps_the_weights():
     """With `anchor`, a head that outputs zeros predicts the visible centroid at
     every frame; the weights are the same tensors, so a model trained without
     an anchor loads into one with it."""
-    from hangnet.models.nets import HANGres
+    from hangnet.models.res import HANGres
 
     camera = {"width": 32, "height": 32, "fx": 30.0, "fy": 30.0, "cx": 16.0, "cy": 16.0,
               "world_from_camera": [[0, 0, -1, 1.5], [1, 0, 0, 0], [0, -1, 0, 1.2],
@@ -276,7 +269,7 @@ def test_the_published_layout_has_the_papers_exact_counts(name, heads):
 
 def test_an_architecture_serves_its_own_task_only():
     from hangnet.errors import HangnetError
-    from hangnet.training.config import TrainConfig
+    from hangnet.training.recipes import TrainConfig
 
     cfg = TrainConfig.for_task("classification", architecture="HANGnet_classify_published")
     assert cfg.architecture_name() == "HANGnet_classify_published"

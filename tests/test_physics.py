@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from hangnet.config import Config, GarmentConfig, MaterialConfig, SceneConfig
-from hangnet.sim.engine import BACKENDS
+from hangnet.config import Config
+from hangnet.config.scene import GarmentConfig, MaterialConfig, SceneConfig
+from hangnet.sim.backend import BACKENDS
 from hangnet.sim.garment import build_garment
 from hangnet.sim.solver import ClothState, Solver
 from hangnet.sim.world import World

@@ -14,11 +14,10 @@ from hangnet.models.files import load_model
 from hangnet.plan import closed_loop as loop
 from hangnet.plan import model_config, plan_release
 from hangnet.plan.execute import simulate_releases
+from hangnet.plan.image_planner import ImagePlanner, ImageSearch
 from hangnet.plan.planners import (
     ORACLE_STREAM,
     CentrePlanner,
-    ImagePlanner,
-    ImageSearch,
     Planner,
     SimulatePlanner,
     StatePlanner,
@@ -26,9 +25,9 @@ from hangnet.plan.planners import (
 from hangnet.plan.region import ReleaseRegion, candidate_points
 from hangnet.sim.sampling import sample_seeds
 from hangnet.sim.trial import Simulator
-from hangnet.training.config import TrainConfig
+from hangnet.training.loop import train
+from hangnet.training.recipes import TrainConfig
 from hangnet.training.state import train_state
-from hangnet.training.trainer import train
 
 
 @pytest.fixture(scope="module")
@@ -290,8 +289,8 @@ def test_an_on_sight_release_lets_go_of_the_state_that_was_photographed(models, 
         np.testing.assert_array_equal(got["xyz"][i], aim[0])
         np.testing.assert_array_equal(got["executed"][i], visits[0])
     # The release, settled again on its own, is the state photographed among the visits.
-    seen, _ = settle_at(sim, np.full(3, got["vertex"][-1]), visits)
-    released, _ = settle_at(sim, got["vertex"][-1:], got["executed"][-1:])
+    seen = settle_at(sim, np.full(3, got["vertex"][-1]), visits).positions
+    released = settle_at(sim, got["vertex"][-1:], got["executed"][-1:]).positions
     np.testing.assert_array_equal(photograph(sim, released)[0], photograph(sim, seen)[0])
     never = loop.run_plan(small_run(("image",), trials=3, m=3, stop_at=None), tmp_path / "off",
                           sim, state, image, progress=False)["parts"]["image"]  # fmt: skip
@@ -345,7 +344,7 @@ def test_plan_views_writes_the_planners_views_and_lets_each_go(models, sim, tmp_
         rows = slice(3 * i, 3 * i + 3)
         np.testing.assert_array_equal(ds["pin_vertex"][rows], np.full(3, g))
         np.testing.assert_allclose(ds["pin_xyz"][rows], visits, atol=1e-6)
-        released, _ = settle_at(sim, np.full(3, g), visits)
+        released = settle_at(sim, np.full(3, g), visits).positions
         np.testing.assert_array_equal(ds["depth_mm"][rows], photograph(sim, released))
         floor, status = simulate_releases(sim, np.full(3, g), visits)
         np.testing.assert_array_equal(ds["floor"][rows], floor)

@@ -5,6 +5,7 @@ import shutil
 import subprocess
 import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,14 +14,13 @@ from PIL import Image
 from toy_dataset import write_toy_dataset
 
 import hangnet
-from hangnet.data.dataset import Dataset
+from hangnet.data.dataset import Dataset, split_indices
 from hangnet.data.preprocess import preprocess_depth
-from hangnet.data.split import split_indices
 from hangnet.errors import HangnetError
 from hangnet.models.depth_input import metres_to_mm, read_depth_file, write_png_mm
 from hangnet.models.export import export_onnx
-from hangnet.training.config import TrainConfig
-from hangnet.training.trainer import train
+from hangnet.training.loop import train
+from hangnet.training.recipes import TrainConfig
 
 FAST = {"epochs": 1, "batch_size": 16, "lr": 1e-3}
 
@@ -173,3 +173,12 @@ def test_model_directories_with_missing_or_mismatched_files(models, tmp_path):
     shutil.copy(root / "regression" / "model.json", reg / "model.json")
     with pytest.raises(HangnetError, match="no model.safetensors"):
         hangnet.load_model(reg)
+
+
+def test_predict_refuses_a_state_model_in_one_line(capsys):
+    """A state model reads a grasp, not an image: one line, exit 1, no traceback."""
+    state = Path(__file__).parents[1] / "pretrained" / "paper-state"
+    image = Path(__file__).parents[1] / "pretrained" / "examples" / "hanged-3.png"
+    code, out, err = cli(["predict", state, image], capsys)
+    assert code == 1 and out == "" and "is a state model" in err and "Traceback" not in err
+    assert err.count("\n") == 1

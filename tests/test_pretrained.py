@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 
 import hangnet
-from hangnet.config import config_from_dict, preset
+from hangnet.config import config_from_dict
 from hangnet.models.depth_input import read_depth_file
+from hangnet.presets import preset
 
 ROOT = Path(__file__).resolve().parent.parent
 PRETRAINED = ROOT / "pretrained"

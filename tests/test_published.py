@@ -6,10 +6,12 @@ import pytest
 import torch
 
 import hangnet
-from hangnet.config import Box, ProtocolConfig, config_from_dict
+from hangnet.config import config_from_dict
+from hangnet.config.scene import Box
+from hangnet.config.trials import ProtocolConfig
 from hangnet.errors import HangnetError
+from hangnet.sim.backend import BACKENDS
 from hangnet.sim.camera import Camera
-from hangnet.sim.engine import BACKENDS
 from hangnet.sim.garment import build_garment
 from hangnet.sim.sampling import sample_pins, sample_seeds
 from hangnet.sim.solver import ClothState, Solver
@@ -121,8 +123,9 @@ def test_pins_fill_their_box_uniformly():
 def test_a_flat_start_held_for_the_hold_time_is_static_and_hangs_from_its_pin():
     sim = Simulator(PUBLISHED)
     vertex, xyz, yaw = sample_pins(PUBLISHED, sample_seeds(5, np.arange(8)), 144)
-    released, secs, settled = sim.settle(vertex, xyz, yaw)
-    assert settled.all() and secs == pytest.approx(np.full(8, 200 / 24))
+    settled = sim.settle(vertex, xyz, yaw)
+    released = settled.positions
+    assert settled.settled.all() and settled.settle_s == pytest.approx(np.full(8, 200 / 24))
     rows = np.arange(8)
     assert released[rows, vertex].numpy() == pytest.approx(xyz, abs=1e-6)
     com = released.double().mean(1).numpy()

@@ -9,7 +9,7 @@ import torch
 from cli_helper import run_cli
 
 import hangnet
-from hangnet.config import RandomiseConfig
+from hangnet.config.trials import RandomiseConfig
 from hangnet.data.dataset import Dataset
 from hangnet.sim import raycast
 from hangnet.sim.camera import Camera

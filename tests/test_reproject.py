@@ -116,8 +116,8 @@ def test_a_garment_seen_from_a_moved_camera_is_aligned_to_the_calibrated_view():
     photograph of it, pixel for pixel, except along the outline."""
     from scipy.ndimage import binary_dilation, binary_erosion
 
-    from hangnet.config import preset
     from hangnet.models.reproject import align_view
+    from hangnet.presets import preset
     from hangnet.sim import raycast
     from hangnet.sim.camera import Camera
     from hangnet.sim.world import World
@@ -153,15 +153,16 @@ def test_predict_aligns_a_moved_cameras_png_to_the_shipped_model(tmp_path, capsy
     from dataclasses import replace
 
     import hangnet
-    from hangnet.config import preset
+    from hangnet.presets import preset
     from hangnet.sim import raycast
     from hangnet.sim.trial import Simulator
 
     sim = Simulator(preset("paper"))
     # The state planner's release for vertex 78 (docs/planner.md), which mostly
     # hangs: the model's P(floor) is low from the calibrated pose, high from the moved one.
-    released, _, settled = sim.settle(np.array([78]), np.array([[-0.01, -0.32, 1.425]]))
-    assert settled.all()
+    settled = sim.settle(np.array([78]), np.array([[-0.01, -0.32, 1.425]]))
+    assert settled.settled.all()
+    released = settled.positions
     arrays = raycast.scene_arrays(sim.world)
     moved = sim.camera.moved((0.05, -0.05, 0.03), (3.0, -3.0, 2.0))
     photos = [cam.depth_mm(released, sim.garment.triangles, cam.scene_depth_kernel(arrays))[0]

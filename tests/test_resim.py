@@ -84,7 +84,7 @@ def test_generate_with_resim_equals_generate_then_resim(reference, tmp_path):
 KILL_IN_SECOND_SHARD = """
 import os, signal, sys
 from hangnet.cli import main
-from hangnet.data.dataset import DatasetWriter
+from hangnet.data.writer import DatasetWriter
 
 calls = []
 real = DatasetWriter.write_resim
@@ -169,7 +169,7 @@ def test_the_early_stop_never_decides_a_drop_that_ends_hanged():
     reachable height never rises by the margin (energy the solver adds)."""
     import torch
 
-    from hangnet.config import preset
+    from hangnet.presets import preset
     from hangnet.sim.replicas import DECIDED_MARGIN_M, reachable_height
     from hangnet.sim.sampling import sample_seeds
     from hangnet.sim.solver import ClothState
@@ -228,7 +228,7 @@ def test_trajectories_keep_every_copy_to_the_end_with_the_same_outcomes(dataset,
 def test_the_agreement_of_re_drops_with_labels_matches_scikit_learn():
     from sklearn.metrics import f1_score, roc_auc_score
 
-    from hangnet.data.resim import agreement
+    from hangnet.data.scores import agreement
 
     rng = np.random.default_rng(0)
     floor = (rng.random(400) < 0.75).astype(np.uint8)
@@ -243,3 +243,35 @@ def test_the_agreement_of_re_drops_with_labels_matches_scikit_learn():
     assert a["majority_f1_hanged"] == pytest.approx(f1_score(1 - y, q <= 0.5))
     assert a["labels_kept"] == pytest.approx(np.mean(np.where(y == 1, q, 1 - q)))
     assert a["mixed"] == pytest.approx(np.mean((q > 0) & (q < 1)))
+
+
+def test_the_one_roc_auc_and_class_scores_match_scikit_learn_on_tied_scores():
+    """`data.scores` is the one ROC-AUC and F1 of `hangnet info` and of the reports
+    (`eval.metrics`): on scores with many ties it gives scikit-learn's numbers."""
+    from sklearn.metrics import precision_recall_fscore_support, roc_auc_score
+
+    from hangnet.data.scores import class_scores, roc_auc
+
+    rng = np.random.default_rng(1)
+    for trial in range(300):
+        n = int(rng.integers(2, 600))
+        y = rng.random(n) < rng.uniform(0.05, 0.95)
+        score = rng.random(n)
+        if trial % 3:  # a few distinct values, as K copies give: ties within and across classes
+            levels = int(rng.integers(1, 12))
+            score = np.round(score * levels) / levels
+        if trial % 5 == 0:
+            score = score.astype(np.float32)
+        if y.all() or not y.any():
+            assert roc_auc(y, score) is None
+            continue
+        assert abs(roc_auc(y, score) - roc_auc_score(y, score)) <= 1e-12
+        pred = score > 0.5
+        precision, recall, f1, support = precision_recall_fscore_support(
+            y, pred, labels=[False, True], zero_division=0
+        )
+        for c, (truth, said) in enumerate(((~y, ~pred), (y, pred))):
+            got = class_scores(truth, said)
+            assert (got["precision"], got["recall"], got["f1"], got["support"]) == (
+                precision[c], recall[c], f1[c], support[c]
+            )  # fmt: skip

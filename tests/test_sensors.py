@@ -207,7 +207,7 @@ def test_the_garment_margin_keeps_sensor_noise_on_the_empty_scene_out_of_the_mas
     garment), and in none at `garment_margin`'s; the garment's crop centre stays."""
     from hangnet.data.preprocess import preprocess_depth
     from hangnet.data.sensors import garment_margin
-    from hangnet.models.nets import HANGres
+    from hangnet.models.res import HANGres
 
     camera = {**CAMERA, **SQUARE, "max_range_m": 2.0}
     model = sensor(name)
@@ -234,7 +234,7 @@ def test_the_garment_margin_keeps_sensor_noise_on_the_empty_scene_out_of_the_mas
 def test_hangres_holds_the_scenes_nearest_depth_over_its_window():
     import torch
 
-    from hangnet.models.nets import HANGres
+    from hangnet.models.res import HANGres
 
     camera = {**CAMERA, **SQUARE}
     scene = torch.full((240, 240), 0.9)
@@ -248,7 +248,7 @@ def test_hangres_holds_the_scenes_nearest_depth_over_its_window():
 
 def test_training_with_a_sensor_takes_its_garment_margin_unless_given():
     from hangnet.data.sensors import garment_margin
-    from hangnet.training.config import TrainConfig
+    from hangnet.training.recipes import TrainConfig
 
     camera = {**CAMERA, **SQUARE, "max_range_m": 2.0}
     noisy = TrainConfig.for_task("multi", "res", sensor="kinect-v1")

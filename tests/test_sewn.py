@@ -11,7 +11,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 import hangnet
-from hangnet.config import GarmentConfig, MaterialConfig, Plane, SceneConfig
+from hangnet.config.scene import GarmentConfig, MaterialConfig, Plane, SceneConfig
 from hangnet.errors import HangnetError
 from hangnet.sim.garment import build_garment
 from hangnet.sim.sampling import sample_seeds
@@ -179,7 +179,7 @@ def test_a_size_range_that_shrinks_edges_under_the_self_contact_distance_is_refu
     """Self-contact leaves out the pairs within the config garment's longest edge
     along the cloth; a shirt shrunk until that edge is under twice the contact
     distance is refused, one just above it is not."""
-    from hangnet.config import RandomiseConfig
+    from hangnet.config.trials import RandomiseConfig
     from hangnet.sim.garment import check_self_contact_sizes
 
     cfg = hangnet.preset("tshirt")

@@ -6,16 +6,19 @@ import numpy as np
 import pytest
 from conftest import tiny_config
 
-from hangnet.config import CameraConfig, Capsule, SceneConfig, preset
-from hangnet.data.dataset import Dataset, DatasetWriter, dataset_attrs
-from hangnet.data.records import STATUS_OK, TrialBatch
-from hangnet.data.split import split_indices, write_split
+from hangnet.config.scene import CameraConfig, Capsule, SceneConfig
+from hangnet.data.dataset import Dataset, split_indices
+from hangnet.data.layout import dataset_attrs
+from hangnet.data.split import write_split
+from hangnet.data.writer import DatasetWriter
 from hangnet.errors import HangnetError
 from hangnet.models.files import load_model
+from hangnet.presets import preset
 from hangnet.sim.camera import Camera
 from hangnet.sim.garment import build_garment
+from hangnet.sim.records import STATUS_OK, TrialBatch
 from hangnet.sim.symmetry import canonical, image_mirror, scene_mirrors, trial_mirrors
-from hangnet.training.config import TrainConfig
+from hangnet.training.recipes import TrainConfig
 from hangnet.training.state import train_state
 
 ALL = [(1, 1), (-1, 1), (1, -1), (-1, -1)]

@@ -16,23 +16,19 @@ from cli_helper import run_cli
 from safetensors.torch import load_file
 from toy_dataset import write_toy_dataset
 
-from hangnet.data.dataset import Dataset
-from hangnet.data.split import split_indices
+from hangnet.data.dataset import Dataset, split_indices
+from hangnet.data.scene import empty_scene
 from hangnet.errors import HangnetError
+from hangnet.models.architectures import ARCHITECTURE_FOR_TASK, build
 from hangnet.models.files import Model, load_model
-from hangnet.models.nets import ARCHITECTURE_FOR_TASK, HANGnetMulti, build
-from hangnet.training.config import TrainConfig, native_bf16
-from hangnet.training.data import empty_scene, load_splits
+from hangnet.models.nets import HANGnetMulti
+from hangnet.training.checkpoint import CHECKPOINT
+from hangnet.training.data import load_splits
+from hangnet.training.loop import batch_gradient, fit, train
 from hangnet.training.losses import balanced_class_weights
-from hangnet.training.trainer import (
-    CHECKPOINT,
-    Runner,
-    batch_gradient,
-    fit,
-    start_at_mean_trajectory,
-    start_from,
-    train,
-)
+from hangnet.training.recipes import TrainConfig, native_bf16
+from hangnet.training.runner import Runner
+from hangnet.training.warm_start import start_at_mean_trajectory, start_from
 
 FAST = {"epochs": 3, "batch_size": 16, "lr": 1e-3}
 
@@ -346,7 +342,7 @@ def test_init_fine_tunes_a_model_and_restarts_a_trajectory_head_on_a_new_base(to
     data = load_splits(toy, ("train",))
     anchored = replace(cfg, anchor=True, init=str(tmp_path / "plain"))
     net = build("HANGres", data.input_hw, **anchored.architecture_params(True, data.camera))
-    net.set_scene(empty_scene(data.config))  # as `fit` does; the source has the same scene
+    net.set_scene(empty_scene(data.dataset))  # as `fit` does; the source has the same scene
     start_from(net, anchored.init, data.splits["train"])
     ours = net.state_dict()
     for key, value in source.items():
@@ -370,7 +366,7 @@ def test_init_fine_tunes_a_model_and_restarts_a_trajectory_head_on_a_new_base(to
 
 
 def test_mirror_on_is_refused_where_the_camera_breaks_the_symmetry(tmp_path):
-    from hangnet.config import CameraConfig
+    from hangnet.config.scene import CameraConfig
 
     off_plane = CameraConfig(width=32, height=32, position=(1.5, 0.3, 1.2))
     oblique = write_toy_dataset(tmp_path / "oblique.zarr", n=32, hw=(32, 32), camera=off_plane)

@@ -14,11 +14,12 @@ from __future__ import annotations
 import numpy as np
 from conftest import tiny_config
 
-from hangnet.config import CameraConfig
-from hangnet.data.dataset import DatasetWriter, dataset_attrs
-from hangnet.data.records import STATUS_FAILED, STATUS_OK, TrialBatch
+from hangnet.config.scene import CameraConfig
+from hangnet.data.layout import dataset_attrs
 from hangnet.data.split import write_split
+from hangnet.data.writer import DatasetWriter
 from hangnet.sim.camera import Camera
+from hangnet.sim.records import STATUS_FAILED, STATUS_OK, TrialBatch
 
 N_FRAMES = 51
 N_VERTICES = 49

@@ -4,9 +4,8 @@ The public API (docs/api.md) is `hangnet.api`, whose names are attributes of
 the package, imported on first use: `hangnet.generate(...)`, `hangnet.train(...)`.
 """
 
-__version__ = "0.1.0"
-
-from hangnet.api import __all__  # noqa: E402 (hangnet.api itself imports only the stdlib)
+from hangnet.api import __all__  # hangnet.api itself imports only the stdlib
+from hangnet.version import __version__ as __version__
 
 
 def __getattr__(name: str):

@@ -3,7 +3,9 @@
 Every name here is also a lazy attribute of the package (`hangnet.generate`,
 `hangnet.train`, ...), so `import hangnet` stays light until one is used.
 Arguments after the first few are keyword-only; errors a user can fix are
-`hangnet.errors.HangnetError`, with one line that names the problem and the fix.
+`hangnet.HangnetError`, with one line that names the problem and the fix.
+A name whose home already has the API's shape (`load_model`, `predict`, ...)
+is handed on from there by `__getattr__` below, not wrapped.
 
 The examples below form one pipeline on the "tiny" preset (seconds, not
 minutes), run in order in one folder: each builds on the files written by the
@@ -29,40 +31,43 @@ from typing import TYPE_CHECKING
 
 from hangnet.errors import HangnetError
 
-if TYPE_CHECKING:  # imported on first use, by __getattr__ below
-    from hangnet.config import Config, load_config, preset
+if TYPE_CHECKING:  # the names handed on are imported on first use, by __getattr__
+    from hangnet.config import Config, load_config
+    from hangnet.data.dataset import Dataset
+    from hangnet.data.generate import Summary
+    from hangnet.data.resim import ResimSummary
+    from hangnet.label.compare import compare_with_model
+    from hangnet.label.labelling import run_labelling
+    from hangnet.label.view import run_viewer
+    from hangnet.models.export import export_onnx
+    from hangnet.models.files import load_model
+    from hangnet.models.predict import align_depth, predict
     from hangnet.plan import plan_grasp, plan_release
+    from hangnet.plan.closed_loop import evaluate_planners
+    from hangnet.presets import preset
     from hangnet.sim.trial import Simulator
 
 __all__ = [
-    "Config",
-    "preset",
-    "load_config",
-    "generate",
-    "resim",
-    "open_dataset",
-    "show",
-    "split",
-    "train",
-    "evaluate",
-    "robustness",
-    "load_model",
-    "plan_release",
-    "plan_grasp",
-    "Simulator",
-]
+    "Config", "preset", "load_config",
+    "generate", "resim", "open_dataset", "show", "split", "crosscheck",
+    "train", "evaluate", "robustness", "load_model", "predict", "align_depth", "export_onnx",
+    "run_labelling", "compare_with_model", "run_viewer",
+    "Simulator", "plan_release", "plan_grasp", "evaluate_planners", "plan_views",
+    "HangnetError",
+]  # fmt: skip
 
 # The regression sweep of Figs. 4 and 5: the paper's time steps, or every frame.
-SWEEPS = {"paper": (0, 10, 20, 30, 40, 50), "all": tuple(range(51))}
+_SWEEPS = {"paper": (0, 10, 20, 30, 40, 50), "all": tuple(range(51))}
 
 
-def as_config(config: Config | str | Path) -> Config:
+def _as_config(config: Config | str | Path) -> Config:
     """A `Config` from itself, a preset's name, or a YAML/TOML file's path.
 
-    >>> as_config("tiny").garment.resolution
+    >>> _as_config("tiny").garment.resolution
     (7, 7)
     """
-    from hangnet.config import Config, load_config, preset
+    from hangnet.config import Config, load_config
+    from hangnet.presets import preset
 
     if isinstance(config, Config):
         return config
@@ -88,7 +93,7 @@ def generate(
     resim: int = 0,
     sigma_mm: float = 1.0,
     progress: bool = True,
-):
+) -> Summary:
     """Simulate `n` trials into the dataset `out`, or finish it if a run was killed.
 
     `config`: a `Config`, a preset's name or a config file. `batch` trials
@@ -106,7 +111,7 @@ def generate(
     from hangnet.data.generate import generate as run
     from hangnet.data.resim import ResimSpec
 
-    cfg = as_config(config)
+    cfg = _as_config(config)
     if engine is not None:
         cfg = cfg.with_engine(engine)
     cfg = cfg.with_batch(batch).with_seed(seed)
@@ -114,18 +119,9 @@ def generate(
     return run(cfg, n, out, workers, device, executor, address, compile, progress, resim=spec)
 
 
-def resim(
-    dataset: str | Path,
-    *,
-    k: int = 8,
-    sigma_mm: float = 1.0,
-    workers: int = 1,
-    split: str | None = None,
-    trajectories: bool = False,
-    executor: str = "local",
-    address: str | None = None,
-    progress: bool = True,
-):
+def resim(dataset: str | Path, *, k: int = 8, sigma_mm: float = 1.0, workers: int = 1,
+          split: str | None = None, trajectories: bool = False, executor: str = "local",
+          address: str | None = None, progress: bool = True) -> ResimSummary:  # fmt: skip
     """Drop each ok sample's released garment `k` more times, each with its own
     Gaussian noise of `sigma_mm` on every vertex: the outcome's own probability,
     stored as `p_floor_sim`. `split` limits it to one split's samples;
@@ -141,7 +137,7 @@ def resim(
                trajectories=trajectories)  # fmt: skip
 
 
-def open_dataset(path: str | Path):
+def open_dataset(path: str | Path) -> Dataset:
     """A dataset for reading (`data.dataset.Dataset`): arrays by name, `attrs`,
     `config`, `split_indices(name)` and `info()`.
 
@@ -156,14 +152,8 @@ def open_dataset(path: str | Path):
     return Dataset(path)
 
 
-def show(
-    dataset: str | Path,
-    *,
-    n: int = 16,
-    out: str | Path = "grid.png",
-    seed: int = 0,
-    sensor: str | None = None,
-) -> Path:
+def show(dataset: str | Path, *, n: int = 16, out: str | Path = "grid.png", seed: int = 0,
+         sensor: str | None = None) -> Path:  # fmt: skip
     """Draw `n` of a dataset's depth images (chosen by `seed`) with their labels,
     and every sample's CoM height against time, into the PNG `out`. With
     `sensor` (a name of `data.sensors.SENSORS`), draw each image clean, through
@@ -193,11 +183,26 @@ def split(
     """
     import numpy as np
 
-    from hangnet.data.split import SPLIT_NAMES, write_split
+    from hangnet.data.layout import SPLIT_NAMES
+    from hangnet.data.split import write_split
 
     codes = write_split(dataset, seed, test, val)
     counts = np.bincount(codes, minlength=256)
     return {name: int(counts[code]) for name, code in SPLIT_NAMES.items()}
+
+
+def crosscheck(config: Config | str | Path, n: int, out: str | Path, *, seed: int = 0,
+               workers: int = 1, progress: bool = True) -> dict:  # fmt: skip
+    """Run the same `n` trials (pins drawn by `seed`) in hangnet and in Blender
+    (`make install-blender`), `workers` processes each; write out/report.md and
+    return its summary: `agreement`, `both_ok`, `engines` (each's `hang_rate`).
+
+    >>> crosscheck("tiny", 8, "tiny-crosscheck")["both_ok"]  # doctest: +SKIP
+    8
+    """
+    from hangnet.eval.crosscheck import crosscheck as run
+
+    return run(_as_config(config).with_seed(seed), n, out, workers, progress)
 
 
 def train(
@@ -211,7 +216,7 @@ def train(
     threads: int | None = None,
     progress: bool = True,
     **options,
-):
+) -> Path | list[Path]:
     """Train a model on a split dataset's train and val splits; resumes if killed.
 
     `task`: "classification" (HANGnet_classify), "regression" (HANGnet, the
@@ -219,7 +224,7 @@ def train(
     "state" (from the pin's vertex and location). `recipe`: "paper" (the
     paper's networks and training) or "res" (HANGres, task multi).
     `options` override the recipe's settings: any field of
-    `training.config.TrainConfig`, e.g. `epochs=2, lr=1e-3`. `sweep` (regression
+    `training.recipes.TrainConfig`, e.g. `epochs=2, lr=1e-3`. `sweep` (regression
     only): "paper" (t = 0, 10, ..., 50), "all" (every frame) or a list of
     time steps, one model each under out/t00, out/t10, ...
     Returns the model directory (a list of them for a sweep).
@@ -230,35 +235,37 @@ def train(
     ...       progress=False)[0].name
     't00'
     """
-    from hangnet.training.config import TrainConfig
+    from hangnet.data.dataset import Dataset
+    from hangnet.training.recipes import TrainConfig
 
     if sweep is not None and task != "regression":
         raise HangnetError("--sweep and --all-steps apply to --task regression only")
     if sweep is not None and options.get("time_step") is not None:
         raise HangnetError("give --time-step or --sweep/--all-steps, not both")
-    cfg = TrainConfig.for_task(task, recipe, **checked_options(options))
+    cfg = TrainConfig.for_task(task, recipe, **_checked_options(options))
+    steps = _sweep_steps(sweep)
+    ds = Dataset(dataset)  # opened once for the whole run
     if task == "state":
         from hangnet.training.state import train_state
 
-        return train_state(dataset, out, cfg, threads, progress)
-    steps = sweep_steps(sweep)
-    report = network_report(dataset, cfg)
+        return train_state(ds, out, cfg, threads, progress)
+    report = _network_report(ds, cfg)
     if progress:
         print(report)
     if steps is None:
-        from hangnet.training.trainer import train as run
+        from hangnet.training.loop import train as run
 
-        return run(dataset, out, cfg, device, threads, progress)
-    from hangnet.training.trainer import train_sweep
+        return run(ds, out, cfg, device, threads, progress)
+    from hangnet.training.loop import train_sweep
 
-    return train_sweep(dataset, out, steps, cfg, device, threads, progress)
+    return train_sweep(ds, out, steps, cfg, device, threads, progress)
 
 
-def checked_options(options: dict) -> dict:
+def _checked_options(options: dict) -> dict:
     """The training options, each a field of TrainConfig; an unknown one is an error."""
     from dataclasses import fields
 
-    from hangnet.training.config import TrainConfig
+    from hangnet.training.recipes import TrainConfig
 
     known = {f.name for f in fields(TrainConfig)} - {"task"}
     unknown = sorted(set(options) - known)
@@ -269,40 +276,33 @@ def checked_options(options: dict) -> dict:
     return options
 
 
-def sweep_steps(sweep: str | Sequence[int] | None) -> list[int] | None:
+def _sweep_steps(sweep: str | Sequence[int] | None) -> list[int] | None:
     """The time steps of a regression sweep, or None for a single model."""
     if sweep is None:
         return None
     if isinstance(sweep, str):
-        if sweep not in SWEEPS:
-            raise HangnetError(f"unknown sweep {sweep!r}: use {', '.join(SWEEPS)} or a list")
-        return list(SWEEPS[sweep])
+        if sweep not in _SWEEPS:
+            raise HangnetError(f"unknown sweep {sweep!r}: use {', '.join(_SWEEPS)} or a list")
+        return list(_SWEEPS[sweep])
     return [int(t) for t in sweep]
 
 
-def network_report(dataset: str | Path, cfg) -> str:
-    """The network's layers and parameter count for the dataset's images; an
-    error if the images do not fit it."""
-    from hangnet.data.dataset import Dataset
-    from hangnet.models.nets import parameter_report
+def _network_report(ds, cfg) -> str:
+    """The network's layers and parameter count for the images of the dataset `ds`
+    (a `data.dataset.Dataset`); an error if the images do not fit it."""
+    from hangnet.models.architectures import parameter_report
 
-    camera = Dataset(dataset).attrs["camera"]
+    camera = ds.attrs["camera"]
     params = cfg.architecture_params(mirror=False, camera=camera)
     try:
         shape = cfg.transform((camera["height"], camera["width"])).input_hw
         return parameter_report(cfg.architecture_name(), shape, **params)
     except ValueError as exc:  # the images do not fit the network
-        raise HangnetError(f"{dataset}: {exc}") from None
+        raise HangnetError(f"{ds.path}: {exc}") from None
 
 
-def evaluate(
-    dataset: str | Path,
-    models: Sequence[str | Path],
-    out: str | Path = "report",
-    *,
-    sensor: str = "ideal",
-    align_camera: bool = False,
-) -> Path:
+def evaluate(dataset: str | Path, models: Sequence[str | Path], out: str | Path = "report", *,
+             sensor: str = "ideal", align_camera: bool = False) -> Path:  # fmt: skip
     """Evaluate models (directories or sweep folders) on the test split: the
     paper's Table 1 and Figs. 4-6, ROC/PR, calibration, baselines and the
     physics ceiling, into out/report.md with its figures. `sensor` passes the
@@ -321,15 +321,10 @@ def evaluate(
     return run(dataset, [Path(m) for m in models], out, sensor, align_camera) / "report.md"
 
 
-def robustness(
-    models: Sequence[str | Path],
-    datasets: Sequence[str | Path],
-    out: str | Path = "robustness",
-    *,
-    sensors: Sequence[str] = ("ideal",),
-    progress: bool = True,
-    align_camera: bool = False,
-) -> Path:
+def robustness(datasets: Sequence[str | Path], models: Sequence[str | Path],
+               out: str | Path = "robustness", *, sensors: Sequence[str] = ("ideal",),
+               progress: bool = True, align_camera: bool = False,
+               background: bool = False) -> Path:  # fmt: skip
     """Score classifiers (and state models) on every test condition: each
     dataset's test split through each depth sensor model. Writes a table of
     ROC-AUC and hanged F1, rows models and columns conditions, to
@@ -337,44 +332,62 @@ def robustness(
     `progress` is False; returns its path. With `align_camera`, each image is
     first aligned from its own camera pose (a dataset's `camera_pose`) to the
     calibrated camera, as a robot with a calibrated but moved camera would
-    (docs/real-camera.md).
+    (docs/real-camera.md). With `background`, what stands behind each garment
+    and robot (a dataset with a room stores each trial's background) is first
+    replaced by the empty scene, as `predict --background` does.
 
-    >>> "kinect-v1" in robustness(["tiny-classify"], ["tiny.zarr"], "tiny-robust",
+    >>> "kinect-v1" in robustness(["tiny.zarr"], ["tiny-classify"], "tiny-robust",
     ...                           sensors=["ideal", "kinect-v1"], progress=False).read_text()
     True
     """
     from hangnet.eval.robustness import robustness as run
 
     return run([Path(m) for m in models], [Path(d) for d in datasets], list(sensors), out,
-               progress, align_camera)  # fmt: skip
+               progress, align_camera, background)  # fmt: skip
 
 
-def load_model(directory: str | Path):
-    """A trained model from its directory (`models.files.Model`, or a
-    `models.state.StateModel`), checked against its meta.json.
+def plan_views(state: str | Path, out: str | Path, *, trials: int, seed: int, m: int = 16,
+               noise_mm: float = 5.0, workers: int = 1, progress: bool = True) -> dict:  # fmt: skip
+    """The image planner's views of `trials` grasps (drawn by `seed`) at the state
+    model's top `m` release points, each let go with `noise_mm` of placement noise:
+    a dataset at `out` to fine-tune its image model on. Resumable. Returns its
+    summary (`written`, `failed`, `hang_rate`, `seconds`).
 
-    >>> model = load_model("pretrained/paper-classify")
-    >>> model.task
-    'multi'
+    >>> plan_views("pretrained/paper-state", "views.zarr", trials=1, seed=0, m=2,
+    ...            progress=False)["written"]  # doctest: +SKIP
+    2
     """
-    from hangnet.models.files import load_model as load
+    from hangnet.plan.views import plan_views as run
 
-    return load(directory)
+    return run(state, out, trials=trials, seed=seed, m=m, noise_mm=noise_mm, workers=workers,
+               progress=progress)  # fmt: skip
 
 
 def __getattr__(name: str):
     # Lazy: the config pulls in pydantic, the simulator torch and Numba, the
-    # planner its models; `hangnet info` needs none of them.
-    if name in ("Config", "preset", "load_config"):
-        from hangnet import config
-
-        return getattr(config, name)
-    if name == "Simulator":
-        from hangnet.sim.trial import Simulator
-
-        return Simulator
-    if name in ("plan_release", "plan_grasp"):
-        from hangnet import plan
-
-        return getattr(plan, name)
-    raise AttributeError(f"module 'hangnet.api' has no attribute {name!r}")
+    # planner and the models theirs; `hangnet info` needs none of them.
+    if name in ("Config", "load_config"):
+        from hangnet import config as home
+    elif name == "preset":
+        from hangnet import presets as home
+    elif name == "Simulator":
+        from hangnet.sim import trial as home
+    elif name in ("plan_release", "plan_grasp"):
+        from hangnet import plan as home
+    elif name == "evaluate_planners":
+        from hangnet.plan import closed_loop as home
+    elif name in ("predict", "align_depth"):
+        from hangnet.models import predict as home
+    elif name == "export_onnx":
+        from hangnet.models import export as home
+    elif name == "load_model":
+        from hangnet.models import files as home
+    elif name == "run_labelling":
+        from hangnet.label import labelling as home
+    elif name == "compare_with_model":
+        from hangnet.label import compare as home
+    elif name == "run_viewer":
+        from hangnet.label import view as home
+    else:
+        raise AttributeError(f"module 'hangnet.api' has no attribute {name!r}")
+    return getattr(home, name)

@@ -6,4 +6,12 @@ catch it like any other exception. Messages name the problem and the fix.
 
 
 class HangnetError(Exception):
-    """A user-facing error: bad config, bad input file, incompatible dataset."""
+    """A user-facing error: bad config, bad input file, incompatible dataset.
+
+    >>> import hangnet
+    >>> try:
+    ...     hangnet.preset("papr")
+    ... except hangnet.HangnetError as exc:
+    ...     print(str(exc).split(":")[0])
+    unknown preset 'papr'
+    """

@@ -11,9 +11,11 @@ The dataset gains (docs/dataset.md, "Re-simulated outcomes"):
     resim_status uint8 [N]    1 once the sample's copies are written (written last)
 
 and the attribute `resim` = {k, sigma_mm, ...}. Work goes out in the
-generator's shards, to the same workers (local processes or Ray), and a
-killed run resumes where it stopped. `hangnet generate --resim K` drops the
-copies of each new shard in the same pass, from the garments in memory.
+generator's shards, to the shard runtime's workers (`data/runtime.py`: local
+processes or Ray), and a killed run resumes where it stopped. `hangnet
+generate --resim K` drops the copies of each new shard in the same pass,
+from the garments in memory. How far the copies bear out the labels is
+`data.scores.agreement`.
 """
 
 from __future__ import annotations
@@ -25,7 +27,16 @@ from pathlib import Path
 import numpy as np
 import zarr
 
-from hangnet.data.dataset import Dataset, config_difference
+from hangnet.data.dataset import Dataset
+from hangnet.data.layout import SPLIT_NAMES, config_difference
+from hangnet.data.runtime import (
+    Job,
+    ShardWorker,
+    ensure_rest_shapes,
+    make_executor,
+    rest_argument,
+)
+from hangnet.data.writer import DatasetWriter
 from hangnet.errors import HangnetError
 
 ARRAYS = {  # name -> (dtype, fill value)
@@ -60,8 +71,8 @@ class ResimSpec:
         return self
 
     def attrs(self) -> dict:
-        from hangnet import __version__
         from hangnet.sim.replicas import DECIDED_MARGIN_M
+        from hangnet.version import __version__
 
         return {
             "k": self.k,
@@ -150,8 +161,6 @@ def selected(ds: Dataset, split: str | None, start: int = 0, stop: int | None = 
     status = ds.group["status"][start:stop]
     if split is None:
         return np.ones(len(status), bool)
-    from hangnet.data.split import SPLIT_NAMES
-
     if split not in SPLIT_NAMES:
         raise HangnetError(f"unknown --split {split!r}: use one of {', '.join(SPLIT_NAMES)}")
     if "split" not in ds.group:
@@ -164,6 +173,31 @@ def pending_shards(ds: Dataset, split: str | None = None) -> list[tuple[int, int
     n, size = len(ds), ds.config.generation.batch_size
     todo = np.flatnonzero((ds["resim_status"] == 0) & selected(ds, split))
     return [(int(s), min(n, int(s) + size)) for s in np.unique(todo // size * size)]
+
+
+@dataclass(frozen=True)
+class RedropJob(Job):
+    """Re-run each shard's trials up to the release, check them against the stored
+    release states, and drop `spec.k` copies of each chosen ok garment."""
+
+    spec: ResimSpec
+
+    def run(self, worker: ShardWorker, writer: DatasetWriter, shards):
+        sim = worker.sim  # hangnet's: resim needs it
+        group = writer.group
+        ds = Dataset(writer.path)
+        for pending in sim.settle_batches(worker.shard_seeds(shards)):
+            start, stop = pending.key
+            n = stop - start
+            stored = {name: group[name][start:stop] for name in
+                      ("status", "pin_vertex", "pin_xyz", "verts_release")}  # fmt: skip
+            stored["version"] = group.attrs.get("hangnet_version")
+            check_release(stored, pending, slice(0, n), writer.path)
+            chosen = selected(ds, self.spec.split, start, stop)
+            ok = (stored["status"] == 1) & chosen
+            outcomes = worker.replicate(pending.shape[:n], pending.seeds[:n], ok, self.spec)
+            writer.write_resim(start, outcomes, chosen)
+            yield int(ok.sum()), int((chosen & ~ok).sum())
 
 
 def resim(
@@ -181,8 +215,6 @@ def resim(
     with `split`, only that split's samples; with `trajectories`, keep the copies' CoM."""
     from tqdm import tqdm
 
-    from hangnet.data.generate import Job, ensure_rest_shapes, make_executor, rest_argument
-
     spec = ResimSpec(k, sigma_mm, split, trajectories).check()
     if workers <= 0:
         raise HangnetError(f"--workers must be positive (got {workers})")
@@ -198,54 +230,14 @@ def resim(
             rest = ensure_rest_shapes(cfg, run, progress)
             bar = tqdm(total=sum(int(selected(ds, split, a, b).sum()) for a, b in shards),
                        desc="re-drops", unit="sample", disable=not progress)  # fmt: skip
-            job = Job(simulate=False, resim=spec)
-            for ok, failed in run.run_shards(str(path), shards, rest_argument(rest, executor), job):
+            job = RedropJob(spec)
+            for ok, failed in run.run_shards(shards, str(path), rest_argument(rest, executor), job):
                 bar.update(ok + failed)
             bar.close()
         finally:
             run.shutdown()
         copies = int(Dataset(path)["resim_ok"][selected(ds, split)].sum())
     return summarise(Dataset(path), copies, time.perf_counter() - t0)
-
-
-def agreement(floor: np.ndarray, p_floor_sim: np.ndarray) -> dict:
-    """How far the re-drops bear out the labels, over samples with re-drops.
-
-    labels_kept: the share of copies that end as the trial did; mixed: samples
-    whose copies ended both ways; and the majority of the copies as a
-    predictor of the label (floor when p_floor_sim > 0.5): its ROC-AUC and
-    the F1 of each class. numpy only, so `hangnet info` stays light.
-    """
-    has = np.isfinite(p_floor_sim)
-    y, p = np.asarray(floor)[has].astype(bool), p_floor_sim[has].astype(np.float64)
-    if not len(y):
-        return {}
-    kept = np.where(y, p, 1.0 - p).mean()
-    pred = p > 0.5
-    return {
-        "samples": int(len(y)),
-        "labels_kept": float(kept),
-        "mixed": float(((p > 0) & (p < 1)).mean()),
-        "majority_auc": _auc(y, p),
-        "majority_f1_hanged": _f1(~y, ~pred),
-        "majority_f1_floor": _f1(y, pred),
-    }
-
-
-def _f1(truth: np.ndarray, pred: np.ndarray) -> float:
-    hits = float((truth & pred).sum())
-    return 2 * hits / float(truth.sum() + pred.sum()) if truth.sum() + pred.sum() else 0.0
-
-
-def _auc(positive: np.ndarray, score: np.ndarray) -> float | None:
-    """ROC-AUC by the rank sum (Mann-Whitney), ties counted half."""
-    n_pos, n_neg = int(positive.sum()), int((~positive).sum())
-    if not n_pos or not n_neg:
-        return None
-    values, inverse, counts = np.unique(score, return_inverse=True, return_counts=True)
-    mean_rank = np.cumsum(counts) - (counts - 1) / 2.0  # 1-based, ties averaged
-    ranks = mean_rank[inverse]
-    return float((ranks[positive].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
 
 
 def summarise(ds: Dataset, copies_run: int, wall_s: float) -> ResimSummary:

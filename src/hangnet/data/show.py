@@ -12,8 +12,8 @@ import numpy as np  # noqa: E402
 
 from hangnet.data.dataset import Dataset  # noqa: E402
 from hangnet.data.preprocess import preprocess_depth  # noqa: E402
-from hangnet.data.records import STATUS_OK  # noqa: E402
 from hangnet.errors import HangnetError  # noqa: E402
+from hangnet.sim.records import STATUS_OK  # noqa: E402
 
 HANG_COLOR, FLOOR_COLOR = "tab:green", "tab:red"
 

@@ -1,4 +1,5 @@
-"""Stratified train/val/test splits, stored in the dataset (docs/dataset.md, 'Splits').
+"""The split writer: stratified train/val/test splits, stored in the dataset
+(docs/dataset.md, 'Splits'; the codes are `data.layout`'s, the reader `data.dataset.split_indices`).
 
 Paper, section 4.1.2: 20 % of the samples are held out for test, then 20 % of
 the rest for validation, each stratified on the `floor` label so every split
@@ -13,12 +14,9 @@ import numpy as np
 import zarr
 
 from hangnet.data.dataset import Dataset
-from hangnet.data.records import STATUS_EMPTY, STATUS_OK
+from hangnet.data.layout import NO_SPLIT, TEST, TRAIN, VAL
 from hangnet.errors import HangnetError
-
-TRAIN, VAL, TEST = 0, 1, 2
-NO_SPLIT = 255  # failed samples: kept on disk, never trained or evaluated on
-SPLIT_NAMES = {"train": TRAIN, "val": VAL, "test": TEST}
+from hangnet.sim.records import STATUS_EMPTY, STATUS_OK
 
 
 def stratified_split(
@@ -65,12 +63,3 @@ def write_split(
         {"split_seed": int(seed), "split_fractions": {"test": test_frac, "val": val_frac}}
     )
     return split
-
-
-def split_indices(ds: Dataset, name: str) -> np.ndarray:
-    """Sample indices of one split ('train', 'val' or 'test'), in index order."""
-    if name not in SPLIT_NAMES:
-        raise HangnetError(f"unknown split {name!r}: use one of {', '.join(SPLIT_NAMES)}")
-    if "split" not in ds.group:
-        raise HangnetError(f"{ds.path} has no split: run `hangnet split {ds.path}` first")
-    return np.flatnonzero(ds["split"] == SPLIT_NAMES[name])

@@ -23,12 +23,11 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from hangnet.config import Config  # noqa: E402
-from hangnet.data.records import STATUS_OK, TrialBatch  # noqa: E402
+from hangnet.config import ENGINES, Config  # noqa: E402
+from hangnet.sim.records import STATUS_OK, TrialBatch  # noqa: E402
 from hangnet.sim.sampling import sample_seeds  # noqa: E402
 from hangnet.sim.world import World  # noqa: E402
 
-ENGINES = ("hangnet", "blender")
 OFFSET_BINS = np.arange(0.0, 1.3, 0.1)  # |y| of the pin, m: the paper's spread is 0.4
 
 
@@ -48,9 +47,9 @@ def run_engine(cfg: Config, name: str, seeds, workers: int, progress: bool):
     cfg = _with_engine(cfg, name)
     rest = None
     if name == "hangnet":
-        from hangnet.data.generate import LocalExecutor, ensure_rest_shapes
+        from hangnet.data.runtime import ensure_rest_shapes, make_executor
 
-        pool = LocalExecutor(cfg, workers, "cpu", compile=False)
+        pool = make_executor(cfg, workers, "cpu", compile=False)
         try:
             path = ensure_rest_shapes(cfg, pool, progress)
             rest = None if path is None else RestShapes.load(path)

@@ -10,35 +10,27 @@ from __future__ import annotations
 
 import numpy as np
 
+from hangnet.data.scores import class_scores, roc_auc
+from hangnet.sim.records import DECISION_THRESHOLD
+
 CLASS_NAMES = ("hanged", "floor")
-THRESHOLD = 0.5  # paper, 3.2: floor when P(floor) > 0.5
 
 
 def classification_metrics(floor: np.ndarray, p_floor: np.ndarray, n_bins: int = 10) -> dict:
     """Table 1 per class, accuracy, confusion matrix, ROC-AUC, PR-AUC and ECE."""
-    from sklearn.metrics import confusion_matrix, precision_recall_fscore_support
+    from sklearn.metrics import confusion_matrix
 
     floor = np.asarray(floor).astype(np.int64)
     p_floor = np.asarray(p_floor, dtype=np.float64)
-    pred = (p_floor > THRESHOLD).astype(np.int64)
-    precision, recall, f1, support = precision_recall_fscore_support(
-        floor, pred, labels=[0, 1], zero_division=0
-    )
-    per_class = {
-        name: {
-            "precision": float(precision[c]),
-            "recall": float(recall[c]),
-            "f1": float(f1[c]),
-            "support": int(support[c]),
-        }  # fmt: skip
-        for c, name in enumerate(CLASS_NAMES)
-    }
-    present = [c for c in (0, 1) if support[c]]
+    pred = (p_floor > DECISION_THRESHOLD).astype(np.int64)
+    scores = [class_scores(floor == c, pred == c) for c in (0, 1)]
+    per_class = dict(zip(CLASS_NAMES, scores))
+    recalls = [s["recall"] for s in scores if s["support"]]
     return {
         "n": int(len(floor)),
         "per_class": per_class,
         "accuracy": float((pred == floor).mean()) if len(floor) else None,
-        "balanced_accuracy": float(np.mean([recall[c] for c in present])) if present else None,
+        "balanced_accuracy": float(np.mean(recalls)) if recalls else None,
         "confusion": confusion_matrix(floor, pred, labels=[0, 1]).tolist(),  # rows: truth
         "brier": brier(floor, p_floor),
         **ranking_metrics(floor, p_floor),
@@ -69,12 +61,12 @@ def physics_ceiling(floor: np.ndarray, p_floor_sim: np.ndarray) -> dict | None:
 
 def ranking_metrics(floor: np.ndarray, p_floor: np.ndarray) -> dict:
     """ROC-AUC, and PR-AUC (average precision) for each class as the positive one."""
-    from sklearn.metrics import average_precision_score, roc_auc_score
+    from sklearn.metrics import average_precision_score
 
     if len(np.unique(floor)) < 2:
         return {"roc_auc": None, "pr_auc_floor": None, "pr_auc_hanged": None}
     return {
-        "roc_auc": float(roc_auc_score(floor, p_floor)),
+        "roc_auc": roc_auc(np.asarray(floor) == 1, p_floor),
         "pr_auc_floor": float(average_precision_score(floor, p_floor)),
         # The minority class is the informative one: a PR curve for hanged.
         "pr_auc_hanged": float(average_precision_score(1 - floor, 1 - p_floor)),

@@ -19,7 +19,7 @@ from hangnet.data.dataset import Dataset
 from hangnet.data.sensors import sensor as sensor_model
 from hangnet.errors import HangnetError
 from hangnet.eval.metrics import classification_metrics
-from hangnet.eval.report import model_name, predict_split, resolve_models
+from hangnet.eval.predictions import model_name, predict_split, resolve_models
 from hangnet.training.data import load_splits, require_nonempty
 
 
@@ -30,12 +30,15 @@ def robustness(
     out: str | Path,
     progress: bool = True,
     align_camera: bool = False,
+    background: bool = False,
 ) -> Path:
     """Score every classifier on every (dataset, sensor) test condition; writes
     out/robustness.md and out/robustness.json, returns the markdown's path.
     `progress` shows a bar over the (condition, model) pairs; `align_camera`
     aligns each image from its camera's pose to the calibrated one first
-    (`models.reproject.align_view`)."""
+    (`models.reproject.align_view`); `background` first swaps what stands behind
+    each garment and robot, as each trial's stored background shows it, for the
+    empty scene (`data.scene.BackgroundSwap`), as `predict --background` does."""
     for name in sensors:
         sensor_model(name)  # an unknown name fails before any work
     models = [
@@ -48,7 +51,7 @@ def robustness(
     pairs = [(Path(dataset), name) for dataset in datasets for name in sensors]
     bar = tqdm(total=len(pairs) * len(models), desc="robustness", unit="model",
                disable=not progress)  # fmt: skip
-    conditions = [score_condition(dataset, name, models, bar, align_camera)
+    conditions = [score_condition(dataset, name, models, bar, align_camera, background)
                   for dataset, name in pairs]  # fmt: skip
     bar.close()
     out = Path(out)
@@ -59,10 +62,12 @@ def robustness(
     return out / "robustness.md"
 
 
-def score_condition(dataset: Path, sensor: str, models, bar, align_camera: bool = False) -> dict:
+def score_condition(dataset: Path, sensor: str, models, bar, align_camera: bool = False,
+                    background: bool = False) -> dict:  # fmt: skip
     """One column: the test split's size and hang rate, and each model's cell (None
     where the model cannot read these samples: another image size or garment)."""
-    data = load_splits(dataset, ("test",), sensor, align_camera=align_camera)
+    data = load_splits(dataset, ("test",), sensor, align_camera=align_camera,
+                       background=background)  # fmt: skip
     test = require_nonempty(data, "test")
     ds = Dataset(dataset)
     cells = {}
@@ -76,9 +81,12 @@ def score_condition(dataset: Path, sensor: str, models, bar, align_camera: bool 
         bar.update()
     return {
         "dataset": str(dataset),
-        "label": condition_label(ds, sensor) + (", aligned" if align_camera else ""),
+        "label": condition_label(ds, sensor)
+        + (", aligned" if align_camera else "")
+        + (", background" if background and "background_mm" in ds.group else ""),
         "sensor": sensor,
         "aligned": align_camera,
+        "background": background,
         "n": int(len(test.floor)),
         "hang_rate": float(1.0 - np.mean(test.floor)),
         "cells": cells,
@@ -110,8 +118,25 @@ def condition_label(ds: Dataset, sensor: str) -> str:
         low, high = getattr(r, f"{name}_scale")
         if (low, high) != (1.0, 1.0):
             parts.append(f"{name.removeprefix('garment_')} x{low:.3g}-{high:.3g}")
+    parts += picture_parts(cfg)
     parts.append(sensor)
     return ", ".join(parts)
+
+
+def picture_parts(cfg) -> list[str]:
+    """A column's words for the robot and the room in its pictures."""
+    parts = []
+    if cfg.robot is not None:
+        ranges = cfg.randomise.robot
+        approaches = (ranges.approaches if ranges else ()) or (cfg.robot.approach,)
+        parts.append("robot from " + "/".join(approaches))
+    room = cfg.room
+    if room is not None:
+        shown = [f"wall {room.wall_probability:.0%}" if room.wall_probability else "",
+                 f"table {room.table_probability:.0%}" if room.table_probability else "",
+                 f"{room.boxes[0]}-{room.boxes[1]} boxes" if room.boxes[1] else ""]  # fmt: skip
+        parts.append("room: " + (" ".join(p for p in shown if p) or "fixed"))
+    return parts
 
 
 def markdown(summary: dict) -> str:

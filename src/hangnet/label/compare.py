@@ -20,6 +20,7 @@ from hangnet.data.dataset import Dataset  # noqa: E402
 from hangnet.errors import HangnetError  # noqa: E402
 from hangnet.label.images import depth_png  # noqa: E402
 from hangnet.label.labels_file import LabelsFile, load_answers  # noqa: E402
+from hangnet.sim.records import DECISION_THRESHOLD  # noqa: E402
 
 CLASSES = ("Hanged", "Floor")  # class 0 and 1 of `floor`, in the paper's row order
 # Table 2 of the paper (200 items): precision, recall, F1, support.
@@ -77,7 +78,7 @@ class Comparison:
 
     @property
     def model(self) -> np.ndarray:
-        return (self.p_floor > 0.5).astype(np.uint8)
+        return (self.p_floor > DECISION_THRESHOLD).astype(np.uint8)
 
     def metrics(self, who: str) -> dict[str, ClassMetrics]:
         return class_metrics(self.truth, self.model if who == "model" else self.human)
@@ -210,7 +211,15 @@ def human_comparison(
 def compare_with_model(
     dataset: str | Path, labels_path: str | Path, model_dir: str | Path, out: str | Path
 ) -> Path:
-    """`hangnet compare`: the one path that loads a trained model."""
+    """`hangnet compare`: the paper's Table 2, the labels in `labels_path` (written by
+    `run_labelling`) against the model in `model_dir` on the same samples, into
+    out/report.md with its confusion matrices; returns report.md's path. The one
+    path of this package that loads a trained model.
+
+    >>> compare_with_model("tiny.zarr", "labels.csv", "tiny-classify",
+    ...                    "tiny-table2").name  # doctest: +SKIP
+    'report.md'
+    """
     from hangnet.label.model import floor_probability
 
     ds = Dataset(dataset)

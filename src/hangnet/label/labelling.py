@@ -74,7 +74,15 @@ class LabelApp(App):
 def run_labelling(
     dataset, labels, n: int, split: str, seed: int, labeller: str, port: int, browser: bool, echo
 ) -> None:
-    """Serve the labelling page until Ctrl-C; every answer is already on disk by then."""
+    """Serve the labelling page until Ctrl-C; every answer is already on disk by then.
+
+    `n` samples of `split`, drawn and ordered by `seed`, labelled by `labeller`
+    into the CSV `labels` (appended, so a rerun resumes); on 127.0.0.1:`port`
+    (0: a free one), opened in a browser if `browser`; `echo` prints its lines.
+
+    >>> run_labelling("tiny.zarr", "labels.csv", 20, "test", 0, "ann", 0, True,
+    ...               print)  # doctest: +SKIP
+    """
     from hangnet.label.server import Server
 
     server = Server(None, port)  # a busy port fails before the labels file is touched

@@ -32,8 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hangnet.data.dataset import Dataset
-from hangnet.data.split import split_indices
+from hangnet.data.dataset import Dataset, split_indices
 from hangnet.errors import HangnetError
 
 FORMAT_LINE = "# hangnet labels, format 1"

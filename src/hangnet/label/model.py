@@ -21,7 +21,7 @@ FloorProbability = Callable[[np.ndarray], np.ndarray]  # sample indices -> P(flo
 
 def floor_probability(ds: Dataset, model_dir: str | Path) -> FloorProbability:
     """A function from sample indices to the model's P(floor), batched over depth_mm."""
-    from hangnet import load_model
+    from hangnet.models.files import load_model
 
     model = load_model(model_dir)
     if model.task not in ("classification", "multi"):

@@ -14,11 +14,11 @@ from functools import lru_cache
 import numpy as np
 
 from hangnet.data.dataset import Dataset
-from hangnet.data.records import STATUS_OK
-from hangnet.data.split import NO_SPLIT, SPLIT_NAMES
+from hangnet.data.layout import NO_SPLIT, SPLIT_NAMES
 from hangnet.label.images import colorbar_png, depth_png
 from hangnet.label.model import FloorProbability
 from hangnet.label.server import App, HttpError, Request, Response, int_arg
+from hangnet.sim.records import STATUS_OK
 
 DEPTH_PATH = re.compile(r"^/api/depth/(\d+)\.png$")
 SPLIT_OF_CODE = {code: name for name, code in SPLIT_NAMES.items()} | {NO_SPLIT: "none"}
@@ -124,7 +124,12 @@ class ViewApp(App):
 
 
 def run_viewer(dataset, model_dir, port: int, browser: bool, echo) -> None:
-    """Serve the viewer until Ctrl-C."""
+    """Serve the viewer of `dataset` until Ctrl-C, with the predictions of the model
+    in `model_dir` (or none), on 127.0.0.1:`port` (0: a free one), opened in a
+    browser if `browser`; `echo` prints its lines.
+
+    >>> run_viewer("tiny.zarr", None, 0, True, print)  # doctest: +SKIP
+    """
     from hangnet.label.server import Server
 
     ds = Dataset(dataset)

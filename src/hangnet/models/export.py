@@ -48,8 +48,14 @@ class Deployed(torch.nn.Module):
         return tuple(shown[k] for k in self.names)
 
 
-def export_onnx(model_dir: str | Path, out: str | Path, check: bool = True) -> dict:
-    """Write `out` and return the largest absolute difference from PyTorch per output."""
+def export_onnx(model_dir: str | Path, out: str | Path, check: bool = True) -> dict[str, float]:
+    """Write `out` (`hangnet export`) and, with `check`, return the largest absolute
+    difference of onnxruntime's outputs from PyTorch's, per output.
+
+    >>> diffs = export_onnx("pretrained/paper-classify", "paper-classify.onnx")
+    >>> sorted(diffs), max(diffs.values()) < TOLERANCE
+    (['p_floor', 'trajectory'], True)
+    """
     model = load_model(model_dir)
     names = OUTPUT_NAMES[model.task]
     wrapper = Deployed(model.net, names, model.transform).eval()

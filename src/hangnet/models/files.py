@@ -15,20 +15,19 @@ from __future__ import annotations
 import hashlib
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from hangnet.data.preprocess import MAX_RANGE_M, InputTransform, preprocess_depth
 from hangnet.errors import HangnetError
+from hangnet.models.architectures import ARCHITECTURES, PAPER_PARAMETERS, build, count_parameters
 from hangnet.models.depth_input import as_batch, check_mm, metres_to_mm
-from hangnet.models.nets import (
-    ARCHITECTURES,
-    PAPER_PARAMETERS,
-    build,
-    count_parameters,
-    probabilities,
-)
+from hangnet.models.nets import probabilities
+
+if TYPE_CHECKING:  # the state model is imported where one is loaded
+    from hangnet.models.state import StateModel
 
 MODEL_FORMAT = 1
 WEIGHTS, META = "model.safetensors", "model.json"
@@ -157,9 +156,21 @@ def read_meta(directory: Path) -> dict:
     return meta
 
 
-def load_model(directory: str | Path):
-    """Load a model directory written by `hangnet train`: a `Model`, or for the
-    state task a `models.state.StateModel`."""
+def load_model(directory: str | Path) -> Model | StateModel:
+    """A model directory written by `hangnet train`, its weights checked against its
+    model.json: an image model (`Model`: `predict(depth_m)`, `predict_mm(depth_mm)`)
+    or, for the state task, a state model (`models.state.StateModel`:
+    `predict(vertex, xyz)`, no image). Both have `task`, `meta` and `directory`,
+    and `predict` returns a dict of arrays with one row per input.
+
+    >>> import hangnet
+    >>> model = hangnet.load_model("pretrained/paper-classify")
+    >>> model.task, sorted(model.predict_mm(np.zeros((240, 320), np.uint16)))
+    ('multi', ['p_floor', 'trajectory'])
+    >>> state = hangnet.load_model("pretrained/paper-state")
+    >>> state.predict([65], [[0.0, 0.0, 1.4]])["p_floor"].shape
+    (1,)
+    """
     from safetensors import SafetensorError
     from safetensors.torch import load_file
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hangnet.eval.metrics import THRESHOLD
+from hangnet.sim.records import DECISION_THRESHOLD
 
 
 def describe(result: dict[str, np.ndarray]) -> list[dict]:
@@ -16,7 +16,7 @@ def describe(result: dict[str, np.ndarray]) -> list[dict]:
         text = []
         if "p_floor" in result:
             p = float(result["p_floor"][i])
-            row |= {"label": "floor" if p > THRESHOLD else "hanged", "p_floor": p}
+            row |= {"label": "floor" if p > DECISION_THRESHOLD else "hanged", "p_floor": p}
             text.append(f"{row['label']} (P(floor) = {p:.3f})")
         if "com" in result:
             xyz = [float(v) for v in result["com"][i]]

@@ -95,7 +95,7 @@ def model_intrinsics(model) -> dict:
     """The intrinsics of the camera a model's training images came from."""
     from hangnet.sim.camera import Camera
 
-    cam = Camera.from_config(_training_config(model).camera)
+    cam = Camera.from_config(training_config(model).camera)
     return {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy,
             "width": cam.width, "height": cam.height}  # fmt: skip
 
@@ -237,7 +237,7 @@ class ViewAligner:
                  keep_bytes: int = 1 << 30):  # fmt: skip
         from hangnet.config import config_from_dict
 
-        self.camera, self.scene_arrays = _calibrated_view(config_from_dict(config))
+        self.camera, self.scene_arrays = calibrated_view(config_from_dict(config))
         self.scene = self.camera.scene_depth_kernel(self.scene_arrays).numpy()
         self.poses, self.margin_m = np.asarray(poses, np.float64), margin_m
         self.keep_bytes = keep_bytes
@@ -296,20 +296,23 @@ def read_camera_pose(path: str | Path) -> np.ndarray:
     return pose
 
 
-def align_to_model(depth_mm: np.ndarray, model, pose: np.ndarray, intrinsics=None) -> np.ndarray:
+def align_to_model(depth_mm: np.ndarray, model, pose: np.ndarray, intrinsics=None,
+                   background_mm: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
     """A depth image (uint16 mm, [H, W] or [N, H, W]) from a camera at `pose` [4, 4] in the hanger's
     frame, with `intrinsics` (fx, fy, cx, cy; default the model's camera's), as
     the camera that the model's training images came from would have taken it.
 
     The static scene is the model's training scene; the garment is what lies
-    nearer than it by the model's own garment margin (3 mm for exact renders).
+    nearer than it by the model's own garment margin (3 mm for exact renders),
+    or nearer than `background_mm` [H, W], that camera's own picture of the
+    scene without the garment (models/background.py), where it is given.
     """
     from dataclasses import replace
 
     from hangnet.sim import raycast
 
     images = depth_mm if depth_mm.ndim == 3 else depth_mm[None]
-    target, arrays = _calibrated_view(_training_config(model))
+    target, arrays = calibrated_view(training_config(model))
     target_scene = raycast.scene_depth(target, arrays)
     h, w = images.shape[1:]
     k = intrinsics or {"fx": target.fx, "fy": target.fy, "cx": target.cx, "cy": target.cy}
@@ -320,12 +323,17 @@ def align_to_model(depth_mm: np.ndarray, model, pose: np.ndarray, intrinsics=Non
                      world_from_camera=np.asarray(pose, np.float64))  # fmt: skip
     source_scene = raycast.scene_depth(source, arrays)  # one pose for every image
     margin_m = float(getattr(model.net, "garment_mm", 3.0)) / 1000
+    if background_mm is not None:
+        from hangnet.data.scene import check_background
+
+        check_background(images, background_mm, 1000 * margin_m)
+        source_scene = np.where(background_mm == 0, np.inf, background_mm / 1000.0)
     aligned = np.stack([align_view(image, source, target, source_scene, target_scene, margin_m)
                         for image in images])  # fmt: skip
     return aligned if depth_mm.ndim == 3 else aligned[0]
 
 
-def _training_config(model):
+def training_config(model):
     """The config of the dataset a model was trained on (its camera and scene)."""
     from hangnet.config import Config
 
@@ -335,7 +343,7 @@ def _training_config(model):
     return Config.model_validate(config)
 
 
-def _calibrated_view(cfg):
+def calibrated_view(cfg):
     """A config's camera (`sim.camera.Camera`) and its scene's primitives for the
     ray caster (`raycast.scene_arrays`)."""
     from hangnet.sim import raycast

@@ -20,20 +20,18 @@ from pathlib import Path
 
 import numpy as np
 
-from hangnet.data.records import STATUS_OK
 from hangnet.errors import HangnetError
 from hangnet.plan.execute import hanged, placement_noise, simulate_releases
+from hangnet.plan.image_planner import STOP_AT, ImagePlanner, check_stop_at
 from hangnet.plan.planners import (
     PLANNERS,
-    STOP_AT,
     CentrePlanner,
-    ImagePlanner,
     RandomPlanner,
     SimulatePlanner,
     StatePlanner,
     check_count,
-    check_stop_at,
 )
+from hangnet.sim.records import STATUS_OK
 
 CHUNK = 64
 RUN_FILE = "plan_run.json"
@@ -223,7 +221,7 @@ def _jsonable(x):
     raise TypeError(type(x))
 
 
-def plan(
+def evaluate_planners(
     models: list,
     out,
     *,
@@ -244,6 +242,11 @@ def plan(
     default every planner that the given models allow. `stop_at`: the image
     planner lets go on sight once P(hang) reaches it (None: never, it goes
     back to the best of its M views).
+
+    >>> summary = evaluate_planners(["pretrained/paper-state"], "plan", trials=12,
+    ...                             seed=3, progress=False)  # doctest: +SKIP
+    >>> sorted(summary["planners"])  # doctest: +SKIP
+    ['centre', 'random', 'simulate', 'state']
     """
     from hangnet.config import check_seed
     from hangnet.models.files import load_model

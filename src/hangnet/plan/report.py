@@ -19,10 +19,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from hangnet.data.records import STATUS_OK  # noqa: E402
 from hangnet.plan.execute import simulate_releases  # noqa: E402
 from hangnet.plan.planners import GRASP_GRID, best_release  # noqa: E402
 from hangnet.plan.region import ReleaseRegion, candidate_points, reachable  # noqa: E402
+from hangnet.sim.records import STATUS_OK  # noqa: E402
 
 MAP_GRASPS = 3
 MAP_GRID = (41, 33)  # along the bar, up: the model's P(hang)

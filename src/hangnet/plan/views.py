@@ -17,23 +17,20 @@ drop's centre of mass, its label (eq. 2), with the grasp as `pin_vertex`
 and the visited point as `pin_xyz`.
 The config is the state model's, so that a model trained on the views pairs
 with it in `hangnet plan`; the `views` attribute says how they were drawn.
-Trials are written in whole chunks, so a killed run resumes where it stopped.
+Trials are written in whole chunks by the shard runtime's workers
+(`data/runtime.py`), so a killed run resumes where it stopped.
 """
 
 from __future__ import annotations
 
 import math
-import os
 import time
-from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
 
+from hangnet.data.runtime import LocalExecutor, Worker
 from hangnet.errors import HangnetError
-
-_WORKER = None
 
 
 def plan_views(state_dir, out, *, trials: int, seed: int, m: int = 16,
@@ -60,18 +57,13 @@ def plan_views(state_dir, out, *, trials: int, seed: int, m: int = 16,
     todo = [(lo, hi) for lo, hi in batches if (status[lo * m : hi * m] == 0).any()]
     bar = tqdm(total=sum(hi - lo for lo, hi in todo), desc="views", unit="trial",
                disable=not progress)  # fmt: skip
-    if workers == 1 or len(todo) <= 1:
-        _init(str(out), spec)
-        for lo, hi in todo:
-            bar.update(_write_batch(lo, hi))
-    else:
-        ctx = get_context("spawn")  # no forked torch thread pools
-        pool = ProcessPoolExecutor(
-            workers, ctx, initializer=_init_process, initargs=(os.getpid(), str(out), spec)
-        )
-        with pool:
-            for done in pool.map(_write_batch, *zip(*todo)):
+    if todo:  # the batches are the runtime's shards: each worker writes its own
+        run = LocalExecutor(min(workers, len(todo)), _ViewWorker, (str(out), spec))
+        try:
+            for done in run.run_shards(todo):
                 bar.update(done)
+        finally:
+            run.shutdown()
     bar.close()
     summary = Dataset(out).summary()
     return {**summary, "seconds": time.perf_counter() - t0}
@@ -84,7 +76,8 @@ def trials_per_batch(m: int, chunk: int) -> int:
 
 def _open(out, spec: dict):
     """Create the dataset of the views, or reopen one of the same views to finish it."""
-    from hangnet.data.dataset import DatasetWriter, dataset_attrs
+    from hangnet.data.layout import dataset_attrs
+    from hangnet.data.writer import DatasetWriter
     from hangnet.models.files import load_model
     from hangnet.plan import model_config
     from hangnet.plan.planners import check_task
@@ -109,13 +102,13 @@ def _open(out, spec: dict):
     return DatasetWriter.open(out, cfg, n, attrs, n_vertices)
 
 
-class _ViewWorker:
+class _ViewWorker(Worker):
     """One process's simulator, state model and writer."""
 
     def __init__(self, out: str, spec: dict):
         import torch
 
-        from hangnet.data.dataset import DatasetWriter
+        from hangnet.data.writer import DatasetWriter
         from hangnet.models.files import load_model
         from hangnet.plan import model_config
         from hangnet.plan.closed_loop import trial_grasps
@@ -135,11 +128,16 @@ class _ViewWorker:
         self.grasps = trial_grasps(self.sim, self.seeds, "given")
         self.writer = DatasetWriter(zarr.open_group(out, mode="r+"), cfg)
 
+    def shards(self, tasks):
+        """Write the views of each batch (lo, hi) of trials; yields its trial count."""
+        for lo, hi in tasks:
+            yield self.write(lo, hi)
+
     def write(self, lo: int, hi: int) -> int:
         """Visit, photograph and let go the views of trials lo..hi-1; write them."""
-        from hangnet.data.records import TrialBatch
-        from hangnet.plan.execute import drop_and_label, photograph
-        from hangnet.plan.planners import top_candidates, visit_noise
+        from hangnet.plan.execute import trials_at
+        from hangnet.plan.image_planner import visit_noise
+        from hangnet.plan.planners import top_candidates
 
         vertex, xyz, seed = [], [], []
         for i in range(lo, hi):
@@ -149,37 +147,5 @@ class _ViewWorker:
             xyz.append(aims + visit_noise(int(self.seeds[i]), self.m, self.noise_m))
             seed.append(np.full(self.m, self.seeds[i]))
         vertex, xyz, seed = np.concatenate(vertex), np.concatenate(xyz), np.concatenate(seed)
-        released, settle_s, settled = self.sim.settle(vertex, xyz)
-        depth = photograph(self.sim, released)
-        com, final, floor, status = drop_and_label(self.sim, released, settled)
-        batch = TrialBatch(
-            depth_mm=depth,
-            com=com.astype(np.float32),
-            floor=floor,
-            pin_vertex=vertex.astype(np.int32),
-            pin_xyz=xyz.astype(np.float32),
-            pin_yaw_deg=np.zeros(len(vertex), np.float32),
-            seed=seed.astype(np.uint64),
-            status=status,
-            settle_s=np.asarray(settle_s, np.float32),
-            verts_release=released.cpu().numpy().astype(np.float16),
-            verts_final=final.cpu().numpy().astype(np.float16),
-        )
-        self.writer.write(lo * self.m, batch)
+        self.writer.write(lo * self.m, trials_at(self.sim, vertex, xyz, seed))
         return hi - lo
-
-
-def _init(out: str, spec: dict) -> None:
-    global _WORKER
-    _WORKER = _ViewWorker(out, spec)
-
-
-def _init_process(parent: int, out: str, spec: dict) -> None:
-    from hangnet.data.generate import exit_with_parent
-
-    exit_with_parent(parent)  # a killed run leaves no worker writing behind it
-    _init(out, spec)
-
-
-def _write_batch(lo: int, hi: int) -> int:
-    return _WORKER.write(lo, hi)

@@ -26,10 +26,10 @@ import numpy as np
 import torch
 
 from hangnet.config import Config
-from hangnet.data.records import STATUS_FAILED, STATUS_OK, TrialBatch, label_floor
 from hangnet.errors import HangnetError
 from hangnet.sim.camera import Camera
 from hangnet.sim.garment import build_garment
+from hangnet.sim.records import STATUS_FAILED, STATUS_OK, TrialBatch, label_floor
 from hangnet.sim.rest import first_contact_lift, flat_placed, lowering_frames, turn_about_z
 from hangnet.sim.sampling import sample_pins
 from hangnet.sim.world import World

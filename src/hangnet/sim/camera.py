@@ -15,9 +15,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
-from hangnet.config import CameraConfig
+from hangnet.config.scene import CameraConfig
 from hangnet.sim import raster
-from hangnet.sim.engine import uses_kernels
+from hangnet.sim.backend import uses_kernels
 from hangnet.sim.world import World
 
 

@@ -17,7 +17,7 @@ from typing import NamedTuple
 
 import torch
 
-from hangnet.config import MaterialConfig
+from hangnet.config.scene import MaterialConfig
 from hangnet.sim.compiling import compile_dynamic
 from hangnet.sim.garment import Garment
 from hangnet.sim.world import World, capsule_distance

@@ -5,12 +5,8 @@ Blender's cloth (`sim.blender.BlenderSimulator`). Both implement `Engine`, so
 the generator and the cross-check take either from `make_engine`, which picks
 it from the config's `engine.name`.
 
-Within hangnet's engine, the code that runs is chosen here too:
-- `check_device`: the device exists;
-- `resolve_backend`: the solver's backend, "fused" (the Numba kernels of
-  sim/kernels.py) or "torch";
-- `uses_kernels`: whether the helper sweeps (the camera's z-buffer, the
-  first-contact sweep) run as Numba kernels.
+This is the simulator's front door: nothing in `sim/` imports it. Which
+solver code runs within hangnet's engine is `sim/backend.py`'s rule.
 
 This module imports neither torch nor Numba: the engines are imported only
 when `make_engine` makes one.
@@ -23,14 +19,12 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
+from hangnet.config import ENGINES
 from hangnet.errors import HangnetError
 
 if TYPE_CHECKING:
     from hangnet.config import Config
-    from hangnet.data.records import TrialBatch
-
-ENGINES = ("hangnet", "blender")
-BACKENDS = ("fused", "torch")
+    from hangnet.sim.records import TrialBatch
 
 
 class Engine(Protocol):
@@ -106,39 +100,3 @@ def make_engine(
             )
         return BlenderSimulator(cfg, workers=workers)
     raise HangnetError(f"unknown engine {name!r}: use {' or '.join(ENGINES)}")
-
-
-def check_device(device: str) -> None:
-    """A one-line error for a CUDA device that this machine does not have."""
-    if device == "cuda":
-        import torch
-
-        if not torch.cuda.is_available():
-            raise HangnetError("--device cuda: no CUDA device is available here; use --device cpu")
-
-
-def resolve_backend(backend: str, device: str) -> str:
-    """The solver code that runs: "auto" is "fused" on the CPU and "torch" elsewhere.
-
-    "fused": the Numba kernels of sim/kernels.py, a whole frame per call (on
-    the CPU 5-6x faster than compiled torch, end to end). "torch": tensor
-    operations, the readable reference and the GPU path. They agree to float
-    rounding.
-    """
-    if backend == "auto":
-        return "fused" if device == "cpu" else "torch"
-    if backend not in BACKENDS:
-        raise ValueError(f"unknown solver backend {backend!r}: use auto, fused or torch")
-    if backend == "fused" and device != "cpu":
-        raise ValueError("the fused solver runs on the CPU only: use backend torch on a GPU")
-    return backend
-
-
-def uses_kernels(device_type: str) -> bool:
-    """Whether tensors on `device_type` go through the Numba kernels for the camera's
-    z-buffer and the first-contact sweep, whatever the solver's backend.
-
-    On the CPU they do: the kernels run the torch code's arithmetic 10x or
-    more faster, without its temporaries. Elsewhere the torch code runs.
-    """
-    return device_type == "cpu"

@@ -16,9 +16,21 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hangnet.config import GarmentConfig, MaterialConfig, RandomiseConfig
+from hangnet.config.scene import GarmentConfig, MaterialConfig
+from hangnet.config.trials import RandomiseConfig
 from hangnet.errors import HangnetError
-from hangnet.sim.sewing import garment_outline, sew
+from hangnet.sim.mesh import (
+    geodesic,
+    grid_mass,
+    grid_symmetries,
+    grid_vertices,
+    load_mesh,
+    lumped_mass,
+    mesh_pairs,
+    sewn_mesh,
+    towel_mesh,
+    unique_edges,
+)
 
 CONSTRAINT_KINDS = ("stretch", "shear", "bend")
 
@@ -78,21 +90,21 @@ def build_garment(cfg: GarmentConfig, material: MaterialConfig) -> Garment:
     """The garment the config describes, as a mesh with coloured constraints."""
     symmetries = None
     if cfg.kind == "towel":
-        verts, tris, pairs = _towel(cfg.width_m, cfg.height_m, *cfg.resolution)
-        symmetries = _grid_symmetries(verts, *cfg.resolution, cfg.width_m == cfg.height_m)
+        verts, tris, pairs = towel_mesh(cfg.width_m, cfg.height_m, *cfg.resolution)
+        symmetries = grid_symmetries(verts, *cfg.resolution, cfg.width_m == cfg.height_m)
         # The grid edges bound every quad: a bar through a quad must cross two
         # of them, so the quads' diagonals need not collide.
         edges = pairs["stretch"]
         name = f"towel {cfg.width_m}x{cfg.height_m} m, {cfg.resolution[0]}x{cfg.resolution[1]}"
     elif cfg.kind == "mesh":
-        verts, tris = _load_mesh(Path(cfg.mesh_path), cfg.mesh_scale)
-        pairs = _mesh_pairs(tris)
-        edges = _unique_edges(tris)
+        verts, tris = load_mesh(Path(cfg.mesh_path), cfg.mesh_scale)
+        pairs = mesh_pairs(tris)
+        edges = unique_edges(tris)
         name = f"mesh {Path(cfg.mesh_path).name}"
     else:
-        verts, tris = _sewn_mesh(cfg, material)
-        pairs = _mesh_pairs(tris)
-        edges = _unique_edges(tris)
+        verts, tris = sewn_mesh(cfg, material)
+        pairs = mesh_pairs(tris)
+        edges = unique_edges(tris)
         name = f"{cfg.kind} {cfg.width_m}x{cfg.height_m} m, {len(verts)} vertices"
     compliance = {
         "stretch": material.stretch_compliance,
@@ -104,16 +116,16 @@ def build_garment(cfg: GarmentConfig, material: MaterialConfig) -> Garment:
     kind = np.concatenate([np.full(len(p), CONSTRAINT_KINDS.index(k)) for k, p in pairs.items()])
     rest = np.linalg.norm(verts[ij[:, 0]] - verts[ij[:, 1]], axis=1)
     if cfg.kind == "towel":
-        mass = _grid_mass(*cfg.resolution, cfg.mass_kg)
+        mass = grid_mass(*cfg.resolution, cfg.mass_kg)
     else:
-        mass = _lumped_mass(verts, tris, cfg.mass_kg)
+        mass = lumped_mass(verts, tris, cfg.mass_kg)
     return Garment(
         rest_positions=torch.tensor(verts, dtype=torch.float32),
         triangles=torch.tensor(tris, dtype=torch.long),
         edges=torch.tensor(edges, dtype=torch.long),
         mass=torch.tensor(mass, dtype=torch.float32),
         colors=_color(ij, rest, alpha, kind),
-        geodesic=torch.tensor(_geodesic(verts, _unique_edges(tris)), dtype=torch.float32),
+        geodesic=torch.tensor(geodesic(verts, unique_edges(tris)), dtype=torch.float32),
         name=name,
         symmetries=symmetries,
     )
@@ -174,7 +186,7 @@ def check_self_contact_sizes(garment: Garment, material: MaterialConfig,
     """Refuse size ranges that shrink a self-colliding garment below its contacts' scale.
 
     Self-contact leaves out the vertex pairs within the longest edge of each
-    other along the config's cloth (`kernels.SelfContact`), whatever a trial's
+    other along the config's cloth (`fused.SelfContact`), whatever a trial's
     size. Shrunk until that edge is under twice the contact distance, pairs
     beyond that neighbourhood would start inside each other's reach and push
     apart.
@@ -210,7 +222,7 @@ class SizedGarments:
     def tethers(self, vertex) -> torch.Tensor:
         """Each trial's geodesic distances [V, B] (float32) to its pin vertex `vertex` [B]:
         in float32, the column of its garment's `geodesic`."""
-        columns = [_geodesic(verts, self.edges, v) for verts, v in zip(self.verts, vertex)]
+        columns = [geodesic(verts, self.edges, v) for verts, v in zip(self.verts, vertex)]
         return torch.tensor(np.stack(columns, 1), dtype=torch.float32)
 
 
@@ -230,174 +242,22 @@ def sized_garments(
     i = torch.cat([c.i for c in garment.colors]).cpu().numpy()
     j = torch.cat([c.j for c in garment.colors]).cpu().numpy()
     tris = garment.triangles.cpu().numpy()
-    base = None if cfg.kind == "towel" else _sewn_mesh(cfg, material)[0]
+    base = None if cfg.kind == "towel" else sewn_mesh(cfg, material)[0]
     flat, rest, mass, all_verts = [], [], [], []
     for width, height in sizes:
         total = garment_mass_kg(cfg, width, height)
         if base is None:
-            verts = _grid_vertices(width, height, *cfg.resolution)
-            masses = _grid_mass(*cfg.resolution, total)
+            verts = grid_vertices(width, height, *cfg.resolution)
+            masses = grid_mass(*cfg.resolution, total)
         else:
             verts = base * np.array([width / cfg.width_m, height / cfg.height_m, 1.0])
-            masses = _lumped_mass(base, tris, total)
+            masses = lumped_mass(base, tris, total)
         all_verts.append(verts)
         flat.append(torch.tensor(verts, dtype=torch.float32))
         rest.append(torch.tensor(np.linalg.norm(verts[i] - verts[j], axis=1), dtype=torch.float32))
         mass.append(torch.tensor(masses, dtype=torch.float32))
     return SizedGarments(torch.stack(flat), torch.stack(rest, 1), torch.stack(mass, 1),
-                         tuple(all_verts), _unique_edges(tris))  # fmt: skip
-
-
-def _grid_mass(nx: int, ny: int, total: float) -> np.ndarray:
-    """Each quad gives a quarter of its mass to each corner: a uniform towel.
-
-    (Lumping by triangles would make vertices on the alternating diagonals
-    twice as heavy as their neighbours.)
-    """
-    share = np.zeros((ny, nx))
-    for dr in (0, 1):
-        for dc in (0, 1):
-            share[dr : ny - 1 + dr, dc : nx - 1 + dc] += 0.25
-    return (share / share.sum() * total).ravel()
-
-
-def _grid_symmetries(verts: np.ndarray, nx: int, ny: int, square: bool):
-    """Grid maps (r, c) -> (r', c') that keep the towel, with their XY isometries.
-
-    A rectangle keeps its two mirror lines; a square grid all eight symmetries
-    of the square. Odd resolutions keep the alternating triangulation too.
-    """
-    if nx % 2 == 0 or ny % 2 == 0:
-        return None
-    r, c = np.divmod(np.arange(nx * ny), nx)
-    maps = [(r, c), (r, nx - 1 - c), (ny - 1 - r, c), (ny - 1 - r, nx - 1 - c)]
-    if square and nx == ny:
-        n = nx - 1
-        maps += [(c, r), (c, n - r), (n - c, r), (n - c, n - r)]
-    perms, isos = [], []
-    for rr, cc in maps:
-        perm = rr * nx + cc
-        # The linear map taking each vertex's XY to its image's XY.
-        iso, *_ = np.linalg.lstsq(verts[:, :2], verts[perm, :2], rcond=None)
-        perms.append(perm)
-        isos.append(iso.T)
-    return torch.tensor(np.array(perms)), torch.tensor(np.array(isos), dtype=torch.float32)
-
-
-def _towel(width: float, height: float, nx: int, ny: int):
-    """A flat rectangular grid in the XY plane with the paper's constraint set.
-
-    Stretch: the grid edges. Shear: both diagonals of each quad. Bending: pairs
-    two apart along rows and columns (Provot's bend springs). The triangulation
-    alternates its diagonal so that the mesh has the square's symmetry.
-    """
-    verts = _grid_vertices(width, height, nx, ny)
-    idx = np.arange(nx * ny).reshape(ny, nx)
-
-    def pairs(a, b):
-        return np.stack([a.ravel(), b.ravel()], axis=1)
-
-    stretch = np.concatenate([pairs(idx[:, :-1], idx[:, 1:]), pairs(idx[:-1, :], idx[1:, :])])
-    shear = np.concatenate([pairs(idx[:-1, :-1], idx[1:, 1:]), pairs(idx[:-1, 1:], idx[1:, :-1])])
-    bend = np.concatenate([pairs(idx[:, :-2], idx[:, 2:]), pairs(idx[:-2, :], idx[2:, :])])
-    tris = []
-    for r in range(ny - 1):
-        for c in range(nx - 1):
-            a, b, d, e = idx[r, c], idx[r, c + 1], idx[r + 1, c], idx[r + 1, c + 1]
-            if (r + c) % 2 == 0:
-                tris += [(a, b, e), (a, e, d)]
-            else:
-                tris += [(a, b, d), (b, e, d)]
-    return verts, np.array(tris), {"stretch": stretch, "shear": shear, "bend": bend}
-
-
-def _grid_vertices(width: float, height: float, nx: int, ny: int) -> np.ndarray:
-    """The towel grid's vertices [nx * ny, 3], row by row, centred in the XY plane."""
-    xs = np.linspace(-width / 2, width / 2, nx)
-    ys = np.linspace(-height / 2, height / 2, ny)
-    gx, gy = np.meshgrid(xs, ys, indexing="xy")
-    return np.stack([gx.ravel(), gy.ravel(), np.zeros(nx * ny)], axis=1)
-
-
-def _sewn_mesh(cfg: GarmentConfig, material: MaterialConfig):
-    """A sewn garment's flat vertices [V, 3] (float64) and triangles [F, 3]."""
-    outline = garment_outline(cfg.kind, cfg.width_m, cfg.height_m)
-    # The layers start apart by the self-collision distance (the contact
-    # thickness when it is off), so the flat garment touches nothing.
-    gap = material.self_collision_m or material.thickness_m
-    verts, tris, _ = sew(outline, cfg.edge_m, gap)
-    return verts, tris
-
-
-def _load_mesh(path: Path, scale: float):
-    """A triangle mesh from OBJ/PLY, centred on the origin, in metres."""
-    import trimesh
-
-    if not path.is_file():
-        raise HangnetError(f"garment mesh {path} does not exist")
-    try:
-        mesh = trimesh.load(path, force="mesh", process=True)
-    except Exception as exc:  # noqa: BLE001 - trimesh raises many types
-        raise HangnetError(f"garment mesh {path} could not be read: {exc}") from None
-    if len(mesh.faces) == 0:
-        raise HangnetError(f"garment mesh {path} has no triangles")
-    verts = np.asarray(mesh.vertices, dtype=np.float64) * scale
-    verts -= verts.mean(axis=0)
-    return verts, np.asarray(mesh.faces, dtype=np.int64)
-
-
-def _mesh_pairs(tris: np.ndarray):
-    """Stretch on every mesh edge; bending across every interior edge.
-
-    On a triangle mesh the edges already resist shear, so there is no separate
-    shear set. Bending joins the two vertices opposite a shared edge.
-    """
-    edges = _unique_edges(tris)
-    opposite: dict[tuple[int, int], list[int]] = {}
-    for tri in tris:
-        for k in range(3):
-            a, b, c = tri[k], tri[(k + 1) % 3], tri[(k + 2) % 3]
-            opposite.setdefault((min(a, b), max(a, b)), []).append(int(c))
-    bend = np.array([o[:2] for o in opposite.values() if len(o) >= 2], dtype=np.int64)
-    return {"stretch": edges, "shear": np.zeros((0, 2), np.int64), "bend": bend.reshape(-1, 2)}
-
-
-def _unique_edges(tris: np.ndarray) -> np.ndarray:
-    e = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
-    return np.unique(np.sort(e, axis=1), axis=0)
-
-
-def _lumped_mass(verts: np.ndarray, tris: np.ndarray, total: float) -> np.ndarray:
-    """Each triangle gives a third of its area to each corner; scaled to `total` kg."""
-    a, b, c = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]
-    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
-    mass = np.zeros(len(verts))
-    for k in range(3):
-        np.add.at(mass, tris[:, k], area / 3)
-    if (mass <= 0).any():
-        raise HangnetError("garment mesh has vertices that belong to no triangle")
-    return mass * (total / mass.sum())
-
-
-def _geodesic(verts: np.ndarray, edges: np.ndarray, source: int | None = None) -> np.ndarray:
-    """Shortest path lengths along mesh edges, an upper bound on surface distance:
-    [V, V], or [V] from one `source` vertex (a fraction of the cost).
-
-    They bound how far a vertex can be from a held vertex (long-range
-    attachments), so an upper bound keeps the bound safe. A path summed from
-    the other end can differ in a float64's last bit; rounded to float32, the
-    tethers are the same (tests/test_garment.py).
-    """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import dijkstra
-
-    n = len(verts)
-    length = np.linalg.norm(verts[edges[:, 0]] - verts[edges[:, 1]], axis=1)
-    graph = coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(n, n))
-    dist = dijkstra(graph, directed=False, indices=source)
-    if np.isinf(dist).any():
-        raise HangnetError("garment mesh is not connected: load one piece of cloth")
-    return dist
+                         tuple(all_verts), unique_edges(tris))  # fmt: skip
 
 
 def _color(ij: np.ndarray, rest: np.ndarray, alpha: np.ndarray, kind: np.ndarray):

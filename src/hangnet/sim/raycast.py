@@ -22,7 +22,8 @@ from hangnet.sim.world import World, _yaw
 def scene_arrays(world: World) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The world's primitives as float64 rows: planes [P, 6] (point, unit normal),
     capsules [C, 7] (start, end, radius) and boxes [B, 16] (centre, half extents,
-    the box-to-world rotation row by row, bounding radius)."""
+    the box-to-world rotation row by row, bounding radius). The one packing of a
+    world: the fused solver's `Scene` (sim/fused.py) is these rows in float32."""
     planes = np.array([(*p.point, *p.normal) for p in world.planes], np.float64).reshape(-1, 6)
     capsules = np.array([(*c.start, *c.end, c.radius) for c in world.capsules], np.float64).reshape(
         -1, 7

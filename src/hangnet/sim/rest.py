@@ -22,9 +22,11 @@ import numba
 import numpy as np
 import torch
 
-from hangnet.config import Config, SceneConfig
+from hangnet.config import Config
+from hangnet.config.scene import SceneConfig
 from hangnet.sim import kernels
-from hangnet.sim.engine import resolve_backend, uses_kernels
+from hangnet.sim.backend import resolve_backend, uses_kernels
+from hangnet.sim.fused import Scene
 from hangnet.sim.garment import Garment, build_garment
 from hangnet.sim.solver import ClothState, make_solver
 from hangnet.sim.world import World
@@ -217,7 +219,7 @@ def first_contact_lift(
     if uses_kernels(shape.device.type):  # the same sweep as a kernel: 4.5 ms, not 0.75 s, for 256
         best = kernels.first_contact_lifts(
             np.ascontiguousarray(shape.numpy(), dtype=np.float32),
-            kernels.Scene.pack(world),
+            Scene.pack(world),
             np.float32(reach),
             np.float32(step),
             max_lift.numpy().astype(np.float32),
@@ -253,7 +255,17 @@ def first_contact_lift_torch(shape, world, reach, step, max_lift, n):
 REST_SHAPES_VERSION = 2
 
 # The files whose code computes a rest shape.
-SOLVER_SOURCES = ("contact.py", "garment.py", "kernels.py", "rest.py", "solver.py", "world.py")
+SOLVER_SOURCES = (
+    "contact.py",
+    "fused.py",
+    "garment.py",
+    "kernels.py",
+    "mesh.py",
+    "raycast.py",
+    "rest.py",
+    "solver.py",
+    "world.py",
+)
 
 
 def solver_code_digest() -> str:

@@ -10,7 +10,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from hangnet.config import GARMENT_SCALES, MATERIAL_SCALES, Config
+from hangnet.config import Config
+from hangnet.config.trials import GARMENT_SCALES, MATERIAL_SCALES
 from hangnet.errors import HangnetError
 from hangnet.sim.world import World
 

@@ -24,13 +24,14 @@ from dataclasses import dataclass
 
 import torch
 
-from hangnet.config import Config, MaterialConfig
+from hangnet.config import Config
+from hangnet.config.scene import MaterialConfig
 from hangnet.errors import HangnetError
+from hangnet.sim.backend import resolve_backend
 from hangnet.sim.compiling import compile_dynamic
 from hangnet.sim.contact import Contacts
-from hangnet.sim.engine import resolve_backend
+from hangnet.sim.fused import FusedSolver
 from hangnet.sim.garment import Garment, largest_garment_edge
-from hangnet.sim.kernels import FusedSolver
 from hangnet.sim.world import World
 
 

@@ -20,7 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from hangnet.config import Box, Capsule, Config, Plane, SceneConfig
+from hangnet.config import Config
+from hangnet.config.scene import Box, Capsule, Plane, SceneConfig
 
 MIRRORS = ((1, 1), (-1, 1), (1, -1), (-1, -1))  # (sx, sy); identity first
 TOLERANCE = 1e-9

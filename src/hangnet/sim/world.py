@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import torch
 
-from hangnet.config import Box, Capsule, Plane, SceneConfig
+from hangnet.config.scene import Box, Capsule, Plane, SceneConfig
 
 
 @dataclass(frozen=True)

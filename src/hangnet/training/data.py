@@ -22,11 +22,12 @@ from pathlib import Path
 
 import numpy as np
 
-from hangnet.data.dataset import Dataset
+from hangnet.data.dataset import Dataset, split_indices
+from hangnet.data.layout import SPLIT_NAMES
 from hangnet.data.preprocess import InputTransform, preprocess_depth
+from hangnet.data.scene import BackgroundSwap, image_mirror_symmetric
 from hangnet.data.sensors import apply_sensor
 from hangnet.data.sensors import sensor as sensor_model
-from hangnet.data.split import SPLIT_NAMES, split_indices
 from hangnet.errors import HangnetError
 
 HASHED = ("depth_mm", "com", "floor", "status", "split")  # what a model's result depends on
@@ -75,9 +76,10 @@ class ZarrImages:
         noise: SensorNoise | None = None,
         transform: InputTransform | None = None,
         align=None,
+        background=None,
     ):
         self.array, self.index, self.noise, self.transform = array, index, noise, transform
-        self.align = align
+        self.align, self.background = align, background
         self.chunk = array.chunks[0]
 
     def __len__(self) -> int:
@@ -99,6 +101,8 @@ class ZarrImages:
             if self.noise is not None:
                 n = self.noise
                 depth = apply_sensor(n.model, depth, start + inside, n.camera, n.seed, epoch)
+            if self.background is not None:  # a `data.scene.BackgroundSwap`
+                depth = self.background(depth, start + inside, epoch)
             if self.align is not None:
                 depth = self.align(depth, start + inside)
             images = preprocess_depth(depth)
@@ -211,10 +215,11 @@ class LoadedData:
     frame_dt_s: float
     split_seed: int | None
     splits: dict[str, Split]
-    # Whether a flipped image is the image of the mirror trial (sim/symmetry.py).
+    # Whether a flipped image is the image of the mirror trial (data/scene.py).
     mirror_symmetric: bool = False
     camera: dict | None = None  # the dataset's camera attribute
     config: dict | None = None  # the dataset's generation config
+    dataset: Dataset | None = None  # the dataset itself, opened once for the whole run
 
     def transformed(self, transform: InputTransform) -> LoadedData:
         """The same splits, their images read through `transform` (a network's input)."""
@@ -274,19 +279,29 @@ def soft_targets(ds: Dataset, index: np.ndarray, floor: np.ndarray, name: str) -
 
 
 def load_splits(
-    path: str | Path,
+    path: str | Path | Dataset,
     names: tuple[str, ...] = ("train", "val", "test"),
     sensor: str = "ideal",
     noise_seed: int = 0,
     align_camera: bool = False,
+    background: bool = False,
 ) -> LoadedData:
-    """The named splits of a split dataset (refusing one without a split), their
-    images through the named sensor model (data/sensors.py); with `align_camera`,
-    each then aligned from its own camera pose to the calibrated one."""
+    """The named splits of a split dataset (its path, or the dataset already open),
+    refusing one without a split, their images through the named sensor model
+    (data/sensors.py); with `background`, what stands behind each garment and robot
+    (each trial's stored background) replaced by the dataset's empty scene
+    (`data.scene.BackgroundSwap`; a dataset without a room is left as it is);
+    with `align_camera`, each then aligned from its own camera pose to the
+    calibrated one."""
     model = sensor_model(sensor)
-    ds = Dataset(path)
+    ds = path if isinstance(path, Dataset) else Dataset(path)
     noise = None if sensor == "ideal" else SensorNoise(model, ds.attrs["camera"], noise_seed)
     align = _aligner(ds, model) if align_camera else None
+    swap = None
+    if background and "background_mm" in ds.group:  # elsewhere the empty scene is behind
+        from hangnet.data.sensors import garment_margin
+
+        swap = BackgroundSwap(ds, garment_margin(model, ds.attrs["camera"])[0], noise)
     indices = {name: split_indices(ds, name) for name in names}
     com, floor, pin, vertex = ds["com"], ds["floor"], ds["pin_xyz"], ds["pin_vertex"]
     sim = ds["p_floor_sim"] if "p_floor_sim" in ds.group else None
@@ -294,7 +309,7 @@ def load_splits(
     splits = {
         name: Split(
             idx,
-            ZarrImages(depth, idx, noise, align=align),
+            ZarrImages(depth, idx, noise, align=align, background=swap),
             floor[idx],
             com[idx],
             pin[idx],
@@ -305,7 +320,7 @@ def load_splits(
     }
     h, w = depth.shape[1:]
     return LoadedData(
-        path=Path(path).resolve(),
+        path=ds.path.resolve(),
         content_hash=content_hash(ds),
         input_hw=(int(h), int(w)),
         n_frames=int(ds.attrs["n_frames"]),
@@ -315,6 +330,7 @@ def load_splits(
         mirror_symmetric=image_mirror_symmetric(ds),
         camera=ds.attrs["camera"],
         config=ds.attrs["config"],
+        dataset=ds,
     )
 
 
@@ -325,25 +341,6 @@ def _aligner(ds: Dataset, sensor_model):
 
     margin_mm, _ = garment_margin(sensor_model, ds.attrs["camera"])
     return ViewAligner(ds.attrs["config"], ds.camera_poses(), margin_mm / 1000)
-
-
-def empty_scene(config: dict) -> np.ndarray:
-    """The preprocessed image [H, W] a dataset's camera takes of its scene with no garment."""
-    from hangnet.config import config_from_dict
-    from hangnet.sim.camera import Camera
-    from hangnet.sim.world import World
-
-    cfg = config_from_dict(config)
-    camera = Camera.from_config(cfg.camera)
-    return preprocess_depth(camera.to_mm(camera.scene_depth(World.from_config(cfg.scene))))
-
-
-def image_mirror_symmetric(ds: Dataset) -> bool:
-    from hangnet.sim.garment import build_garment
-    from hangnet.sim.symmetry import image_mirror
-
-    cfg = ds.config
-    return image_mirror(cfg, build_garment(cfg.garment, cfg.material))
 
 
 def require_nonempty(data: LoadedData, name: str) -> Split:

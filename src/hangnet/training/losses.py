@@ -1,4 +1,5 @@
-"""The paper's losses (sections 3.1, 3.2 and 4).
+"""The paper's losses (sections 3.1, 3.2 and 4), and the targets a task's loss compares
+the network's outputs with.
 
 Regression, eq. 1: w_x (X - X^)^2 + w_y (Y - Y^)^2 + w_z (Z - Z^)^2, averaged
 over the batch, with w = (0.033, 0.033, 0.33) so that Z, the coordinate that
@@ -24,6 +25,11 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from hangnet.training.data import Split
+from hangnet.training.recipes import TrainConfig
+
+MIRROR_Y = torch.tensor([1.0, -1.0, 1.0])  # a trial reflected in the plane y = 0
 
 
 def weighted_squared_error(
@@ -65,3 +71,43 @@ def kernels(net: nn.Module) -> list[torch.Tensor]:
 def l2_penalty(net: nn.Module, strength: float) -> torch.Tensor:
     """strength * sum of squared kernel weights (Keras' l2 regulariser)."""
     return strength * sum((w**2).sum() for w in kernels(net))
+
+
+def targets(split: Split, cfg: TrainConfig, idx, mirrored=None) -> dict[str, torch.Tensor]:
+    """The tensors a task's loss compares the outputs with.
+
+    `mirrored` [len(idx)] marks samples whose image was flipped: their CoM is
+    the mirror trial's, with Y negated; the outcome is the same.
+    """
+    com = torch.from_numpy(split.com[idx])
+    if mirrored is not None and mirrored.any():
+        com = torch.where(torch.from_numpy(mirrored)[:, None, None], com * MIRROR_Y, com)
+    if cfg.task == "regression":
+        return {"com": com[:, cfg.time_step]}
+    floor = {"floor": torch.from_numpy(split.floor[idx].astype(np.int64))}
+    if cfg.soft_labels:
+        floor["p_floor"] = torch.from_numpy(split.p_floor_sim[idx].astype(np.float32))
+    if cfg.task == "classification":
+        return floor
+    return floor | {"trajectory": com}
+
+
+def data_loss(out: dict, tgt: dict, cfg: TrainConfig, class_weights) -> torch.Tensor:
+    """The task's loss without the L2 term (what validation compares)."""
+    if cfg.task == "regression":
+        return weighted_squared_error(out["com"].float(), tgt["com"], cfg.loss_weights)
+    logit = out["floor_logit"].float()
+    if cfg.soft_labels:  # the outcome's own probability as the target
+        bce = F.binary_cross_entropy_with_logits(logit, tgt["p_floor"])
+    else:
+        bce = weighted_bce(logit, tgt["floor"], class_weights)
+    if cfg.task == "classification":
+        return bce
+    trajectory = out["trajectory"].float()
+    traj = weighted_squared_error(trajectory, tgt["trajectory"], cfg.loss_weights)
+    if cfg.release_weight:
+        release = weighted_squared_error(
+            trajectory[:, 0], tgt["trajectory"][:, 0], cfg.loss_weights
+        )
+        traj = traj + cfg.release_weight * release
+    return cfg.trajectory_weight * traj + cfg.floor_loss_weight * bce

@@ -15,31 +15,29 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from hangnet.data.dataset import Dataset
-from hangnet.data.split import split_indices
+from hangnet.data.dataset import Dataset, split_indices
+from hangnet.data.scene import garment, trial_mirrors
 from hangnet.errors import HangnetError
 from hangnet.models.files import save_model
 from hangnet.models.state import HANGstate, canonical_inputs
-from hangnet.training.config import TrainConfig
+from hangnet.training.checkpoint import make_optimizer, make_schedule
 from hangnet.training.data import content_hash, soft_targets
-from hangnet.training.trainer import make_optimizer, make_schedule, set_threads
+from hangnet.training.recipes import TrainConfig
+from hangnet.training.runner import set_threads
 
 
 def state_net(ds: Dataset) -> HANGstate:
     """An untrained state model for a dataset's garment, scene mirrors and sampling."""
-    from hangnet.sim.garment import build_garment
-    from hangnet.sim.symmetry import trial_mirrors
-
     cfg = ds.config
     if cfg.sampling.yaw_range_deg > 0:  # then the vertex and location do not fix the garment
         raise HangnetError(
             f"{ds.path}: its garments turn by up to {cfg.sampling.yaw_range_deg} degrees "
             "(sampling.yaw_range_deg), which the state model does not read: train an image model"
         )
-    garment = build_garment(cfg.garment, cfg.material)
-    mirrors = trial_mirrors(cfg, garment)
-    net = HANGstate(garment.n_vertices, len(mirrors))
-    rest_xy = garment.rest_positions[:, :2].numpy()
+    cloth = garment(ds)
+    mirrors = trial_mirrors(ds, cloth)
+    net = HANGstate(cloth.n_vertices, len(mirrors))
+    rest_xy = cloth.rest_positions[:, :2].numpy()
     s = cfg.sampling
     return net.configure(rest_xy, mirrors, s.location_mean(), s.location_std())
 
@@ -57,15 +55,16 @@ def split_inputs(ds: Dataset, net: HANGstate, name: str, soft: bool, limit: int 
 
 
 def train_state(
-    dataset: str | Path,
+    dataset: str | Path | Dataset,
     out: str | Path,
     cfg: TrainConfig,
     threads: int | None = None,
     progress: bool = True,
 ) -> Path:
-    """Train HANGstate on a split dataset's train split, keeping the best val epoch."""
+    """Train HANGstate on a split dataset's train split (from its path, or the dataset
+    already open), keeping the best val epoch."""
     set_threads(threads)
-    ds = Dataset(dataset)
+    ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
     torch.manual_seed(cfg.seed)
     net = state_net(ds)
     train = split_inputs(ds, net, "train", cfg.soft_labels, cfg.train_limit)
@@ -97,7 +96,7 @@ def train_state(
         "frame_dt_s": float(ds.attrs["frame_dt_s"]),
         "training": cfg.to_dict() | {"device": "cpu", "threads": torch.get_num_threads()},
         "dataset": {
-            "path": str(Path(dataset).resolve()),
+            "path": str(ds.path.resolve()),
             "config": ds.attrs["config"],
             "content_hash": content_hash(ds),
             "split_seed": ds.attrs.get("split_seed"),

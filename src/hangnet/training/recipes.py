@@ -148,7 +148,7 @@ class TrainConfig:
                 flag = key.replace("_", "-")
                 raise HangnetError(f"--{flag} must be one of {', '.join(allowed)} (got {value!r})")
         if self.architecture is not None:
-            from hangnet.models.nets import TASK_OF_ARCHITECTURE
+            from hangnet.models.architectures import TASK_OF_ARCHITECTURE
 
             task = TASK_OF_ARCHITECTURE.get(self.architecture)
             if task is None:
@@ -187,7 +187,7 @@ class TrainConfig:
             raise HangnetError(f"--time-step applies to regression only, not {self.task}")
 
     def architecture_name(self) -> str:
-        from hangnet.models.nets import ARCHITECTURE_FOR_TASK
+        from hangnet.models.architectures import ARCHITECTURE_FOR_TASK
 
         if self.task == "state":
             return "HANGstate"

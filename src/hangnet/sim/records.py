@@ -10,6 +10,9 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+# paper, 3.2: P(floor) above this predicts floor, for a model and for the re-drops alike.
+DECISION_THRESHOLD = 0.5
+
 # A sample's status: not yet written, simulated, or failed (diverged or never static).
 STATUS_EMPTY, STATUS_OK, STATUS_FAILED = 0, 1, 2
 
@@ -43,6 +46,9 @@ class TrialBatch:
     thickness_m: np.ndarray | None = None
     # float32 [B, 2]: each trial's garment width and height, m; None: the config's.
     garment_size_m: np.ndarray | None = None
+    # uint16 [B, H, W]: what each trial's camera saw before the garment and the
+    # robot came into view, its room included (config `room`); None: no room.
+    background_mm: np.ndarray | None = None
 
     def head(self, n: int) -> TrialBatch:
         """The first n trials, stored fields only (extras such as `frames` are not kept)."""

@@ -10,132 +10,41 @@ finished epoch and ends with the same weights as an uninterrupted run.
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Callable
-from contextlib import nullcontext
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from tqdm import tqdm
 
-from hangnet.data.dataset import Dataset, config_difference
+from hangnet.data.dataset import Dataset
+from hangnet.data.scene import empty_scene
 from hangnet.errors import HangnetError
+from hangnet.models.architectures import build
 from hangnet.models.files import save_model
-from hangnet.models.nets import build
-from hangnet.training.config import TrainConfig, native_bf16
+from hangnet.training.checkpoint import (
+    CHECKPOINT,
+    identity,
+    load_checkpoint,
+    make_optimizer,
+    make_schedule,
+    save_checkpoint,
+)
 from hangnet.training.data import (
     LoadedData,
     Split,
     batches,
-    empty_scene,
     epoch_order,
-    in_order,
     load_splits,
     require_nonempty,
     soft_targets,
 )
-from hangnet.training.losses import (
-    balanced_class_weights,
-    l2_penalty,
-    weighted_bce,
-    weighted_squared_error,
-)
-
-CHECKPOINT = "checkpoint.pt"
-# Images per pass on the CPU, training (micro_batch 0) and validation alike:
-# 8 x 16 x 240 x 240 bfloat16 is 15 MB a full-resolution layer, which stays in
-# cache; 32 or 64 at once spill to memory and run 1.5-1.8x slower (docs/models.md).
-CPU_PIECE = 8
-GPU_EVAL_BATCH = 64  # bounds the activations held at once (about 240 MB a layer at 240 x 240)
-
-
-def pick_device(device: str) -> torch.device:
-    if device not in ("cpu", "cuda"):
-        raise HangnetError(f"--device must be cpu or cuda (got {device!r})")
-    if device == "cuda" and not torch.cuda.is_available():
-        raise HangnetError("--device cuda: no CUDA device is available here; use --device cpu")
-    return torch.device(device)
-
-
-MIRROR_Y = torch.tensor([1.0, -1.0, 1.0])  # a trial reflected in the plane y = 0
-
-
-def targets(split: Split, cfg: TrainConfig, idx, mirrored=None) -> dict[str, torch.Tensor]:
-    """The tensors a task's loss compares the outputs with.
-
-    `mirrored` [len(idx)] marks samples whose image was flipped: their CoM is
-    the mirror trial's, with Y negated; the outcome is the same.
-    """
-    com = torch.from_numpy(split.com[idx])
-    if mirrored is not None and mirrored.any():
-        com = torch.where(torch.from_numpy(mirrored)[:, None, None], com * MIRROR_Y, com)
-    if cfg.task == "regression":
-        return {"com": com[:, cfg.time_step]}
-    floor = {"floor": torch.from_numpy(split.floor[idx].astype(np.int64))}
-    if cfg.soft_labels:
-        floor["p_floor"] = torch.from_numpy(split.p_floor_sim[idx].astype(np.float32))
-    if cfg.task == "classification":
-        return floor
-    return floor | {"trajectory": com}
-
-
-def data_loss(out: dict, tgt: dict, cfg: TrainConfig, class_weights) -> torch.Tensor:
-    """The task's loss without the L2 term (what validation compares)."""
-    if cfg.task == "regression":
-        return weighted_squared_error(out["com"].float(), tgt["com"], cfg.loss_weights)
-    logit = out["floor_logit"].float()
-    if cfg.soft_labels:  # the outcome's own probability as the target
-        bce = F.binary_cross_entropy_with_logits(logit, tgt["p_floor"])
-    else:
-        bce = weighted_bce(logit, tgt["floor"], class_weights)
-    if cfg.task == "classification":
-        return bce
-    trajectory = out["trajectory"].float()
-    traj = weighted_squared_error(trajectory, tgt["trajectory"], cfg.loss_weights)
-    if cfg.release_weight:
-        release = weighted_squared_error(
-            trajectory[:, 0], tgt["trajectory"][:, 0], cfg.loss_weights
-        )
-        traj = traj + cfg.release_weight * release
-    return cfg.trajectory_weight * traj + cfg.floor_loss_weight * bce
-
-
-class Runner:
-    """Moves batches to the device in the configured layout and precision."""
-
-    def __init__(self, net: torch.nn.Module, cfg: TrainConfig, device: torch.device):
-        self.cfg, self.device = cfg, device
-        on_cpu = device.type == "cpu"
-        self.micro_batch = cfg.micro_batch or (CPU_PIECE if on_cpu else cfg.batch_size)
-        self.eval_batch = CPU_PIECE if on_cpu else GPU_EVAL_BATCH
-        self.bf16 = cfg.bf16 if cfg.bf16 is not None else native_bf16(device)
-        self.net = net.to(device)
-        if cfg.channels_last:
-            self.net = self.net.to(memory_format=torch.channels_last)
-
-    def __call__(self, images: np.ndarray) -> dict[str, torch.Tensor]:
-        x = torch.from_numpy(np.ascontiguousarray(images))[:, None].to(self.device)
-        if self.cfg.channels_last:
-            x = x.contiguous(memory_format=torch.channels_last)
-        bf16 = torch.autocast(self.device.type, dtype=torch.bfloat16)
-        with bf16 if self.bf16 else nullcontext():
-            return self.net(x)
-
-    @torch.no_grad()
-    def outputs(self, split: Split) -> dict[str, torch.Tensor]:
-        """Raw outputs for a whole split, in eval batches, on the CPU in float32."""
-        self.net.eval()
-        parts: dict[str, list] = {}
-        for _, images in in_order(split):
-            for start in range(0, len(images), self.eval_batch):
-                for key, value in self(images[start : start + self.eval_batch]).items():
-                    parts.setdefault(key, []).append(value.float().cpu())
-        self.net.train()
-        return {key: torch.cat(values) for key, values in parts.items()}
+from hangnet.training.losses import balanced_class_weights, data_loss, l2_penalty, targets
+from hangnet.training.recipes import TrainConfig
+from hangnet.training.runner import Runner, pick_device, set_threads
+from hangnet.training.warm_start import start_at_mean_trajectory, start_from
 
 
 def validation_metrics(run: Runner, split: Split, cfg: TrainConfig, class_weights) -> dict:
@@ -223,113 +132,6 @@ def train_epoch(run, opt, split, cfg, class_weights, epoch, progress, sched=None
     return record
 
 
-@torch.no_grad()
-def start_at_mean_trajectory(net: torch.nn.Module, split: Split) -> None:
-    """The multi-head's linear trajectory head starts at the mean training trajectory
-    (with an anchor: at its mean offset from the visible centroid).
-
-    From a zero bias it would spend its first epochs learning that the
-    garment starts 1.3 m up; from the mean it learns the deviations at once.
-    """
-    mean = split.com.mean(0)
-    if getattr(net, "anchor", False):
-        mean = mean - mean_visible_centroid(net, split)
-    net.trajectory_head.bias.copy_(torch.from_numpy(mean.reshape(-1)))
-
-
-def mean_visible_centroid(net: torch.nn.Module, split: Split, n: int = 1024) -> np.ndarray:
-    """HANGres's visible centroid [3], averaged over the split's first n images."""
-    images = torch.from_numpy(split.images.read(np.arange(min(n, len(split)))))[:, None]
-    centroids = [net.visible_centroid(net.point_map(images[k : k + CPU_PIECE]))
-                 for k in range(0, len(images), CPU_PIECE)]  # fmt: skip
-    return torch.cat(centroids).mean(0).numpy()
-
-
-@torch.no_grad()
-def start_from(net: torch.nn.Module, directory: str, split: Split) -> None:
-    """Load `directory`'s weights into `net` (`--init`): same architecture and shapes.
-
-    Where the trajectory's base changes (a model without an anchor into one
-    with it), the old trajectory head means something else: it restarts at
-    its least-squares fit on the source's features (`refit_trajectory_head`),
-    so fine-tuning starts from a sound trajectory rather than jolting the
-    features that the classifier shares.
-    """
-    from hangnet.models.files import load_model
-
-    source = load_model(directory)
-    name = type(net).__name__
-    if source.meta["architecture"] != name:
-        raise HangnetError(
-            f"--init {directory}: a {source.meta['architecture']} model cannot start a {name}"
-        )
-    ours = net.state_dict()
-    theirs = source.net.state_dict()
-    for key, value in theirs.items():
-        if key not in ours or ours[key].shape != value.shape:
-            raise HangnetError(
-                f"--init {directory}: its {key} does not fit this network's (another "
-                "--width, --crop or --downsample?)"
-            )
-    scene = net.scene.clone() if hasattr(net, "scene") else None
-    net.load_state_dict(theirs)
-    if scene is not None:  # this dataset's empty scene, not the source's
-        net.scene.copy_(scene)
-    if getattr(source.net, "anchor", False) != getattr(net, "anchor", False):
-        refit_trajectory_head(net, split)
-
-
-@torch.no_grad()
-def refit_trajectory_head(net: torch.nn.Module, split: Split, n: int = 4096) -> None:
-    """HANGres's linear trajectory head set to the ridge fit, over the split's first
-    n samples, of their trajectories (less the base) on the network's features."""
-    was_training = net.training
-    net.eval()
-    images = torch.from_numpy(split.images.read(np.arange(min(n, len(split)))))[:, None]
-    parts = [net.features(images[k : k + 64]) for k in range(0, len(images), 64)]
-    net.train(was_training)
-    z = torch.cat([p[0] for p in parts]).double()
-    base = torch.cat([p[1] for p in parts]).double()
-    x = torch.cat([z, torch.ones(len(z), 1, dtype=z.dtype)], 1)
-    y = (torch.from_numpy(split.com[: len(x)]).double() - base[:, None]).flatten(1)
-    gram = x.T @ x
-    ridge = 1e-3 * gram.diagonal().mean() * torch.eye(len(gram), dtype=gram.dtype)
-    w = torch.linalg.solve(gram + ridge, x.T @ y)  # [features + 1, 51 x 3]
-    net.trajectory_head.weight.copy_(w[:-1].T.float())
-    net.trajectory_head.bias.copy_(w[-1].float())
-
-
-def identity(cfg: TrainConfig, data: LoadedData) -> dict:
-    """What a checkpoint must match to be resumed."""
-    return {"train": cfg.to_dict(), "dataset_content_hash": data.content_hash}
-
-
-def load_checkpoint(path: Path, expected: dict) -> dict | None:
-    if not path.exists():
-        return None
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # noqa: BLE001 - a torn or foreign file
-        message = f"{path}: unreadable checkpoint ({exc}); delete it to start over"
-        raise HangnetError(message) from None
-    stored = dict(ckpt["identity"])
-    # Through TrainConfig, so that fields added since with their defaults are no difference.
-    stored["train"] = TrainConfig.from_dict(stored["train"]).to_dict()
-    diff = config_difference(stored, expected)
-    if diff:
-        raise HangnetError(
-            f"{path} was written by a different training run ({diff}); "
-            "use another --out, or delete the checkpoint to start over"
-        )
-    return ckpt
-
-
-def save_checkpoint(path: Path, state: dict) -> None:
-    tmp = path.with_suffix(".tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)  # atomic: a kill leaves the old checkpoint or the new one
-
-
 def fit(
     data: LoadedData,
     out: str | Path,
@@ -350,7 +152,7 @@ def fit(
         train_split = train_split.head(cfg.train_limit)
     mirror = resolve_mirror(cfg, data)
     if cfg.soft_labels:
-        ds = Dataset(data.path)
+        ds = data.dataset
         train_split, val_split = (
             replace(s, p_floor_sim=soft_targets(ds, s.index, s.floor, name))
             for s, name in ((train_split, "train"), (val_split, "val"))
@@ -363,7 +165,7 @@ def fit(
     except ValueError as exc:  # the images do not fit the network
         raise HangnetError(f"{data.path}: {exc}") from None
     if hasattr(net, "set_scene"):  # HANGres finds the garment against the empty scene
-        net.set_scene(empty_scene(data.config))
+        net.set_scene(empty_scene(data.dataset))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / CHECKPOINT
@@ -444,28 +246,6 @@ def resolve_mirror(cfg: TrainConfig, data: LoadedData) -> bool:
     return False
 
 
-def make_optimizer(net: torch.nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer:
-    """Adam (the paper), or AdamW with its decay on weights, not biases or norms.
-
-    Both fused: one kernel over all parameters, 9 ms less per step on the CPU
-    than PyTorch's default per-tensor loop there; the same update rule.
-    """
-    if cfg.optimizer == "adam":
-        return torch.optim.Adam(net.parameters(), lr=cfg.lr, fused=True)
-    decay = [p for p in net.parameters() if p.ndim > 1]
-    rest = [p for p in net.parameters() if p.ndim <= 1]
-    groups = [{"params": decay, "weight_decay": cfg.weight_decay},
-              {"params": rest, "weight_decay": 0.0}]  # fmt: skip
-    return torch.optim.AdamW(groups, lr=cfg.lr, fused=True)
-
-
-def make_schedule(opt, cfg: TrainConfig, steps: int):
-    """None for a constant rate; the one-cycle schedule, stepped once per batch."""
-    if cfg.schedule == "constant":
-        return None
-    return torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=steps, pct_start=0.2)
-
-
 def runtime(device: str, class_weights, bf16: bool) -> dict:
     """How the run ran (not part of its identity), recorded beside the config."""
     return {"device": device, "threads": torch.get_num_threads(),
@@ -482,13 +262,8 @@ def epoch_line(record: dict) -> str:
     return "  ".join(parts)
 
 
-def set_threads(threads: int | None) -> None:
-    """All cores by default."""
-    torch.set_num_threads(threads if threads else os.cpu_count() or 1)
-
-
 def train(
-    dataset: str | Path,
+    dataset: str | Path | Dataset,
     out: str | Path,
     cfg: TrainConfig,
     device: str = "cpu",
@@ -496,7 +271,8 @@ def train(
     progress: bool = True,
     on_epoch_end: Callable[[dict], None] | None = None,
 ) -> Path:
-    """Load a split dataset's train and val splits and train one model into `out`."""
+    """Load a split dataset's train and val splits (from its path, or the dataset
+    already open) and train one model into `out`."""
     set_threads(threads)
     data = load_splits(dataset, ("train", "val"), cfg.sensor, cfg.seed)
     return fit(data, out, cfg, device, progress, on_epoch_end)
@@ -507,7 +283,7 @@ def sweep_dir(out: Path, t: int) -> Path:
 
 
 def train_sweep(
-    dataset: str | Path,
+    dataset: str | Path | Dataset,
     out: str | Path,
     steps: list[int],
     cfg: TrainConfig,

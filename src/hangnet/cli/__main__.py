@@ -1,0 +1,5 @@
+"""`python -m hangnet.cli`."""
+
+from hangnet.cli import main
+
+main()
