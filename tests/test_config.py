@@ -260,7 +260,7 @@ def test_a_nondefault_config_round_trips_through_files(tmp_path, suffix):
     data = cfg.to_dict()
     data["engine"]["blender"]["collision_distance_m"] = None
     unset = config_from_dict(data)
-    unset.save(path)
+    unset.save(path, force=True)  # over the first: refused without force
     assert load_config(path).engine.blender.collision_distance_m is None
     assert load_config(path) == unset
 

@@ -193,7 +193,7 @@ def test_an_output_path_holding_something_else_is_refused(tmp_path):
     other = tmp_path / "notes.zarr"
     other.mkdir()
     (other / "readme.txt").write_text("mine")
-    with pytest.raises(HangnetError, match="not a hangnet dataset"):
+    with pytest.raises(HangnetError, match=r"holds a folder of 1 other files \(readme.txt\)"):
         generate(tiny_config(), 8, other, progress=False)
     assert (other / "readme.txt").read_text() == "mine"
 

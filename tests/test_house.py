@@ -17,14 +17,14 @@ SRC = Path(__file__).resolve().parent.parent / "src"
 
 # From the ground up; a module may import its own layer or any layer below.
 LAYERS = (
-    ("hangnet.errors", "hangnet.version", "hangnet.config", "hangnet.presets"),
+    ("hangnet.errors", "hangnet.version", "hangnet.outputs", "hangnet.config", "hangnet.presets"),
     ("hangnet.sim",),
     ("hangnet.data",),
     ("hangnet.models", "hangnet.label"),
     ("hangnet.training",),
     ("hangnet.eval", "hangnet.plan"),
     ("hangnet.api",),
-    ("hangnet.cli",),
+    ("hangnet.cli", "hangnet.console"),
 )
 FACE = "hangnet"  # the package's __init__: it only re-exports hangnet.api, lazily
 MAX_LINES = 400

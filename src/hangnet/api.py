@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from hangnet.errors import HangnetError
+from hangnet.outputs import claim_figure, claim_report
 
 if TYPE_CHECKING:  # the names handed on are imported on first use, by __getattr__
     from hangnet.config import Config, load_config
@@ -55,9 +56,6 @@ __all__ = [
     "Simulator", "plan_release", "plan_grasp", "evaluate_planners", "plan_views",
     "HangnetError",
 ]  # fmt: skip
-
-# The regression sweep of Figs. 4 and 5: the paper's time steps, or every frame.
-_SWEEPS = {"paper": (0, 10, 20, 30, 40, 50), "all": tuple(range(51))}
 
 
 def _as_config(config: Config | str | Path) -> Config:
@@ -93,6 +91,7 @@ def generate(
     resim: int = 0,
     sigma_mm: float = 1.0,
     progress: bool = True,
+    force: bool = False,
 ) -> Summary:
     """Simulate `n` trials into the dataset `out`, or finish it if a run was killed.
 
@@ -102,7 +101,8 @@ def generate(
     each, on this machine (`executor="local"`) or a Ray cluster ("ray", at
     `address`). `resim` > 0 also drops that many perturbed copies of each
     garment, with `sigma_mm` of noise on every vertex (see `resim`).
-    Returns a `data.generate.Summary` (counts, hang rate, wall time).
+    `out` holding anything but this dataset is refused, unless `force`
+    replaces it. Returns a `data.generate.Summary` (counts, hang rate, wall time).
 
     >>> s = generate("tiny", 8, "tiny-8.zarr", seed=1, progress=False)
     >>> s.n, s.ok + s.failed
@@ -115,8 +115,9 @@ def generate(
     if engine is not None:
         cfg = cfg.with_engine(engine)
     cfg = cfg.with_batch(batch).with_seed(seed)
-    spec = ResimSpec(resim, sigma_mm).check() if resim else None
-    return run(cfg, n, out, workers, device, executor, address, compile, progress, resim=spec)
+    spec = ResimSpec(resim, sigma_mm).check("--resim") if resim else None
+    return run(cfg, n, out, workers, device, executor, address, compile, progress, resim=spec,
+               force=force)  # fmt: skip
 
 
 def resim(dataset: str | Path, *, k: int = 8, sigma_mm: float = 1.0, workers: int = 1,
@@ -167,6 +168,8 @@ def show(dataset: str | Path, *, n: int = 16, out: str | Path = "grid.png", seed
     from hangnet.data.show import show as draw
     from hangnet.data.show import show_sensor
 
+    claim_figure(out)
+
     if sensor is not None:
         return show_sensor(open_dataset(dataset), sensor, n, out, seed)
     return draw(open_dataset(dataset), n, out, seed)
@@ -192,7 +195,7 @@ def split(
 
 
 def crosscheck(config: Config | str | Path, n: int, out: str | Path, *, seed: int = 0,
-               workers: int = 1, progress: bool = True) -> dict:  # fmt: skip
+               workers: int = 1, progress: bool = True, force: bool = False) -> dict:  # fmt: skip
     """Run the same `n` trials (pins drawn by `seed`) in hangnet and in Blender
     (`make install-blender`), `workers` processes each; write out/report.md and
     return its summary: `agreement`, `both_ok`, `engines` (each's `hang_rate`).
@@ -202,6 +205,7 @@ def crosscheck(config: Config | str | Path, n: int, out: str | Path, *, seed: in
     """
     from hangnet.eval.crosscheck import crosscheck as run
 
+    claim_report(out, "report.md", force, progress)
     return run(_as_config(config).with_seed(seed), n, out, workers, progress)
 
 
@@ -215,6 +219,7 @@ def train(
     device: str = "cpu",
     threads: int | None = None,
     progress: bool = True,
+    force: bool = False,
     **options,
 ) -> Path | list[Path]:
     """Train a model on a split dataset's train and val splits; resumes if killed.
@@ -227,6 +232,8 @@ def train(
     `training.recipes.TrainConfig`, e.g. `epochs=2, lr=1e-3`. `sweep` (regression
     only): "paper" (t = 0, 10, ..., 50), "all" (every frame) or a list of
     time steps, one model each under out/t00, out/t10, ...
+    `out` resumes a run killed there; holding anything else (another model,
+    a dataset, other files) it is refused, unless `force` replaces it.
     Returns the model directory (a list of them for a sweep).
 
     >>> train("tiny.zarr", "regression", "tiny-t50", epochs=1, progress=False).name
@@ -236,15 +243,19 @@ def train(
     't00'
     """
     from hangnet.data.dataset import Dataset
-    from hangnet.training.recipes import TrainConfig
+    from hangnet.training.checkpoint import claim_model_folder
+    from hangnet.training.recipes import TrainConfig, checked_options, sweep_steps
 
     if sweep is not None and task != "regression":
         raise HangnetError("--sweep and --all-steps apply to --task regression only")
     if sweep is not None and options.get("time_step") is not None:
         raise HangnetError("give --time-step or --sweep/--all-steps, not both")
-    cfg = TrainConfig.for_task(task, recipe, **_checked_options(options))
-    steps = _sweep_steps(sweep)
+    if threads is not None and threads < 0:
+        raise HangnetError(f"--threads must be 0 (all cores) or more (got {threads})")
+    cfg = TrainConfig.for_task(task, recipe, **checked_options(options))
+    steps = sweep_steps(sweep)
     ds = Dataset(dataset)  # opened once for the whole run
+    claim_model_folder(out, ds, task, steps is not None, force, progress)
     if task == "state":
         from hangnet.training.state import train_state
 
@@ -259,32 +270,6 @@ def train(
     from hangnet.training.loop import train_sweep
 
     return train_sweep(ds, out, steps, cfg, device, threads, progress)
-
-
-def _checked_options(options: dict) -> dict:
-    """The training options, each a field of TrainConfig; an unknown one is an error."""
-    from dataclasses import fields
-
-    from hangnet.training.recipes import TrainConfig
-
-    known = {f.name for f in fields(TrainConfig)} - {"task"}
-    unknown = sorted(set(options) - known)
-    if unknown:
-        raise HangnetError(
-            f"unknown training option {unknown[0]!r}: use one of {', '.join(sorted(known))}"
-        )
-    return options
-
-
-def _sweep_steps(sweep: str | Sequence[int] | None) -> list[int] | None:
-    """The time steps of a regression sweep, or None for a single model."""
-    if sweep is None:
-        return None
-    if isinstance(sweep, str):
-        if sweep not in _SWEEPS:
-            raise HangnetError(f"unknown sweep {sweep!r}: use {', '.join(_SWEEPS)} or a list")
-        return list(_SWEEPS[sweep])
-    return [int(t) for t in sweep]
 
 
 def _network_report(ds, cfg) -> str:
@@ -302,13 +287,15 @@ def _network_report(ds, cfg) -> str:
 
 
 def evaluate(dataset: str | Path, models: Sequence[str | Path], out: str | Path = "report", *,
-             sensor: str = "ideal", align_camera: bool = False) -> Path:  # fmt: skip
+             sensor: str = "ideal", align_camera: bool = False, force: bool = False,
+             progress: bool = True) -> Path:  # fmt: skip
     """Evaluate models (directories or sweep folders) on the test split: the
     paper's Table 1 and Figs. 4-6, ROC/PR, calibration, baselines and the
     physics ceiling, into out/report.md with its figures. `sensor` passes the
     test images through a depth sensor model (docs/sensors.md); `align_camera`
     then aligns each from its camera's pose to the calibrated camera
-    (docs/real-camera.md). Returns report.md's path.
+    (docs/real-camera.md). An earlier report at `out` is rewritten; anything
+    else there is refused, unless `force` replaces it. Returns report.md's path.
 
     >>> evaluate("tiny.zarr", ["tiny-t50", "tiny-sweep"], "tiny-report-2").exists()
     True
@@ -318,13 +305,14 @@ def evaluate(dataset: str | Path, models: Sequence[str | Path], out: str | Path 
     """
     from hangnet.eval.report import evaluate as run
 
+    claim_report(out, "report.md", force, progress)
     return run(dataset, [Path(m) for m in models], out, sensor, align_camera) / "report.md"
 
 
 def robustness(datasets: Sequence[str | Path], models: Sequence[str | Path],
                out: str | Path = "robustness", *, sensors: Sequence[str] = ("ideal",),
                progress: bool = True, align_camera: bool = False,
-               background: bool = False) -> Path:  # fmt: skip
+               background: bool = False, force: bool = False) -> Path:  # fmt: skip
     """Score classifiers (and state models) on every test condition: each
     dataset's test split through each depth sensor model. Writes a table of
     ROC-AUC and hanged F1, rows models and columns conditions, to
@@ -342,12 +330,14 @@ def robustness(datasets: Sequence[str | Path], models: Sequence[str | Path],
     """
     from hangnet.eval.robustness import robustness as run
 
+    claim_report(out, "robustness.md", force, progress)
     return run([Path(m) for m in models], [Path(d) for d in datasets], list(sensors), out,
                progress, align_camera, background)  # fmt: skip
 
 
 def plan_views(state: str | Path, out: str | Path, *, trials: int, seed: int, m: int = 16,
-               noise_mm: float = 5.0, workers: int = 1, progress: bool = True) -> dict:  # fmt: skip
+               noise_mm: float = 5.0, workers: int = 1, progress: bool = True,
+               force: bool = False) -> dict:  # fmt: skip
     """The image planner's views of `trials` grasps (drawn by `seed`) at the state
     model's top `m` release points, each let go with `noise_mm` of placement noise:
     a dataset at `out` to fine-tune its image model on. Resumable. Returns its
@@ -360,7 +350,7 @@ def plan_views(state: str | Path, out: str | Path, *, trials: int, seed: int, m:
     from hangnet.plan.views import plan_views as run
 
     return run(state, out, trials=trials, seed=seed, m=m, noise_mm=noise_mm, workers=workers,
-               progress=progress)  # fmt: skip
+               progress=progress, force=force)  # fmt: skip
 
 
 def __getattr__(name: str):

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import typer
 
-from hangnet.cli.app import app, named_config
+from hangnet.cli.app import FORCE, PRESET_HELP, app, named_config
 
 
 @app.command()
@@ -16,7 +16,7 @@ def generate(
     out: Path = typer.Option(..., "--out", help="Output dataset directory, e.g. data/paper.zarr"),
     n: int = typer.Option(..., "--n", help="Number of trials"),
     seed: int = typer.Option(0, "--seed", help="Dataset seed"),
-    preset: str = typer.Option(None, "--preset", help="Named config (default: paper)"),
+    preset: str = typer.Option(None, "--preset", help=PRESET_HELP),
     config: Path = typer.Option(None, "--config", help="YAML or TOML config file"),
     workers: int = typer.Option(1, "--workers", help="Worker processes (one CPU thread each)"),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda"),
@@ -35,6 +35,7 @@ def generate(
         0, "--resim", help="Also drop K perturbed copies of each garment (as `hangnet resim`)"
     ),
     sigma_mm: float = typer.Option(1.0, "--sigma-mm", help="With --resim: noise per vertex, mm"),
+    force: bool = FORCE,
 ) -> None:
     """Simulate trials and write (or finish) a dataset."""
     from hangnet import api
@@ -42,7 +43,7 @@ def generate(
     summary = api.generate(named_config(preset, config), n, out, seed=seed, workers=workers,
                            batch=batch, engine=engine, device=device, executor=executor,
                            address=address, compile=compile, resim=resim,
-                           sigma_mm=sigma_mm)  # fmt: skip
+                           sigma_mm=sigma_mm, force=force)  # fmt: skip
     typer.echo(f"{out}: {summary}")
 
 
@@ -73,14 +74,17 @@ def crosscheck(
     out: Path = typer.Option(..., "--out", help="Report directory"),
     n: int = typer.Option(200, "--n", help="Number of trials"),
     seed: int = typer.Option(0, "--seed", help="Seed of the trials' pins"),
-    preset: str = typer.Option(None, "--preset", help="Named config (default: paper)"),
+    preset: str = typer.Option(None, "--preset", help=PRESET_HELP),
     config: Path = typer.Option(None, "--config", help="YAML or TOML config file"),
     workers: int = typer.Option(1, "--workers", help="Processes per engine"),
+    force: bool = FORCE,
 ) -> None:
     """Run the same trials in hangnet and in Blender, and compare (needs install-blender)."""
     from hangnet import api
 
-    summary = api.crosscheck(named_config(preset, config), n, out, seed=seed, workers=workers)
+    summary = api.crosscheck(
+        named_config(preset, config), n, out, seed=seed, workers=workers, force=force
+    )
     agreement = summary["agreement"]
     rates = "  ".join(
         f"{name} hang rate {s['hang_rate']:.1%}" if s["hang_rate"] is not None else f"{name} -"
@@ -133,8 +137,9 @@ def split(
 
 @app.command("config")
 def show_config(
-    preset: str = typer.Option("paper", "--preset"),
+    preset: str = typer.Option("paper", "--preset", help=PRESET_HELP),
     out: Path = typer.Option(None, "--out", help="Write it to a .yaml or .toml file"),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --out file"),
 ) -> None:
     """Print (or save) a preset's full config, to copy and edit."""
     import yaml
@@ -143,7 +148,7 @@ def show_config(
 
     cfg = api.preset(preset)
     if out:
-        cfg.save(out)
+        cfg.save(out, force=force)
         typer.echo(f"wrote {out}")
     else:
         typer.echo(yaml.safe_dump(cfg.to_dict(), sort_keys=False))

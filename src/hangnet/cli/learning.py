@@ -6,7 +6,8 @@ from pathlib import Path
 
 import typer
 
-from hangnet.cli.app import ALIGN_CAMERA, app
+from hangnet.cli.app import ALIGN_CAMERA, FORCE, app
+from hangnet.errors import HangnetError
 
 
 def train(
@@ -20,6 +21,7 @@ def train(
     all_steps: bool = typer.Option(False, "--all-steps", help="Regression: sweep all 51 steps"),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda"),
     threads: int = typer.Option(0, "--threads", help="CPU threads (0: all cores)"),
+    force: bool = FORCE,
     **options,
 ) -> None:
     """Train HANGnet (regression), HANGnet_classify, the multi-head net or the state
@@ -28,7 +30,7 @@ def train(
 
     which = "all" if all_steps else "paper" if sweep else None
     result = api.train(dataset, task, out, recipe=recipe, sweep=which, device=device,
-                       threads=threads or None, **options)  # fmt: skip
+                       threads=threads or None, force=force, **options)  # fmt: skip
     if isinstance(result, list):
         typer.echo(f"wrote {len(result)} models under {out}")
     else:
@@ -80,11 +82,12 @@ def evaluate(
         "ideal", "--sensor", help="Test images through this depth sensor model (kinect-v1, tof)"
     ),
     align_camera: bool = ALIGN_CAMERA,
+    force: bool = FORCE,
 ) -> None:
     """Table 1, Figs. 4-6, ROC/PR, calibration and baselines on the test split."""
     from hangnet import api
 
-    path = api.evaluate(dataset, models, out, sensor=sensor, align_camera=align_camera)
+    path = api.evaluate(dataset, models, out, sensor=sensor, align_camera=align_camera, force=force)
     typer.echo(f"wrote {path}")
 
 
@@ -105,12 +108,19 @@ def robustness(
         help="Swap what each trial's stored background shows for "
         "the empty scene (datasets with a room), as predict --background does",
     ),
+    force: bool = FORCE,
 ) -> None:
     """ROC-AUC and hanged F1 of every model on every test split through every sensor."""
     from hangnet import api
 
     path = api.robustness(
-        test, models, out, sensors=sensor, align_camera=align_camera, background=background
+        test,
+        models,
+        out,
+        sensors=sensor,
+        align_camera=align_camera,
+        background=background,
+        force=force,
     )
     typer.echo(f"wrote {path}")
 
@@ -141,21 +151,30 @@ def predict(
 
     from hangnet import api
 
-    rows = api.predict(
-        model, files, intrinsics=intrinsics, camera_pose=camera_pose, background=background
-    )
+    # One file: its error is the command's. Several: each bad one is a line, the rest go on.
+    errors = "row" if len(files) > 1 else "raise"
+    rows = api.predict(model, files, intrinsics=intrinsics, camera_pose=camera_pose,
+                       background=background, errors=errors)  # fmt: skip
+    failed = 0
     for row in rows:
-        typer.echo(json.dumps(row) if as_json else f"{row['file']}: {row['text']}")
+        if "error" in row:  # one line each, and the files after it go on
+            failed += 1
+            typer.echo(f"hangnet: error: {row['error']}", err=True)
+        else:
+            typer.echo(json.dumps(row) if as_json else f"{row['file']}: {row['text']}")
+    if failed:
+        raise HangnetError(f"{failed} of {len(files)} files could not be predicted")
 
 
 @app.command()
 def export(
     model: Path,
     onnx: Path = typer.Option(..., "--onnx", help="ONNX file to write"),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --onnx file"),
 ) -> None:
     """Export a model to ONNX and check its outputs against PyTorch (onnxruntime)."""
     from hangnet import api
 
-    diffs = api.export_onnx(model, onnx)
+    diffs = api.export_onnx(model, onnx, force=force)
     worst = ", ".join(f"{k} {v:.1e}" for k, v in diffs.items())
     typer.echo(f"wrote {onnx}; max |onnxruntime - torch|: {worst}")

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from hangnet.cli.app import app
+from hangnet.cli.app import FORCE, app
 from hangnet.errors import HangnetError
 
 
@@ -32,6 +32,7 @@ def plan_command(
         help="The image planner lets go on sight once P(hang) reaches this "
         "(off: it sees all M views and goes back to the best)",
     ),
+    force: bool = FORCE,
 ) -> None:
     """Where to let go: planners judged by simulating every release they choose."""
     from hangnet import api
@@ -39,7 +40,7 @@ def plan_command(
     names = tuple(p.strip() for p in planners.split(",") if p.strip()) or None
     summary = api.evaluate_planners(models, out, trials=trials, seed=seed, planners=names,
                                     grasp=grasp, m=m, k=k, noise_mm=noise_mm,
-                                    stop_at=parse_stop_at(stop_at))  # fmt: skip
+                                    stop_at=parse_stop_at(stop_at), force=force)  # fmt: skip
     for name, s in summary["planners"].items():
         lo, hi = s["interval_95"]
         typer.echo(f"{name:>8}: hanged {s['success_rate']:.1%} ({lo:.1%}-{hi:.1%}) of "
@@ -57,12 +58,20 @@ def plan_views_command(
     m: int = typer.Option(16, "--m", help="Views per grasp: the state model's top M"),
     noise_mm: float = typer.Option(5.0, "--noise-mm", help="Placement noise per axis, mm"),
     workers: int = typer.Option(1, "--workers", help="Processes"),
+    force: bool = FORCE,
 ) -> None:
     """The image planner's views as a dataset, each let go: to fine-tune its image model."""
     from hangnet import api
 
     s = api.plan_views(
-        state, out, trials=trials, seed=seed, m=m, noise_mm=noise_mm, workers=workers
+        state,
+        out,
+        trials=trials,
+        seed=seed,
+        m=m,
+        noise_mm=noise_mm,
+        workers=workers,
+        force=force,
     )
     grasps = "1 grasp" if trials == 1 else f"{trials} grasps"
     typer.echo(f"{s['written']} views of {grasps} in {s['seconds']:.0f} s, "

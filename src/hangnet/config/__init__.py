@@ -44,6 +44,7 @@ from hangnet.config.trials import (
     SolverConfig,
 )
 from hangnet.errors import HangnetError
+from hangnet.outputs import claim_file
 
 
 class BlenderConfig(Strict):
@@ -248,8 +249,13 @@ class Config(Strict):
                 del section[key]
         return data
 
-    def save(self, path: str | Path) -> None:
+    def save(self, path: str | Path, force: bool = False) -> None:
+        """Write the config to a .yaml (or .yml) or .toml file; an existing file is
+        refused, unless `force` replaces it."""
         path = Path(path)
+        if path.suffix not in (".yaml", ".yml", ".toml"):
+            raise HangnetError(f"{path}: give a config file name ending in .yaml or .toml")
+        claim_file(path, force)
         data = self.to_dict()
         if path.suffix == ".toml":
             import tomli_w

@@ -72,7 +72,9 @@ class Dataset:
             try:
                 self._group = zarr.open_group(str(self.path), mode="r")
             except Exception as exc:  # noqa: BLE001
-                raise HangnetError(f"{self.path} is not a readable Zarr dataset ({exc})") from None
+                raise HangnetError(
+                    f"{self.path} is not a hangnet dataset (no readable Zarr group: {exc})"
+                ) from None
         return self._group
 
     @property

@@ -29,12 +29,14 @@ from hangnet.data.resim import resim as finish_resim
 from hangnet.data.runtime import (
     Job,
     ShardWorker,
+    check_executor,
     ensure_rest_shapes,
     make_executor,
     rest_argument,
 )
 from hangnet.data.writer import DatasetWriter
 from hangnet.errors import HangnetError
+from hangnet.outputs import claim_folder, say
 from hangnet.sim.backend import check_device
 from hangnet.sim.camera import Camera
 from hangnet.sim.garment import build_garment, check_self_contact_sizes
@@ -94,15 +96,17 @@ def generate(
     compile: bool = False,
     progress: bool = True,
     resim: ResimSpec | None = None,
+    force: bool = False,
 ) -> Summary:
     """Generate (or finish) the dataset of `n` samples at `out`; returns its summary.
 
     `resim` (a `data.resim.ResimSpec`) also drops K perturbed copies of each
     garment in the same pass (`hangnet generate --resim K`), and of samples
-    written before without them.
+    written before without them. `out` holding anything but a hangnet dataset
+    is refused, unless `force` replaces it.
     """
     if resim is not None:
-        resim.check()
+        resim.check("--resim")
         if cfg.engine.name != "hangnet":
             raise HangnetError("--resim re-drops garments in hangnet's own engine only")
     if n <= 0:
@@ -110,6 +114,8 @@ def generate(
     if workers <= 0:
         raise HangnetError(f"--workers must be positive (got {workers})")
     check_device(device)
+    check_executor(executor)
+    resuming = claim_folder(out, holds_dataset, force, progress)
     out = str(out)
     t0 = time.perf_counter()
     cfg = with_engine_version(cfg)
@@ -122,6 +128,8 @@ def generate(
         if resim is not None:
             prepare(writer.group, resim, out)
         missing = writer.missing()
+        if resuming and progress:
+            say(f"resuming {out}: {n - len(missing)} of {n} trials already written")
         size = cfg.generation.batch_size
         shard_starts = np.unique(missing // size * size)
         shards = [(s, min(n, s + size)) for s in shard_starts]
@@ -151,6 +159,14 @@ def generate(
                      trajectories=resim.trajectories)  # fmt: skip
     s = Dataset(out).summary()
     return Summary(s["n"], s["ok"], s["failed"], s["hang_rate"], time.perf_counter() - t0, todo)
+
+
+def holds_dataset(path: Path) -> bool:
+    """Whether `path` holds a hangnet dataset (whose config the writer then checks)."""
+    from hangnet.data import plain_zarr
+
+    attrs = plain_zarr.group_attrs(path)
+    return attrs is not None and "hangnet_format" in attrs
 
 
 def with_engine_version(cfg: Config) -> Config:

@@ -63,9 +63,10 @@ class ResimSpec:
     split: str | None = None
     trajectories: bool = False
 
-    def check(self) -> ResimSpec:
+    def check(self, flag: str = "--k") -> ResimSpec:
+        """The spec, or an error naming the command's `flag` for K."""
         if not 1 <= self.k <= MAX_K:
-            raise HangnetError(f"--k must lie in 1..{MAX_K} (got {self.k})")
+            raise HangnetError(f"{flag} must lie in 1..{MAX_K} (got {self.k})")
         if not self.sigma_mm >= 0:  # also refuses NaN
             raise HangnetError(f"--sigma-mm must be zero or positive (got {self.sigma_mm})")
         return self

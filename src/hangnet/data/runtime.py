@@ -285,11 +285,16 @@ def make_executor(cfg: Config, workers: int, device: str = "cpu", compile: bool 
                   kind: str = "local", address: str | None = None):  # fmt: skip
     """`workers` simulator workers (`ShardWorker`) of `cfg`: local processes or Ray actors."""
     args = (cfg.model_dump_json(), device, compile)
-    if kind == "local":
+    if check_executor(kind) == "local":
         return LocalExecutor(workers, ShardWorker, args)
-    if kind == "ray":
-        return RayExecutor(workers, ShardWorker, args, address, 1 if device == "cuda" else 0)
-    raise HangnetError(f"unknown executor {kind!r}: use local or ray")
+    return RayExecutor(workers, ShardWorker, args, address, 1 if device == "cuda" else 0)
+
+
+def check_executor(kind: str) -> str:
+    """`kind`, or a one-line error: checked before anything is written."""
+    if kind not in ("local", "ray"):
+        raise HangnetError(f"unknown executor {kind!r}: use local or ray")
+    return kind
 
 
 # --- the rest shapes' hand-over ------------------------------------------------------

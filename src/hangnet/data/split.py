@@ -16,6 +16,7 @@ import zarr
 from hangnet.data.dataset import Dataset
 from hangnet.data.layout import NO_SPLIT, TEST, TRAIN, VAL
 from hangnet.errors import HangnetError
+from hangnet.outputs import say
 from hangnet.sim.records import STATUS_EMPTY, STATUS_OK
 
 
@@ -55,6 +56,9 @@ def write_split(
             "exploded), so there is nothing to split; see hangnet info"
         )
     split = stratified_split(ds["floor"], status == STATUS_OK, seed, test_frac, val_frac)
+    if "split" in ds and not np.array_equal(ds["split"], split):
+        say(f"replacing the split of {path} (seed {ds.attrs.get('split_seed')} -> {seed}): "
+            "models trained on the old one will see test samples they trained on")  # fmt: skip
     group = zarr.open_group(str(path), mode="r+")
     chunk = group["status"].chunks[0]
     group.create_array("split", shape=split.shape, dtype="uint8", chunks=(chunk,), overwrite=True)

@@ -7,6 +7,8 @@ resumed run) treats a shard killed half way as absent.
 
 from __future__ import annotations
 
+import os
+import shutil
 from dataclasses import fields
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -45,12 +47,17 @@ class DatasetWriter:
     def open(path: str | Path, cfg: Config, n: int, attrs: dict, n_vertices: int) -> DatasetWriter:
         """Create `path`, or reopen it when it holds this very dataset, half written."""
         path = Path(path)
-        if path.exists():
+        if path.exists() and any(path.iterdir()):
             group = _open_existing_for_resume(path, cfg, n)
             return DatasetWriter(group, cfg)
         import zarr
 
-        group = zarr.open_group(str(path), mode="w-", zarr_format=3)
+        # The skeleton is built beside `path` and moved there whole, so that a
+        # kill at any moment leaves either no dataset or one that resumes.
+        building = path.with_name(path.name + ".creating")
+        if building.exists():
+            shutil.rmtree(building)  # a killed run's half-built skeleton
+        group = zarr.open_group(str(building), mode="w-", zarr_format=3)
         cam = attrs["camera"]
         specs = array_specs(n, cam["height"], cam["width"], n_vertices, cfg.protocol.n_frames,
                             background=cfg.room is not None)  # fmt: skip
@@ -60,7 +67,10 @@ class DatasetWriter:
                 name, shape=shape, chunks=(chunk, *shape[1:]), dtype=dtype, fill_value=0
             )
         group.attrs.update({**attrs, "hangnet_format": FORMAT, "n": n, "garments": GARMENTS})
-        return DatasetWriter(group, cfg)
+        if path.exists():
+            path.rmdir()  # an empty folder given as --out
+        os.replace(building, path)
+        return DatasetWriter(zarr.open_group(str(path), mode="r+"), cfg)
 
     def missing(self) -> np.ndarray:
         """Indices of samples not yet written (status 0)."""

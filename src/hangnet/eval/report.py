@@ -31,6 +31,7 @@ from hangnet.eval.metrics import (
 )
 from hangnet.eval.predictions import model_name, predict_split, resolve_models
 from hangnet.models.files import Model, update_metrics
+from hangnet.outputs import say
 from hangnet.sim.records import DECISION_THRESHOLD
 from hangnet.training.data import load_splits, require_nonempty
 
@@ -70,8 +71,12 @@ def evaluate(
         name = model_name(path, model)
         if model.task != "state":
             image_models.add(name)
-        trained_on = model.meta.get("dataset", {}).get("content_hash")
-        if trained_on != data.content_hash:
+        trained_on = model.meta.get("dataset", {})
+        leak = split_leak(trained_on, ds, len(train_idx))
+        if leak:
+            say(f"WARNING: {name}: {leak}")
+            notes.append(f"**`{name}`: {leak}.**")
+        elif trained_on.get("content_hash") != data.content_hash:
             notes.append(f"`{name}` was trained on another dataset (content hash differs).")
         pred = predict_split(model, test)
         test_metrics = {}
@@ -97,7 +102,8 @@ def evaluate(
                                                        test.com[visible, t])  # fmt: skip
             multi_rows[name] = rows
             test_metrics["trajectory_mse_per_t"] = [r["test"]["mse"] for r in rows]
-        own_test = trained_on == data.content_hash and sensor == "ideal" and not align_camera
+        own_test = (trained_on.get("content_hash") == data.content_hash and sensor == "ideal"
+                    and not align_camera)  # fmt: skip
         if own_test:  # its own test split, as stored
             update_metrics(path, "test", test_metrics)
     sweep.sort(key=lambda r: r["t"])
@@ -215,6 +221,21 @@ def in_view(ds: Dataset, index: np.ndarray) -> np.ndarray:
         ok = (local[..., 2] > 0) & (u >= 0) & (u < cam["width"]) & (v >= 0) & (v < cam["height"])
         inside[start : start + len(rows)] = ok.all(1)
     return inside
+
+
+def split_leak(trained_on: dict, ds: Dataset, n_train: int) -> str | None:
+    """Why a model trained on this very dataset (`trained_on`: its model.json's
+    `dataset`) may have seen its test samples: the dataset was split again since,
+    with another seed or other sizes."""
+    if "path" not in trained_on or Path(trained_on["path"]).resolve() != ds.path.resolve():
+        return None
+    seed, sizes = trained_on.get("split_seed"), trained_on.get("sizes", {})
+    split_seed = ds.attrs.get("split_seed")
+    if seed != split_seed or sizes.get("train", n_train) != n_train:
+        return (f"trained on another split of this dataset (seed {seed}, {sizes.get('train')} "
+                f"train samples; now seed {split_seed}, {n_train}): its test figures may "
+                "include samples it trained on")  # fmt: skip
+    return None
 
 
 def small_support_notes(name: str, m: dict, minimum: int = 30) -> list[str]:

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from hangnet.data.dataset import Dataset
+from hangnet.data.dataset import Dataset, split_indices
 from hangnet.data.sensors import sensor as sensor_model
 from hangnet.errors import HangnetError
 from hangnet.eval.metrics import classification_metrics
@@ -48,6 +48,8 @@ def robustness(
     ]
     if not models:
         raise HangnetError("none of these models predicts P(floor): give classifiers")
+    for dataset in datasets:  # a missing or split-less dataset fails before any work
+        split_indices(Dataset(dataset), "test")
     pairs = [(Path(dataset), name) for dataset in datasets for name in sensors]
     bar = tqdm(total=len(pairs) * len(models), desc="robustness", unit="model",
                disable=not progress)  # fmt: skip

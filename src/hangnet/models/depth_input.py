@@ -13,10 +13,17 @@ from pathlib import Path
 
 import numpy as np
 
+from hangnet.data.preprocess import MAX_RANGE_M
 from hangnet.errors import HangnetError
 
 # Depth above this many "metres" is almost surely millimetres stored as float.
 IMPLAUSIBLE_METRES = 100.0
+# A model's image has a garment in view: at least this share of its pixels lie
+# nearer than its empty scene (about 5 % in the paper's setup; 0.2 % is 150
+# pixels of 320 x 240).
+MIN_GARMENT_SHARE = 0.002
+# Readings whose median lies under this many "mm" are metres (or cm) stored as integers.
+MIN_PLAUSIBLE_MM = 100
 
 
 def metres_to_mm(depth_m: np.ndarray, source: str = "depth") -> np.ndarray:
@@ -54,6 +61,32 @@ def check_mm(depth_mm: np.ndarray, source: str = "depth") -> np.ndarray:
     return depth_mm.astype(np.uint16)
 
 
+def check_plausible(depth_mm: np.ndarray, scene_mm: np.ndarray, source: str = "depth") -> None:
+    """Refuse images (uint16 [N, H, W], of the model's camera) that cannot be millimetres
+    of a garment before the model's scene `scene_mm` [H, W]: no readings, another unit,
+    or no garment in view. Each is named with what was found."""
+    range_mm = MAX_RANGE_M * 1000
+    for i, image in enumerate(depth_mm):
+        name = source if len(depth_mm) == 1 else f"{source}[{i}]"
+        readings = image[image > 0]
+        if readings.size < MIN_GARMENT_SHARE * image.size:
+            raise HangnetError(f"{name}: no depth readings ({readings.size} of {image.size} "
+                               "pixels non-zero): is it a depth image?")  # fmt: skip
+        median = float(np.median(readings))
+        if median < MIN_PLAUSIBLE_MM:
+            raise HangnetError(f"{name}: depth readings of {median:g} at the median: metres "
+                               "stored as integers? give millimetres (metres x 1000)")  # fmt: skip
+        if readings.min() > range_mm:
+            raise HangnetError(
+                f"{name}: no reading within the model's {MAX_RANGE_M:g} m range (nearest "
+                f"{readings.min()}): not millimetres? (tenths of a mm: divide by 10)"
+            )
+        nearer = (image > 0) & (image <= range_mm) & ((scene_mm == 0) | (image < scene_mm - 20))
+        if nearer.mean() < MIN_GARMENT_SHARE:
+            raise HangnetError(f"{name}: no garment in view ({int(nearer.sum())} pixels nearer "
+                               "than the model's empty scene)")  # fmt: skip
+
+
 def as_batch(depth: np.ndarray, input_hw: tuple[int, int], source: str = "depth") -> np.ndarray:
     """[H, W] or [N, H, W] (or [N, 1, H, W]) -> [N, H, W], checked against the model's size."""
     if depth.ndim == 4 and depth.shape[1] == 1:
@@ -65,8 +98,8 @@ def as_batch(depth: np.ndarray, input_hw: tuple[int, int], source: str = "depth"
     if tuple(depth.shape[1:]) != tuple(input_hw):
         h, w = input_hw
         raise HangnetError(
-            f"{source}: depth image is {depth.shape[1]}x{depth.shape[2]} (HxW), "
-            f"the model expects {h}x{w}"
+            f"{source}: depth image is {depth.shape[1]}x{depth.shape[2]} (HxW), the model "
+            f"expects {h}x{w}: from another camera? give its --intrinsics (docs/real-camera.md)"
         )
     return depth
 
@@ -107,7 +140,8 @@ def _read_npy_mm(path: Path) -> np.ndarray:
     try:
         array = np.load(path, allow_pickle=False)
     except (OSError, ValueError, EOFError) as exc:
-        raise HangnetError(f"{path}: not a readable .npy file ({exc})") from None
+        why = "it holds Python objects, not an array" if "pickle" in str(exc) else exc
+        raise HangnetError(f"{path}: not a readable .npy file ({why})") from None
     if np.issubdtype(array.dtype, np.floating):
         return metres_to_mm(array, str(path))
     if array.dtype == np.uint16:

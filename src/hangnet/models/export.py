@@ -19,6 +19,7 @@ from hangnet.data.preprocess import InputTransform
 from hangnet.errors import HangnetError
 from hangnet.models.files import load_model
 from hangnet.models.nets import probabilities
+from hangnet.outputs import claim_file
 
 TOLERANCE = 1e-4  # float32 kernels differ between runtimes in the last bits
 
@@ -48,15 +49,24 @@ class Deployed(torch.nn.Module):
         return tuple(shown[k] for k in self.names)
 
 
-def export_onnx(model_dir: str | Path, out: str | Path, check: bool = True) -> dict[str, float]:
+def export_onnx(model_dir: str | Path, out: str | Path, check: bool = True,
+                force: bool = False) -> dict[str, float]:  # fmt: skip
     """Write `out` (`hangnet export`) and, with `check`, return the largest absolute
-    difference of onnxruntime's outputs from PyTorch's, per output.
+    difference of onnxruntime's outputs from PyTorch's, per output. An existing
+    `out` is refused, unless `force` replaces it.
 
     >>> diffs = export_onnx("pretrained/paper-classify", "paper-classify.onnx")
     >>> sorted(diffs), max(diffs.values()) < TOLERANCE
     (['p_floor', 'trajectory'], True)
     """
     model = load_model(model_dir)
+    if model.task not in OUTPUT_NAMES:
+        raise HangnetError(
+            f"{model_dir} is a {model.task} model, which takes no image: export an image model"
+        )
+    if Path(out).suffix != ".onnx":
+        raise HangnetError(f"--onnx {out}: give a file name ending in .onnx")
+    claim_file(out, force)
     names = OUTPUT_NAMES[model.task]
     wrapper = Deployed(model.net, names, model.transform).eval()
     h, w = model.input_hw

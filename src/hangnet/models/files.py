@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -68,6 +69,7 @@ def save_model(
     directory.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
     save_file(state, str(directory / WEIGHTS), metadata={"architecture": meta["architecture"]})
+    readable_by_all(directory / WEIGHTS)
     full = {
         "hangnet_model": MODEL_FORMAT,
         **meta,
@@ -79,6 +81,14 @@ def save_model(
     }
     (directory / META).write_text(json.dumps(full, indent=2) + "\n")
     return directory
+
+
+def readable_by_all(path: Path) -> None:
+    """The mode the umask gives a new file: safetensors writes 0600, so that a model
+    copied to a shared folder or a container could not be read by others."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(path, 0o666 & ~umask)
 
 
 def update_metrics(directory: str | Path, section: str, metrics: dict) -> None:
@@ -146,8 +156,13 @@ def read_meta(directory: Path) -> dict:
         meta = json.loads(meta_path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise HangnetError(f"{meta_path}: not valid JSON ({exc})") from None
-    if not isinstance(meta, dict) or meta.get("hangnet_model") != MODEL_FORMAT:
-        raise HangnetError(f"{meta_path}: not a hangnet model file (format {MODEL_FORMAT})")
+    if not isinstance(meta, dict) or "hangnet_model" not in meta:
+        raise HangnetError(f"{meta_path}: not a hangnet model file (no hangnet_model key)")
+    if meta["hangnet_model"] != MODEL_FORMAT:
+        raise HangnetError(
+            f"{meta_path}: hangnet model format {meta['hangnet_model']!r}; this version reads "
+            f"format {MODEL_FORMAT}: train it again with this version"
+        )
     for key in ("architecture", "input_hw", "task", "weights_sha256"):
         if key not in meta:
             raise HangnetError(f"{meta_path}: missing key {key!r}")
@@ -181,15 +196,26 @@ def load_model(directory: str | Path) -> Model | StateModel:
     weights = directory / WEIGHTS
     if not weights.is_file():
         raise HangnetError(f"{directory}: no {WEIGHTS}")
+    try:  # read first: a torn file is named as such, not as another training's
+        state = load_file(str(weights))
+    except (SafetensorError, OSError) as exc:
+        raise HangnetError(f"{weights}: unreadable, truncated or not safetensors ({exc})") from None
     if file_sha256(weights) != meta["weights_sha256"]:
         raise HangnetError(
             f"{directory}: {WEIGHTS} does not match {META} (SHA-256 differs): "
             "the two files come from different trainings"
         )
     try:
-        state = load_file(str(weights))
-    except (SafetensorError, OSError) as exc:
-        raise HangnetError(f"{weights}: unreadable ({exc})") from None
+        return _built(meta, state, directory)
+    except (TypeError, ValueError, KeyError, RuntimeError) as exc:  # an edited model.json
+        raise HangnetError(
+            f"{directory}: {META}'s architecture fields do not fit {WEIGHTS} ({exc}): "
+            "restore the model.json that was written with it"
+        ) from None
+
+
+def _built(meta: dict, state: dict, directory: Path) -> Model | StateModel:
+    """The network that model.json describes, with the weights loaded."""
     params = meta.get("architecture_params", {})
     if meta["architecture"] == "HANGstate":
         from hangnet.models.state import HANGstate, StateModel

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from hangnet.errors import HangnetError
-from hangnet.models.background import on_model_scene
-from hangnet.models.depth_input import read_depth_file
+from hangnet.models.background import model_empty_scene, on_model_scene
+from hangnet.models.depth_input import as_batch, check_plausible, read_depth_file
 from hangnet.models.predict_text import describe
 from hangnet.models.reproject import (
     align_to_model,
@@ -81,12 +81,24 @@ def _camera_pose(pose: str | Path | np.ndarray | None) -> np.ndarray | None:
     return read_camera_pose(pose) if isinstance(pose, str | Path) else pose
 
 
-def predict_files(model, files: Iterable[str | Path], fit: CameraFit) -> Iterator[dict]:
+def predict_files(model, files: Iterable[str | Path], fit: CameraFit,
+                  errors: str = "raise") -> Iterator[dict]:  # fmt: skip
     """One row per image (`predict_text.describe`'s, with its "file" first), each file
-    read, fitted to the model's camera and predicted as the rows are asked for.
-    An .npy stack's images are named FILE[i]."""
+    read, fitted to the model's camera, checked (`check_plausible`) and predicted as
+    the rows are asked for. An .npy stack's images are named FILE[i]. A file that
+    cannot be predicted raises its HangnetError, or with `errors="row"` gives the
+    row {"file", "error"} and the files after it go on."""
+    scene = model_empty_scene(model)
     for path in files:
-        result = model.predict_mm(fit(read_depth_file(path), str(path)))
+        try:
+            depth = as_batch(fit(read_depth_file(path), str(path)), model.input_hw, str(path))
+            check_plausible(depth, scene, str(path))
+            result = model.predict_mm(depth)
+        except HangnetError as exc:
+            if errors != "row":
+                raise
+            yield {"file": str(path), "error": str(exc)}
+            continue
         for i, row in enumerate(describe(result)):
             name = str(path) if len(result[next(iter(result))]) == 1 else f"{path}[{i}]"
             yield {"file": name, **row}
@@ -94,7 +106,8 @@ def predict_files(model, files: Iterable[str | Path], fit: CameraFit) -> Iterato
 
 def predict(model, files: Iterable[str | Path], *, intrinsics: str | Path | dict | None = None,
             camera_pose: str | Path | np.ndarray | None = None,
-            background: str | Path | np.ndarray | None = None) -> Iterator[dict]:  # fmt: skip
+            background: str | Path | np.ndarray | None = None,
+            errors: str = "raise") -> Iterator[dict]:  # fmt: skip
     """Predict from depth files (`hangnet predict`): one row per image, with its
     "file", "text" (the line the command prints) and by task "label" and
     "p_floor", "com" and "t", or "trajectory". `model`: a directory or a loaded
@@ -104,14 +117,17 @@ def predict(model, files: Iterable[str | Path], *, intrinsics: str | Path | dict
     brought to the model's camera (`CameraFit`, docs/real-camera.md); with
     that camera's `background` (the scene captured without garment or robot),
     whatever else it sees behind the garment is replaced by the model's scene. Rows come
-    as the files are read, so a bad file raises when it is reached.
+    as the files are read, so a bad file (not millimetres, no garment in view,
+    `depth_input.check_plausible`) raises when it is reached; with
+    `errors="row"` it gives the row {"file", "error"} instead.
 
     >>> rows = predict("pretrained/paper-classify", ["pretrained/examples/hanged-3.png"])
     >>> [(row["file"], row["label"]) for row in rows]
     [('pretrained/examples/hanged-3.png', 'hanged')]
     """
     loaded = _image_model(_loaded(model))
-    return predict_files(loaded, files, CameraFit(loaded, intrinsics, camera_pose, background))
+    fit = CameraFit(loaded, intrinsics, camera_pose, background)
+    return predict_files(loaded, files, fit, errors)
 
 
 def align_depth(depth_mm: np.ndarray, model, *, intrinsics: str | Path | dict | None = None,

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from hangnet.errors import HangnetError
+from hangnet.outputs import claim_folder, say
 from hangnet.plan.execute import hanged, placement_noise, simulate_releases
 from hangnet.plan.image_planner import STOP_AT, ImagePlanner, check_stop_at
 from hangnet.plan.planners import (
@@ -234,6 +235,7 @@ def evaluate_planners(
     noise_mm: float = 5.0,
     stop_at: float | None = STOP_AT,
     progress: bool = True,
+    force: bool = False,
 ) -> dict:
     """Load the models, build the simulator of their setup, run the planners, report.
 
@@ -241,7 +243,8 @@ def evaluate_planners(
     (classification or multi), trained on the same setup. `planners`: by
     default every planner that the given models allow. `stop_at`: the image
     planner lets go on sight once P(hang) reaches it (None: never, it goes
-    back to the best of its M views).
+    back to the best of its M views). `out` resumes the same run killed there;
+    holding anything else it is refused, unless `force` replaces it.
 
     >>> summary = evaluate_planners(["pretrained/paper-state"], "plan", trials=12,
     ...                             seed=3, progress=False)  # doctest: +SKIP
@@ -255,6 +258,8 @@ def evaluate_planners(
     from hangnet.sim.trial import Simulator
 
     check_seed(seed)
+    if claim_folder(out, lambda path: (path / RUN_FILE).is_file(), force, progress) and progress:
+        say(f"resuming the plan run at {out}")
     loaded = [load_model(d) for d in models]
     if not loaded:
         raise HangnetError("give at least one MODEL_DIR (a state model or an image classifier)")

@@ -31,11 +31,13 @@ import numpy as np
 
 from hangnet.data.runtime import LocalExecutor, Worker
 from hangnet.errors import HangnetError
+from hangnet.outputs import claim_folder, remove, say
 
 
-def plan_views(state_dir, out, *, trials: int, seed: int, m: int = 16,
-               noise_mm: float = 5.0, workers: int = 1, progress: bool = True) -> dict:  # fmt: skip
-    """Write (or finish) the views of `trials` trials at `out`; returns its summary."""
+def plan_views(state_dir, out, *, trials: int, seed: int, m: int = 16, noise_mm: float = 5.0,
+               workers: int = 1, progress: bool = True, force: bool = False) -> dict:  # fmt: skip
+    """Write (or finish) the views of `trials` trials at `out`; returns its summary.
+    `out` holding anything but these views is refused, unless `force` replaces it."""
     from tqdm import tqdm
 
     from hangnet.config import check_seed
@@ -49,6 +51,14 @@ def plan_views(state_dir, out, *, trials: int, seed: int, m: int = 16,
         raise HangnetError(f"--noise-mm must be non-negative (got {noise_mm})")
     spec = {"state_model": str(state_dir), "trials": trials, "seed": seed, "m": m,
             "noise_mm": float(noise_mm)}  # fmt: skip
+    held = _held_views(Path(out))  # another run's views are refused below, naming them
+    if held not in (None, spec) and force:
+        remove(Path(out))
+        if progress:
+            say(f"replacing the views at {out} (--force)")
+    resuming = claim_folder(out, lambda path: _held_views(path) is not None, force, progress)
+    if resuming and held == spec and progress:
+        say(f"resuming the views at {out}")
     t0 = time.perf_counter()
     writer = _open(out, spec)
     per = trials_per_batch(m, writer.chunk)
@@ -74,6 +84,13 @@ def trials_per_batch(m: int, chunk: int) -> int:
     return chunk // math.gcd(chunk, m)
 
 
+def _held_views(path: Path) -> dict | None:
+    """The `views` spec of the views dataset at `path`, or None."""
+    from hangnet.data import plain_zarr
+
+    return (plain_zarr.group_attrs(path) or {}).get("views")
+
+
 def _open(out, spec: dict):
     """Create the dataset of the views, or reopen one of the same views to finish it."""
     from hangnet.data.layout import dataset_attrs
@@ -87,14 +104,12 @@ def _open(out, spec: dict):
     state = load_model(spec["state_model"])
     check_task(state, ("state",), "hangnet plan-views")
     cfg = model_config(state)
-    if Path(out).exists():
-        import zarr
-
-        held = zarr.open_group(str(out), mode="r").attrs.get("views")
+    if (Path(out) / "zarr.json").exists():
+        held = _held_views(Path(out))
         if held != spec:
             raise HangnetError(
-                f"{out} holds other views (or another dataset): give another --out, "
-                "or the same options to resume it"
+                f"{out} holds other views: give another --out, the same options to "
+                "resume it, or --force to replace it"
             )
     n = spec["trials"] * spec["m"]
     attrs = {**dataset_attrs(cfg, Camera.from_config(cfg.camera).attrs()), "views": spec}

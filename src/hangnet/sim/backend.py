@@ -19,7 +19,10 @@ BACKENDS = ("fused", "torch")
 
 
 def check_device(device: str) -> None:
-    """A one-line error for a CUDA device that this machine does not have."""
+    """A one-line error for a device other than cpu and cuda, or a CUDA device that
+    this machine does not have."""
+    if device not in ("cpu", "cuda"):
+        raise HangnetError(f"--device must be cpu or cuda (got {device!r})")
     if device == "cuda":
         import torch
 

@@ -9,17 +9,49 @@ content hash) is the run's own.
 
 from __future__ import annotations
 
+import json
 import os
+import re
 from pathlib import Path
 
 import torch
 
 from hangnet.data.layout import config_difference
 from hangnet.errors import HangnetError
+from hangnet.outputs import claim_folder
 from hangnet.training.data import LoadedData
 from hangnet.training.recipes import TrainConfig
 
 CHECKPOINT = "checkpoint.pt"
+
+
+def claim_model_folder(out, ds, task: str, sweep: bool, force: bool, progress: bool) -> None:
+    """`out` for a training run: free, or this run's own (resumed), or refused
+    (`outputs.claim_folder`). An image model's folder is its run's while it holds
+    the checkpoint, which `load_checkpoint` then matches; a sweep's holds only
+    such folders, t00, t10, ...; a state model trains in seconds with no
+    checkpoint, and its folder is its run's where it holds a state model of the
+    same dataset, which is trained again."""
+    if task == "state":
+        claim_folder(out, lambda path: _holds_state_model(path, ds), force, progress)
+    else:
+        claim_folder(out, _holds_sweep if sweep else _holds_run, force, progress)
+
+
+def _holds_run(path: Path) -> bool:
+    return (path / CHECKPOINT).is_file()
+
+
+def _holds_sweep(path: Path) -> bool:
+    return all(re.fullmatch(r"t\d\d", p.name) and _holds_run(p) for p in path.iterdir())
+
+
+def _holds_state_model(path: Path, ds) -> bool:
+    try:
+        meta = json.loads((path / "model.json").read_text())
+        return meta["task"] == "state" and meta["dataset"]["path"] == str(ds.path.resolve())
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
 
 
 def make_optimizer(net: torch.nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer:

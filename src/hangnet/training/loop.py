@@ -24,6 +24,7 @@ from hangnet.data.scene import empty_scene
 from hangnet.errors import HangnetError
 from hangnet.models.architectures import build
 from hangnet.models.files import save_model
+from hangnet.outputs import say
 from hangnet.training.checkpoint import (
     CHECKPOINT,
     identity,
@@ -167,10 +168,11 @@ def fit(
     if hasattr(net, "set_scene"):  # HANGres finds the garment against the empty scene
         net.set_scene(empty_scene(data.dataset))
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / CHECKPOINT
     expected = identity(cfg, data)
     ckpt = load_checkpoint(ckpt_path, expected)
+    if ckpt is not None and progress:
+        say(f"resuming {out}: {len(ckpt['history'])} of {cfg.epochs} epochs done")
     # A resumed run takes every weight from its checkpoint, so the starting point
     # (which with --init or an anchor reads thousands of images) is not needed.
     if ckpt is None and cfg.init:
@@ -192,6 +194,7 @@ def fit(
         balanced_class_weights(train_split.floor) if cfg.class_weights == "balanced" else (1.0, 1.0)
     )
 
+    out.mkdir(parents=True, exist_ok=True)  # only now: a refused start leaves nothing
     for epoch in range(len(history), cfg.epochs):
         record = train_epoch(run, opt, train_split, cfg, class_weights, epoch, progress, sched,
                              mirror)  # fmt: skip

@@ -296,3 +296,30 @@ def native_bf16(device: str | torch.device) -> bool:
         return torch.cuda.is_bf16_supported()
     probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
     return any(getattr(torch.cpu, name, lambda: False)() for name in probes)
+
+
+def checked_options(options: dict) -> dict:
+    """The training options, each a field of TrainConfig; an unknown one is an error."""
+    known = {f.name for f in fields(TrainConfig)} - {"task"}
+    unknown = sorted(set(options) - known)
+    if unknown:
+        raise HangnetError(
+            f"unknown training option {unknown[0]!r}: use one of {', '.join(sorted(known))}"
+        )
+    return options
+
+
+# The regression sweep of Figs. 4 and 5: the paper's time steps, or every frame.
+SWEEPS = {"paper": (0, 10, 20, 30, 40, 50), "all": tuple(range(51))}
+
+
+def sweep_steps(sweep) -> list[int] | None:
+    """The time steps of a regression sweep ("paper", "all" or a list of steps), or
+    None for a single model."""
+    if sweep is None:
+        return None
+    if isinstance(sweep, str):
+        if sweep not in SWEEPS:
+            raise HangnetError(f"unknown sweep {sweep!r}: use {', '.join(SWEEPS)} or a list")
+        return list(SWEEPS[sweep])
+    return [int(t) for t in sweep]
