@@ -117,6 +117,10 @@ CASES = {
         ("info {unrelated}", "not a hangnet dataset"),
         ("info {cls}", "not a hangnet dataset"),
     ],
+    "check": [
+        ("check {tmp}/none.zarr", "does not exist"),
+        ("check {cls}", "not a hangnet dataset"),
+    ],
     "show": [
         ("show {toy.zarr} --out {tmp}/grid.txt", "unknown image type .txt"),
         ("show {toy.zarr} --out {folder.png}", "is a folder"),

@@ -50,7 +50,7 @@ if TYPE_CHECKING:  # the names handed on are imported on first use, by __getattr
 
 __all__ = [
     "Config", "preset", "load_config",
-    "generate", "resim", "open_dataset", "show", "split", "crosscheck",
+    "generate", "resim", "open_dataset", "check_dataset", "show", "split", "crosscheck",
     "train", "evaluate", "robustness", "load_model", "predict", "align_depth", "export_onnx",
     "run_labelling", "compare_with_model", "run_viewer",
     "Simulator", "plan_release", "plan_grasp", "evaluate_planners", "plan_views",
@@ -151,6 +151,19 @@ def open_dataset(path: str | Path) -> Dataset:
     from hangnet.data.dataset import Dataset
 
     return Dataset(path)
+
+
+def check_dataset(dataset: str | Path, *, read: bool = True) -> list[str]:
+    """Every problem of a dataset, one line each naming the array and the samples:
+    a missing array, another length, a chunk of written samples missing or (with
+    `read`, every chunk read once) unreadable. [] for a whole dataset.
+
+    >>> check_dataset("tiny.zarr")
+    []
+    """
+    from hangnet.data.check import damage
+
+    return damage(open_dataset(dataset), read)
 
 
 def show(dataset: str | Path, *, n: int = 16, out: str | Path = "grid.png", seed: int = 0,

@@ -1,5 +1,5 @@
 """Commands that make, inspect and split datasets: generate, resim, crosscheck, info,
-show, split, and config (a preset to copy).
+check, show, split, and config (a preset to copy).
 """
 
 from __future__ import annotations
@@ -103,6 +103,21 @@ def info(dataset: Path) -> None:
     from hangnet import api
 
     typer.echo(api.open_dataset(dataset).info())
+
+
+@app.command()
+def check(dataset: Path) -> None:
+    """Read every array and chunk of a dataset once, and name what is missing or damaged."""
+    from hangnet import api
+    from hangnet.errors import HangnetError
+
+    problems = api.check_dataset(dataset)
+    for line in problems[1:]:
+        typer.echo(f"hangnet: {dataset}: {line}", err=True)
+    if problems:
+        count = f"; {len(problems)} problems in all" if len(problems) > 1 else ""
+        raise HangnetError(f"{dataset} is damaged: {problems[0]}{count}")
+    typer.echo(f"{dataset}: whole: every array there, every chunk of its samples read")
 
 
 @app.command()

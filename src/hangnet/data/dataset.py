@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from hangnet.data import plain_zarr
+from hangnet.data.check import FIX, check, must_be_stored
 from hangnet.data.describe import dataset_info
 from hangnet.data.layout import (
     FORMAT,
@@ -47,6 +48,7 @@ class Dataset:
             raise HangnetError(f"dataset {self.path} does not exist")
         self._group = None
         self._config: Config | None = None
+        self._written_cache: np.ndarray | None = None
         attrs = plain_zarr.group_attrs(self.path)
         self._plain = attrs is not None
         if not self._plain:  # not a plain Zarr v3 group: let zarr read it, or say why not
@@ -87,8 +89,31 @@ class Dataset:
         return self._config
 
     def __getitem__(self, name: str) -> np.ndarray:
-        whole = plain_zarr.read_array(self.path / name)
-        return whole if whole is not None else self.group[name][:]
+        """The whole array `name`; a missing array or a missing or unreadable chunk
+        of written samples is a HangnetError naming them (data/check.py)."""
+        if name not in self:
+            raise HangnetError(f"{self.path} is damaged: array {name!r} is missing; {FIX}")
+        try:
+            whole = plain_zarr.read_array(self.path / name, self._written(name))
+        except plain_zarr.DamagedChunk as exc:
+            raise HangnetError(f"{self.path} is damaged: array {name!r}, {exc}; {FIX}") from None
+        if whole is None:
+            whole = self.group[name][:]
+        if len(whole) != len(self):
+            raise HangnetError(f"{self.path} is damaged: array {name!r} holds {len(whole)} "
+                               f"samples, not {len(self)}; {FIX}")  # fmt: skip
+        return whole
+
+    def _written(self, name: str) -> np.ndarray | None:
+        """The samples whose chunks of `name` must be stored (written samples, in a
+        dataset that stores every chunk), or None where a chunk may be absent."""
+        if not self.attrs.get("every_chunk_stored"):
+            return None
+        if name == "status":  # a split dataset was split once every sample was written
+            return np.ones(len(self), bool) if (self.path / "split").is_dir() else None
+        if self._written_cache is None:
+            self._written_cache = self["status"]
+        return must_be_stored(self, name, self._written_cache)
 
     def __contains__(self, name: str) -> bool:
         if self._plain:  # every node of a v3 store has its zarr.json
@@ -166,7 +191,9 @@ class Dataset:
         }
 
     def info(self) -> str:
-        """What `hangnet info` prints: counts, hang rate, the config's gist, failures."""
+        """What `hangnet info` prints: counts, hang rate, the config's gist, failures;
+        a damaged dataset (`data.check.damage`, from file names alone) is an error."""
+        check(self)
         return dataset_info(self)
 
 

@@ -20,6 +20,14 @@ import numpy as np
 PLAIN_CODECS = ("bytes", "zstd")
 
 
+class DamagedChunk(Exception):
+    """A chunk of samples lo..hi-1 that is `what` ("missing" or "unreadable")."""
+
+    def __init__(self, lo: int, hi: int, what: str):
+        super().__init__(f"samples {lo}..{hi - 1}: chunk {what}")
+        self.lo, self.hi, self.what = lo, hi, what
+
+
 def group_attrs(path: Path) -> dict | None:
     """The attributes of the Zarr v3 group at `path`, or None if it has no readable zarr.json."""
     try:
@@ -38,11 +46,13 @@ def has_array(path: Path) -> bool:
     return (path / "zarr.json").is_file()
 
 
-def read_array(path: Path) -> np.ndarray | None:
+def read_array(path: Path, written: np.ndarray | None = None) -> np.ndarray | None:
     """The whole Zarr v3 array at `path`, or None if it is absent or not in the plain layout.
 
     Chunks that were never written (zarr skips chunks equal to the fill
-    value) read as the fill value, as through zarr.
+    value) read as the fill value, as through zarr; but a chunk holding a
+    sample that `written` ([n] bool) marks is there, or DamagedChunk is raised,
+    as for a chunk that cannot be decoded.
     """
     try:
         meta = json.loads((path / "zarr.json").read_text())
@@ -57,14 +67,48 @@ def read_array(path: Path) -> np.ndarray | None:
     grid = [math.ceil(s / c) for s, c in zip(shape, chunks)]
     for index in np.ndindex(*grid):
         key = separator.join(["c", *map(str, index)])
+        where = tuple(slice(i * c, min((i + 1) * c, s)) for i, c, s in zip(index, chunks, shape))
         try:
             data = (path / key).read_bytes()
         except FileNotFoundError:
+            if written is not None and written[where[0]].any():
+                raise DamagedChunk(where[0].start, where[0].stop, "missing") from None
             continue
-        chunk = np.frombuffer(decode(data), dtype).reshape(chunks)
-        where = tuple(slice(i * c, min((i + 1) * c, s)) for i, c, s in zip(index, chunks, shape))
+        try:
+            chunk = np.frombuffer(decode(data), dtype).reshape(chunks)
+        except Exception:  # noqa: BLE001 - torn, truncated or overwritten bytes
+            raise DamagedChunk(where[0].start, where[0].stop, "unreadable") from None
         out[where] = chunk[tuple(slice(0, w.stop - w.start) for w in where)]
     return out
+
+
+def array_length(path: Path) -> int | None:
+    """The first dimension of the Zarr v3 array at `path`, from its metadata; None
+    where the metadata is unreadable."""
+    try:
+        return int(json.loads((path / "zarr.json").read_text())["shape"][0])
+    except (OSError, ValueError, KeyError, IndexError, TypeError):
+        return None
+
+
+def stored_chunks(path: Path) -> tuple[int, np.ndarray] | None:
+    """(chunk length along samples, [chunks] bool: whether each chunk of samples
+    is stored) of the plain array at `path`, from the file names alone; None
+    where it is not in the plain layout."""
+    try:
+        meta = json.loads((path / "zarr.json").read_text())
+    except (OSError, ValueError):
+        return None
+    layout = _plain_layout(meta)
+    if layout is None:
+        return None
+    _, shape, chunks, separator, _ = layout
+    grid = [math.ceil(s / c) for s, c in zip(shape, chunks)]
+    stored = np.zeros(grid[0], bool)
+    for index in np.ndindex(*grid):
+        if not stored[index[0]]:
+            stored[index[0]] = (path / separator.join(["c", *map(str, index)])).is_file()
+    return chunks[0], stored
 
 
 def _plain_layout(meta):

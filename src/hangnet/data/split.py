@@ -15,6 +15,7 @@ import zarr
 
 from hangnet.data.dataset import Dataset
 from hangnet.data.layout import NO_SPLIT, TEST, TRAIN, VAL
+from hangnet.data.writer import every_chunk_stored
 from hangnet.errors import HangnetError
 from hangnet.outputs import say
 from hangnet.sim.records import STATUS_EMPTY, STATUS_OK
@@ -62,7 +63,8 @@ def write_split(
     group = zarr.open_group(str(path), mode="r+")
     chunk = group["status"].chunks[0]
     group.create_array("split", shape=split.shape, dtype="uint8", chunks=(chunk,), overwrite=True)
-    group["split"][:] = split
+    with every_chunk_stored():
+        group["split"][:] = split
     group.attrs.update(
         {"split_seed": int(seed), "split_fractions": {"test": test_frac, "val": val_frac}}
     )

@@ -66,7 +66,8 @@ class DatasetWriter:
             group.create_array(
                 name, shape=shape, chunks=(chunk, *shape[1:]), dtype=dtype, fill_value=0
             )
-        group.attrs.update({**attrs, "hangnet_format": FORMAT, "n": n, "garments": GARMENTS})
+        group.attrs.update({**attrs, "hangnet_format": FORMAT, "n": n, "garments": GARMENTS,
+                            "every_chunk_stored": True})  # fmt: skip
         if path.exists():
             path.rmdir()  # an empty folder given as --out
         os.replace(building, path)
@@ -88,6 +89,10 @@ class DatasetWriter:
         simply written again on resume. `outcomes` (`sim.replicas.Outcomes`)
         are the shard's re-drops, written before its status too.
         """
+        with every_chunk_stored():
+            self._write(start, batch, outcomes)
+
+    def _write(self, start: int, batch: TrialBatch, outcomes=None) -> None:
         stop = start + len(batch.status)
         for f in fields(batch):
             if f.name not in ("status", "camera_pose", "background_mm", *MATERIAL_COLUMNS):
@@ -119,6 +124,10 @@ class DatasetWriter:
         Only the samples `chosen` ([n] bool, all by default) change; the
         shard's other samples keep what they hold.
         """
+        with every_chunk_stored():
+            self._write_resim(start, outcomes, chosen)
+
+    def _write_resim(self, start: int, outcomes, chosen=None) -> None:
         stop = start + len(outcomes.ok)
         chosen = np.ones(stop - start, bool) if chosen is None else chosen
         values = {"p_floor_sim": outcomes.p_floor, "resim_ok": outcomes.ok.astype(np.uint8)}
@@ -129,6 +138,14 @@ class DatasetWriter:
             old = self.group[name][start:stop]
             rows = chosen.reshape(-1, *[1] * (new.ndim - 1))
             self.group[name][start:stop] = np.where(rows, new, old)
+
+
+def every_chunk_stored():
+    """Writes inside store a chunk even where it holds only the fill value, so that a
+    chunk file gone missing reads as damage, not as zeros (data/check.py)."""
+    import zarr
+
+    return zarr.config.set({"array.write_empty_chunks": True})
 
 
 def _open_existing_for_resume(path: Path, cfg: Config, n: int) -> zarr.Group:

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hangnet.data.check import check, read_rows
 from hangnet.data.dataset import Dataset, split_indices
 from hangnet.data.layout import SPLIT_NAMES
 from hangnet.data.preprocess import InputTransform, preprocess_depth
@@ -81,6 +82,7 @@ class ZarrImages:
         self.array, self.index, self.noise, self.transform = array, index, noise, transform
         self.align, self.background = align, background
         self.chunk = array.chunks[0]
+        self.path = array.store.root if hasattr(array.store, "root") else "the dataset"
 
     def __len__(self) -> int:
         return len(self.index)
@@ -95,7 +97,7 @@ class ZarrImages:
         out = []
         for chunk in np.unique(wanted // self.chunk):
             start = int(chunk) * self.chunk
-            block = self.array[start : start + self.chunk]
+            block = read_rows(self.array, "depth_mm", start, start + self.chunk, self.path)
             inside = wanted[(wanted >= start) & (wanted < start + self.chunk)] - start
             depth = block[inside]
             if self.noise is not None:
@@ -251,7 +253,7 @@ def content_hash(ds: Dataset) -> str:
     for start in range(0, len(ds), HASH_BLOCK):
         for key in HASHED:
             digest.update(key.encode())
-            block = ds.group[key][start : start + HASH_BLOCK]
+            block = read_rows(ds.group[key], key, start, start + HASH_BLOCK, ds.path)
             digest.update(np.ascontiguousarray(block).tobytes())
     return digest.hexdigest()
 
@@ -295,6 +297,7 @@ def load_splits(
     calibrated one."""
     model = sensor_model(sensor)
     ds = path if isinstance(path, Dataset) else Dataset(path)
+    check(ds)  # a chunk gone missing would read as zeros through zarr
     noise = None if sensor == "ideal" else SensorNoise(model, ds.attrs["camera"], noise_seed)
     align = _aligner(ds, model) if align_camera else None
     swap = None
