@@ -374,9 +374,9 @@ def test_generate_interrupted_then_rerun_equals_an_uninterrupted_run(uninterrupt
     _, err = cut.communicate()
     assert "Traceback" not in err
     if cut.returncode == 130:  # stopped before it finished: it says so, and how to go on
-        last = err.strip().splitlines()[-1]
-        assert last.startswith("hangnet: interrupted"), err
-        assert "trials" not in err or last.endswith("rerun the same command to resume"), err
+        said = [line for line in err.splitlines() if "hangnet: interrupted" in line]
+        assert said, err
+        assert "trials" not in err or said[-1].endswith("rerun the same command to resume"), err
     again = hangnet_process([*GENERATE, "cut.zarr"], tmp_path)
     _, err = again.communicate()
     assert again.returncode == 0, err

@@ -243,6 +243,7 @@ def test_the_physics_ceiling_row_and_brier_scores_match_a_hand_count(report, tmp
     import zarr
 
     from hangnet.data.resim import ResimSpec, prepare
+    from hangnet.data.writer import every_chunk_stored
 
     toy, root, _ = report
     copy = tmp_path / "toy.zarr"
@@ -256,8 +257,10 @@ def test_the_physics_ceiling_row_and_brier_scores_match_a_hand_count(report, tmp
     p_sim = p_sim.astype(np.float32)
     test = split_indices(Dataset(copy), "test")
     p_sim[test[0]] = np.nan
-    group["p_floor_sim"][:] = p_sim
-    group["resim_status"][:] = 1
+    with every_chunk_stored():  # as the writer stores them (data/check.py)
+        group["p_floor_sim"][:] = p_sim
+        group["resim_ok"][:] = np.where(np.isnan(p_sim), 0, 4)
+        group["resim_status"][:] = 1
     out = evaluate(copy, [root / "cls"], tmp_path / "report")
     metrics = json.loads((out / "metrics.json").read_text())
     ceiling = metrics["physics_ceiling"]

@@ -7,6 +7,7 @@ import subprocess
 import sys
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -304,6 +305,40 @@ def test_a_sigkilled_cli_run_resumes_to_the_uninterrupted_weights(toy, tmp_path)
     done = torch.load(out / CHECKPOINT, weights_only=False)["history"]
     assert 1 <= len(done) < 12
     train(toy, out, cfg, threads=1, progress=False)
+    a, b = weights(tmp_path / "straight"), weights(out)
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
+
+
+def default_sigint():
+    signal.signal(signal.SIGINT, signal.SIG_DFL)  # a background job's shell ignores it
+
+
+@pytest.mark.parametrize("when", ["at 0.5 s", "after the first epoch"])
+def test_ctrl_c_then_the_same_command_gives_the_uninterrupted_weights(toy, tmp_path, when):
+    cfg = TrainConfig.for_task("classification", **{**FAST, "epochs": 6})
+    train(toy, tmp_path / "straight", cfg, threads=1, progress=False)
+    out = tmp_path / "interrupted"
+    cmd = [str(Path(sys.executable).with_name("hangnet")), "train", str(toy), "--task",
+           "classification", "--epochs", "6", "--batch-size", "16", "--lr", "0.001",
+           "--threads", "1", "--out", str(out)]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=default_sigint)  # fmt: skip
+    if when == "at 0.5 s":
+        time.sleep(0.5)
+    else:
+        deadline = time.time() + 120
+        while time.time() < deadline and not (out / CHECKPOINT).exists() and proc.poll() is None:
+            time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate()
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert "hangnet: interrupted" in err, err
+    assert not (out / "model.json").exists(), "the run finished before the interrupt"
+    again = subprocess.run(cmd, capture_output=True, text=True)
+    assert again.returncode == 0, again.stderr
+    if (out / CHECKPOINT).exists() and when != "at 0.5 s":
+        assert "resuming" in again.stderr
     a, b = weights(tmp_path / "straight"), weights(out)
     for key in a:
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)

@@ -139,11 +139,12 @@ def generate(
             try:
                 rest = ensure_rest_shapes(cfg, run, progress, device)
                 rest_arg = rest_argument(rest, executor)
-                bar = tqdm(total=todo, desc="trials", unit="trial", disable=not progress)
                 job = SimulateJob(resim)
-                for ok, failed in run.run_shards(shards, out, rest_arg, job):
-                    bar.update(ok + failed)
-                bar.close()
+                # Closed on the way out of an interrupt too, so that its last
+                # redraw comes before the "interrupted" line, not after it.
+                with tqdm(total=todo, desc="trials", unit="trial", disable=not progress) as bar:
+                    for ok, failed in run.run_shards(shards, out, rest_arg, job):
+                        bar.update(ok + failed)
             finally:
                 run.shutdown()
     except OSError as exc:
