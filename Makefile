@@ -14,6 +14,7 @@ $(VENV_STAMP): requirements.txt requirements-dev.txt pyproject.toml
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -r requirements-dev.txt
 	$(PY) -m pip install --quiet --no-deps -e .
+	$(PY) -m hangnet.sim.warmup  # the solver's kernels, compiled once (about a minute)
 	touch $(VENV_STAMP)
 
 install-blender: $(BLENDER_STAMP)

@@ -135,6 +135,8 @@ def generate(
         shards = [(s, min(n, s + size)) for s in shard_starts]
         todo = sum(b - a for a, b in shards)
         if shards:
+            if progress and cfg.engine.name == "hangnet" and device == "cpu":
+                say_if_compiling()
             run = make_executor(cfg, min(workers, len(shards)), device, compile, executor, address)
             try:
                 rest = ensure_rest_shapes(cfg, run, progress, device)
@@ -160,6 +162,16 @@ def generate(
                      trajectories=resim.trajectories)  # fmt: skip
     s = Dataset(out).summary()
     return Summary(s["n"], s["ok"], s["failed"], s["hang_rate"], time.perf_counter() - t0, todo)
+
+
+def say_if_compiling() -> None:
+    """A first run compiles the simulator's kernels (about a minute) before its first
+    shard lands; `make install` compiles them ahead (sim/warmup.py)."""
+    from hangnet.sim.warmup import kernels_cached
+
+    if not kernels_cached():
+        say("compiling the simulator's kernels, once (about a minute; `python -m "
+            "hangnet.sim.warmup` does it ahead)")  # fmt: skip
 
 
 def holds_dataset(path: Path) -> bool:
