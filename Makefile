@@ -26,17 +26,20 @@ $(BLENDER_STAMP): requirements-blender.txt
 
 # Generate 1,024 paper-preset trials with 4 perturbed re-drops each (the
 # outcome's own probability), draw them, split them, run the shipped models
-# (pretrained/) on example images and on the new test split beside the
-# physics ceiling, and train a state model on the new data.
+# (pretrained/) on example images, fine-tune the shipped image model on the
+# 656 new training trials (3 epochs, about 30 s), and print each model's
+# ROC-AUC and hanged F1 on the new test split beside the physics ceiling.
+# (A network trained from scratch on 656 trials answers "floor" for nearly
+# every test trial: see docs/getting-started.md.)
 demo: $(VENV_STAMP)
 	.venv/bin/hangnet generate --preset paper --n 1024 --seed 0 --out demo/paper-1k.zarr --workers 2 --resim 4
 	.venv/bin/hangnet info demo/paper-1k.zarr
 	.venv/bin/hangnet show demo/paper-1k.zarr --n 16 --out demo/paper-1k.png
 	.venv/bin/hangnet split demo/paper-1k.zarr --seed 0
 	.venv/bin/hangnet predict pretrained/paper-classify pretrained/examples/*.png
-	.venv/bin/hangnet train demo/paper-1k.zarr --task state --out demo/state
-	.venv/bin/hangnet evaluate demo/paper-1k.zarr pretrained/paper-classify pretrained/paper-state demo/state --out demo/report
-	@echo "demo: wrote demo/paper-1k.zarr, demo/paper-1k.png, demo/state and demo/report/report.md"
+	.venv/bin/hangnet train demo/paper-1k.zarr --task multi --recipe res --init pretrained/paper-classify --width 16 --crop 160 --downsample 2 --epochs 3 --out demo/classify
+	.venv/bin/hangnet evaluate demo/paper-1k.zarr pretrained/paper-classify pretrained/paper-state demo/classify --out demo/report
+	@echo "demo: wrote demo/paper-1k.zarr, demo/paper-1k.png, demo/classify and demo/report/report.md"
 
 # The labelling page's tests drive Debian's chromium (browser downloads need
 # the internet). Installed when missing and allowed (root, or sudo without a

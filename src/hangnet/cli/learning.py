@@ -88,7 +88,24 @@ def evaluate(
     from hangnet import api
 
     path = api.evaluate(dataset, models, out, sensor=sensor, align_camera=align_camera, force=force)
+    for line in headline(path.parent / "metrics.json"):
+        typer.echo(line)
     typer.echo(f"wrote {path}")
+
+
+def headline(metrics_json: Path) -> list[str]:
+    """Each classifier's ROC-AUC and hanged F1 on the test split, and the physics
+    ceiling's where the dataset has re-drops: the report's gist, one line each."""
+    import json
+
+    metrics = json.loads(metrics_json.read_text())
+    rows = dict(metrics["classifiers"])
+    ceiling = metrics.get("physics_ceiling")
+    if ceiling:
+        rows[f"physics ceiling ({ceiling['resim']['k']} re-drops)"] = ceiling
+    width = max((len(name) for name in rows), default=0)
+    return [f"{name:<{width}}  ROC-AUC {m['roc_auc']:.3f}  hanged F1 "
+            f"{m['per_class']['hanged']['f1']:.2f}" for name, m in rows.items()]  # fmt: skip
 
 
 @app.command()
