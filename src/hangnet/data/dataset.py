@@ -48,7 +48,7 @@ class Dataset:
             raise HangnetError(f"dataset {self.path} does not exist")
         self._group = None
         self._config: Config | None = None
-        self._written_cache: np.ndarray | None = None
+        self._status: np.ndarray | None = None
         attrs = plain_zarr.group_attrs(self.path)
         self._plain = attrs is not None
         if not self._plain:  # not a plain Zarr v3 group: let zarr read it, or say why not
@@ -111,9 +111,7 @@ class Dataset:
             return None
         if name == "status":  # a split dataset was split once every sample was written
             return np.ones(len(self), bool) if (self.path / "split").is_dir() else None
-        if self._written_cache is None:
-            self._written_cache = self["status"]
-        return must_be_stored(self, name, self._written_cache)
+        return must_be_stored(self, name, self.status)
 
     def __contains__(self, name: str) -> bool:
         if self._plain:  # every node of a v3 store has its zarr.json
@@ -125,7 +123,10 @@ class Dataset:
 
     @property
     def status(self) -> np.ndarray:
-        return self["status"]
+        """Each sample's status, read once (the check and `info` both want it)."""
+        if self._status is None:
+            self._status = self["status"]
+        return self._status
 
     def camera_poses(self) -> np.ndarray:
         """Each sample's camera pose [N, 4, 4] (world from camera): the `camera_pose`
