@@ -205,7 +205,8 @@ def test_evaluate_writes_a_report_whose_numbers_match_a_recount(toy, arrays, mod
     code, stdout, err = run_cli(["evaluate", toy, models / "cls", models / "sweep", "--out", out],
                                 capsys)  # fmt: skip
     assert code == 0, err
-    assert stdout == f"wrote {out / 'report.md'}\n"
+    headline, wrote = stdout.splitlines()  # the classifier's line, then where the report is
+    assert wrote == f"wrote {out / 'report.md'}"
     text = (out / "report.md").read_text()
     test = np.flatnonzero((arrays["status"] == STATUS_OK) & (arrays["split"] == TEST))
     truth = arrays["floor"][test]
@@ -215,6 +216,10 @@ def test_evaluate_writes_a_report_whose_numbers_match_a_recount(toy, arrays, mod
     assert 0 < pred.sum() < len(pred), "a one-class classifier cannot tell accuracies apart"
     accuracy = np.mean(pred == truth)
     assert re.search(rf"^\| HANGnet_classify \(cls\) \| {accuracy:.3f} \|", text, re.M)
+    hanged = (~pred) & (truth == 0)
+    f1 = 2 * hanged.sum() / ((~pred).sum() + (truth == 0).sum())
+    assert headline.startswith("HANGnet_classify (cls)  ROC-AUC ")
+    assert headline.endswith(f"hanged F1 {f1:.2f}")
     com = load_model(models / "sweep" / "t50").predict_mm(arrays["depth_mm"][test])["com"]
     mse = np.mean((com.astype(np.float64) - arrays["com"][test, 50]) ** 2)
     assert re.search(rf"^\| 50 \| [0-9.]+ \| [0-9.]+ \| {mse:.5f} \|", text, re.M)
