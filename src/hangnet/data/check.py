@@ -23,15 +23,18 @@ FIX = "restore it from a copy, or generate it again"
 RESIM = ("p_floor_sim", "resim_ok", "resim_status", "com_sim_mean", "com_sim_std")
 
 
-def must_be_stored(ds, name: str, status: np.ndarray) -> np.ndarray | None:
-    """The samples whose chunk of array `name` must be stored, given the dataset's
-    `status` column; None where any chunk may be absent. A dataset that stores every
-    chunk holds its written samples' chunks, and the re-drops' wherever they ran."""
-    if not ds.attrs.get("every_chunk_stored") or name in ("status", "resim_status"):
+def must_be_stored(ds, name: str) -> np.ndarray | None:
+    """The samples whose chunk of array `name` must be stored; None where any chunk
+    may be absent. A dataset that stores every chunk holds its written samples'
+    chunks (`status` not 0) and the re-drops' wherever they ran (`resim_status`).
+    `status` itself: a shard's data without its status is a shard killed half
+    way, which the same command writes again; but a split dataset was split once
+    every sample was written, so there every status chunk is there."""
+    if not ds.attrs.get("every_chunk_stored") or name == "resim_status":
         return None
-    if name in RESIM:
-        return ds["resim_status"] != 0
-    return status != 0
+    if name == "status":
+        return np.ones(len(ds), bool) if plain_zarr.has_array(ds.path / "split") else None
+    return ds.column("resim_status" if name in RESIM else "status") != 0
 
 
 def array_names(ds) -> list[str]:
@@ -49,17 +52,12 @@ def damage(ds, read: bool = False) -> list[str]:
         length = plain_zarr.array_length(ds.path / name)
         if length is not None and length != len(ds):
             problems.append(f"array {name!r} holds {length} samples, not {len(ds)}")
-    if problems or "status" not in stored:
+    if problems:
         return problems
     try:
-        written = ds.status != 0
-    except HangnetError as exc:
+        problems += _missing_chunks(ds, stored)
+    except HangnetError as exc:  # status or resim_status itself unreadable
         return [str(exc)]
-    if ds.attrs.get("every_chunk_stored"):
-        try:
-            problems += _missing_chunks(ds, stored, written)
-        except HangnetError as exc:  # resim_status itself unreadable
-            problems.append(str(exc))
     if read:  # each array not named already, every chunk decoded once
         named = {name for name in stored for line in problems if f"{name!r}" in line}
         for name in sorted(set(stored) - named):
@@ -70,22 +68,13 @@ def damage(ds, read: bool = False) -> list[str]:
     return problems
 
 
-def _missing_chunks(ds, stored: list[str], written: np.ndarray) -> list[str]:
-    """The chunks of written samples whose files are gone; and, in a split dataset
-    (split once every sample was written), the status chunks gone: their samples
-    would read as never written. (Elsewhere a shard's data without its status is
-    a shard killed half way, which the same command writes again.)"""
+def _missing_chunks(ds, stored: list[str]) -> list[str]:
+    """The chunks whose files are gone where `must_be_stored` says they must be there."""
     problems = []
-    status = plain_zarr.stored_chunks(ds.path / "status")
-    if "split" in stored and status is not None:
-        size, present = status
-        problems += [
-            _chunk_line("status", i * size, size, len(ds)) for i in np.flatnonzero(~present)
-        ]
     for name in stored:
-        chunks = plain_zarr.stored_chunks(ds.path / name)
-        needed = must_be_stored(ds, name, written)
-        if needed is None or chunks is None:
+        needed = must_be_stored(ds, name)
+        chunks = None if needed is None else plain_zarr.stored_chunks(ds.path / name)
+        if chunks is None:
             continue
         size, present = chunks
         for i in np.flatnonzero(~present):

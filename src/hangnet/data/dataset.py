@@ -48,7 +48,7 @@ class Dataset:
             raise HangnetError(f"dataset {self.path} does not exist")
         self._group = None
         self._config: Config | None = None
-        self._status: np.ndarray | None = None
+        self._columns: dict[str, np.ndarray] = {}
         attrs = plain_zarr.group_attrs(self.path)
         self._plain = attrs is not None
         if not self._plain:  # not a plain Zarr v3 group: let zarr read it, or say why not
@@ -94,7 +94,7 @@ class Dataset:
         if name not in self:
             raise HangnetError(f"{self.path} is damaged: array {name!r} is missing; {FIX}")
         try:
-            whole = plain_zarr.read_array(self.path / name, self._written(name))
+            whole = plain_zarr.read_array(self.path / name, must_be_stored(self, name))
         except plain_zarr.DamagedChunk as exc:
             raise HangnetError(f"{self.path} is damaged: array {name!r}, {exc}; {FIX}") from None
         if whole is None:
@@ -103,15 +103,6 @@ class Dataset:
             raise HangnetError(f"{self.path} is damaged: array {name!r} holds {len(whole)} "
                                f"samples, not {len(self)}; {FIX}")  # fmt: skip
         return whole
-
-    def _written(self, name: str) -> np.ndarray | None:
-        """The samples whose chunks of `name` must be stored (written samples, in a
-        dataset that stores every chunk), or None where a chunk may be absent."""
-        if not self.attrs.get("every_chunk_stored"):
-            return None
-        if name == "status":  # a split dataset was split once every sample was written
-            return np.ones(len(self), bool) if (self.path / "split").is_dir() else None
-        return must_be_stored(self, name, self.status)
 
     def __contains__(self, name: str) -> bool:
         if self._plain:  # every node of a v3 store has its zarr.json
@@ -123,10 +114,14 @@ class Dataset:
 
     @property
     def status(self) -> np.ndarray:
-        """Each sample's status, read once (the check and `info` both want it)."""
-        if self._status is None:
-            self._status = self["status"]
-        return self._status
+        return self.column("status")
+
+    def column(self, name: str) -> np.ndarray:
+        """The array `name`, read once for this open dataset: `status` and
+        `resim_status`, which the check and the other arrays' reads consult."""
+        if name not in self._columns:
+            self._columns[name] = self[name]
+        return self._columns[name]
 
     def camera_poses(self) -> np.ndarray:
         """Each sample's camera pose [N, 4, 4] (world from camera): the `camera_pose`

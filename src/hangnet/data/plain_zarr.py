@@ -30,10 +30,7 @@ class DamagedChunk(Exception):
 
 def group_attrs(path: Path) -> dict | None:
     """The attributes of the Zarr v3 group at `path`, or None if it has no readable zarr.json."""
-    try:
-        meta = json.loads((path / "zarr.json").read_text())
-    except (OSError, ValueError):
-        return None
+    meta = _metadata(path)
     if not isinstance(meta, dict) or meta.get("zarr_format") != 3:
         return None
     if meta.get("node_type") != "group":
@@ -54,11 +51,8 @@ def read_array(path: Path, written: np.ndarray | None = None) -> np.ndarray | No
     sample that `written` ([n] bool) marks is there, or DamagedChunk is raised,
     as for a chunk that cannot be decoded.
     """
-    try:
-        meta = json.loads((path / "zarr.json").read_text())
-    except (OSError, ValueError):
-        return None
-    layout = _plain_layout(meta)
+    meta = _metadata(path)
+    layout = None if meta is None else _plain_layout(meta)
     if layout is None:
         return None
     dtype, shape, chunks, separator, compressed = layout
@@ -86,8 +80,8 @@ def array_length(path: Path) -> int | None:
     """The first dimension of the Zarr v3 array at `path`, from its metadata; None
     where the metadata is unreadable."""
     try:
-        return int(json.loads((path / "zarr.json").read_text())["shape"][0])
-    except (OSError, ValueError, KeyError, IndexError, TypeError):
+        return int(_metadata(path)["shape"][0])
+    except (KeyError, IndexError, TypeError, ValueError):
         return None
 
 
@@ -95,11 +89,8 @@ def stored_chunks(path: Path) -> tuple[int, np.ndarray] | None:
     """(chunk length along samples, [chunks] bool: whether each chunk of samples
     is stored) of the plain array at `path`, from the file names alone; None
     where it is not in the plain layout."""
-    try:
-        meta = json.loads((path / "zarr.json").read_text())
-    except (OSError, ValueError):
-        return None
-    layout = _plain_layout(meta)
+    meta = _metadata(path)
+    layout = None if meta is None else _plain_layout(meta)
     if layout is None:
         return None
     _, shape, chunks, separator, _ = layout
@@ -109,6 +100,14 @@ def stored_chunks(path: Path) -> tuple[int, np.ndarray] | None:
         if not stored[index[0]]:
             stored[index[0]] = (path / separator.join(["c", *map(str, index)])).is_file()
     return chunks[0], stored
+
+
+def _metadata(path: Path) -> dict | None:
+    """The node's zarr.json at `path`, or None where it is absent or unreadable."""
+    try:
+        return json.loads((path / "zarr.json").read_text())
+    except (OSError, ValueError):
+        return None
 
 
 def _plain_layout(meta):
