@@ -12,21 +12,32 @@ garment in it, whatever stands behind.
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 
 from hangnet.data.scene import check_background, swap_background
 from hangnet.errors import HangnetError
 
+# Each loaded model's empty scene, ray cast once: every image checked or swapped reads it.
+_EMPTY_SCENES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
 
 def model_empty_scene(model) -> np.ndarray:
-    """The model's training scene as its camera saw it with no garment: uint16 mm [H, W]."""
-    import torch
+    """The model's training scene as its camera saw it with no garment: uint16 mm
+    [H, W], read-only, computed once per loaded model."""
+    if model not in _EMPTY_SCENES:
+        import torch
 
-    from hangnet.models.reproject import calibrated_view, training_config
-    from hangnet.sim import raycast
+        from hangnet.models.reproject import calibrated_view, training_config
+        from hangnet.sim import raycast
 
-    camera, arrays = calibrated_view(training_config(model))
-    return camera.to_mm(torch.from_numpy(raycast.scene_depth(camera, arrays))[None])[0]
+        camera, arrays = calibrated_view(training_config(model))
+        scene = camera.to_mm(torch.from_numpy(raycast.scene_depth(camera, arrays))[None])[0]
+        scene = np.asarray(scene)
+        scene.setflags(write=False)
+        _EMPTY_SCENES[model] = scene
+    return _EMPTY_SCENES[model]
 
 
 def garment_margin_mm(model) -> float:

@@ -31,7 +31,7 @@ import numpy as np
 
 from hangnet.data.runtime import LocalExecutor, Worker
 from hangnet.errors import HangnetError
-from hangnet.outputs import claim_folder, remove, say
+from hangnet.outputs import claim_folder, say
 
 
 def plan_views(state_dir, out, *, trials: int, seed: int, m: int = 16, noise_mm: float = 5.0,
@@ -51,13 +51,12 @@ def plan_views(state_dir, out, *, trials: int, seed: int, m: int = 16, noise_mm:
         raise HangnetError(f"--noise-mm must be non-negative (got {noise_mm})")
     spec = {"state_model": str(state_dir), "trials": trials, "seed": seed, "m": m,
             "noise_mm": float(noise_mm)}  # fmt: skip
-    held = _held_views(Path(out))  # another run's views are refused below, naming them
-    if held not in (None, spec) and force:
-        remove(Path(out))
-        if progress:
-            say(f"replacing the views at {out} (--force)")
-    resuming = claim_folder(out, lambda path: _held_views(path) is not None, force, progress)
-    if resuming and held == spec and progress:
+    if _held_views(Path(out)) not in (None, spec) and not force:
+        raise HangnetError(
+            f"{out} holds other views: give another --out, the same options to "
+            "resume it, or --force to replace it"
+        )
+    if claim_folder(out, lambda path: _held_views(path) == spec, force, progress) and progress:
         say(f"resuming the views at {out}")
     t0 = time.perf_counter()
     writer = _open(out, spec)
@@ -104,13 +103,6 @@ def _open(out, spec: dict):
     state = load_model(spec["state_model"])
     check_task(state, ("state",), "hangnet plan-views")
     cfg = model_config(state)
-    if (Path(out) / "zarr.json").exists():
-        held = _held_views(Path(out))
-        if held != spec:
-            raise HangnetError(
-                f"{out} holds other views: give another --out, the same options to "
-                "resume it, or --force to replace it"
-            )
     n = spec["trials"] * spec["m"]
     attrs = {**dataset_attrs(cfg, Camera.from_config(cfg.camera).attrs()), "views": spec}
     n_vertices = build_garment(cfg.garment, cfg.material).n_vertices
