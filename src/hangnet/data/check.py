@@ -62,9 +62,12 @@ def damage(ds, read: bool = False) -> list[str]:
         named = {name for name in stored for line in problems if f"{name!r}" in line}
         for name in sorted(set(stored) - named):
             try:
-                ds[name]
+                if plain_zarr.read_array(ds.path / name, must_be_stored(ds, name)) is None:
+                    ds[name]  # another layout than hangnet's: zarr decodes it
+            except plain_zarr.DamagedChunk as exc:
+                problems.append(f"array {name!r}, {exc}")
             except HangnetError as exc:
-                problems.append(str(exc).removeprefix(f"{ds.path} is damaged: ").split("; ")[0])
+                problems.append(str(exc))
     return problems
 
 
